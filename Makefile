@@ -1,0 +1,66 @@
+# teletherm — the two commands a newcomer needs: `make run` and `make test`.
+# Both are idempotent: each set-up step is skipped when its stamp is newer than its inputs.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+PY := $(BIN)/python
+
+.PHONY: run test setup setup-dev web browser lint format check-format typecheck pytest bench clean
+
+## run: set up, then start the main job (the server on the simulator)
+run: setup web
+	$(BIN)/teletherm serve
+
+## test: set up with test-only dependencies, then lint, type-check and run the whole suite
+test: setup-dev web browser lint typecheck pytest
+
+$(VENV)/.stamp-base: pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.stamp-dev: pyproject.toml $(VENV)/.stamp-base
+	$(PY) -m pip install --quiet -e '.[dev]'
+	touch $@
+
+setup: $(VENV)/.stamp-base
+setup-dev: $(VENV)/.stamp-dev
+
+## web: install the pinned npm packages and build the browser assets into web/dist
+web: web/dist/.stamp
+web/dist/.stamp: $(wildcard web/package.json web/package-lock.json web/src/* web/src/*/* web/build.mjs)
+	@if [ -f web/package.json ]; then \
+	  cd web && npm ci --no-audit --no-fund --loglevel=error && npm run --silent build; \
+	fi
+	mkdir -p web/dist && touch $@
+
+## browser: Debian's Chromium for the browser tests (never `playwright install`: it cannot download here)
+browser:
+	@command -v chromium >/dev/null 2>&1 || { \
+	  echo "installing Debian chromium for the browser tests"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium >/dev/null; }
+
+lint:
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
+
+format:
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+typecheck:
+	$(BIN)/mypy
+
+pytest:
+	$(BIN)/pytest
+
+## bench: every benchmark script; each prints its figures
+bench: setup-dev
+	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) web/node_modules web/dist .mypy_cache .ruff_cache .pytest_cache

@@ -1,0 +1,1 @@
+"""Wire protocol between host and Peltier board: sans-I/O framing, CRC and message codec."""

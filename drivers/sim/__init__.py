@@ -1,0 +1,1 @@
+"""The physics of the thermal teleoperator: materials, contact, conduction, Peltier, sensors."""

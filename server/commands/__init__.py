@@ -1,0 +1,1 @@
+"""Subcommands of `teletherm`; each module exposes `register(subparsers)`."""

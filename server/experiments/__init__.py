@@ -1,0 +1,1 @@
+"""Psychophysics protocols as pure state machines, their runner, and the analysis."""
