@@ -1,0 +1,1 @@
+"""Reliability, security and deployment tests (issue 8): faults, bad input, access."""
