@@ -175,6 +175,8 @@ class ExperimentSession(Base):
     gains: Mapped[dict[str, Any]] = mapped_column(default=dict)
     room_temp_c: Mapped[float | None] = mapped_column(Float)
     seed: Mapped[int] = mapped_column(BigInteger, default=0)
+    # Which row of the protocol's counterbalancing scheme (e.g. Latin square) this subject gets.
+    counterbalance_index: Mapped[int] = mapped_column(Integer, default=0)
     state: Mapped[str] = mapped_column(String(16), default=SessionState.CREATED.value)
     notes: Mapped[str] = mapped_column(Text, default="")
     # The subject page's join code: short, unguessable, valid until the session ends or expires.
@@ -261,7 +263,10 @@ class Response(Base):
     # A number answered (method of limits: the display temperature when the ramp was stopped).
     value: Mapped[float | None] = mapped_column(Float)
     correct: Mapped[bool | None] = mapped_column(Boolean)
+    # Measured by the subject's page (prompt shown -> answer), else by the server.
     reaction_time_s: Mapped[float | None] = mapped_column(Float)
+    # Prompt published -> answer received, on the server's monotonic clock (includes network).
+    server_reaction_time_s: Mapped[float | None] = mapped_column(Float)
     confidence: Mapped[float | None] = mapped_column(Float)
     source: Mapped[str] = mapped_column(String(16), default="subject")  # subject | experimenter
     mono_ns: Mapped[int] = mapped_column(BigInteger, default=0)
