@@ -1,0 +1,85 @@
+/**
+ * Render GET /api/health (issue 5): loop rate and lateness, each board link's counters, the
+ * safety state with its latched faults. The fault banner stays up while any fault is latched.
+ */
+import { $, el, fmt } from "../lib/dom.js";
+
+function badge(id, text, level) {
+  const b = $(id);
+  b.textContent = text;
+  b.className = `badge ${level}`;
+}
+
+/** A fault may arrive as a string or as {code|kind, message|reason|cause, ...}. */
+export function faultText(f) {
+  if (f == null) return "";
+  if (typeof f === "string") return f;
+  const name = f.code ?? f.kind ?? f.name ?? f.fault ?? "fault";
+  const why = f.message ?? f.reason ?? f.cause ?? f.detail ?? "";
+  const at = f.t_s ?? f.time_s;
+  return `${name}${why ? `: ${why}` : ""}${at != null ? ` (t=${fmt(at, 3)} s)` : ""}`;
+}
+
+export function renderHealth(h, _plots) {
+  if (!h) return;
+  badge("#mode-badge", `mode ${h.mode ?? "?"}`, h.mode === "sim" ? "warn" : "ok");
+  const s = h.safety || {};
+  const faults = Array.isArray(s.faults) ? s.faults : s.faults ? Object.values(s.faults) : [];
+  const stateText = s.estop ? "E-STOPPED" : String(s.state ?? "?");
+  const level = s.estop || faults.length ? "bad" : /ok|run|normal|armed|idle|safe/i.test(String(s.state)) ? "ok" : "warn";
+  badge("#safety-badge", `safety ${stateText}`, level);
+  $("#safety-state").textContent = String(s.state ?? "?");
+  $("#estop-state").textContent = s.estop ? "ENGAGED" : "released";
+  $("#estop").classList.toggle("engaged", Boolean(s.estop));
+  $("#fault-list").replaceChildren(...faults.map((f) => el("li", {}, faultText(f))));
+  const banner = $("#fault-banner");
+  if (s.estop || faults.length) {
+    banner.hidden = false;
+    banner.textContent = s.estop
+      ? `E-STOP engaged — drive off. ${faults.map(faultText).join(" · ")}  Reset in the Safety panel when safe.`
+      : `Latched fault: ${faults.map(faultText).join(" · ")}`;
+  } else banner.hidden = true;
+
+  const loop = h.loop || {};
+  const lat = loop.lateness_us || {};
+  const ticks = loop.ticks ?? 0;
+  const missed = loop.missed_deadlines ?? 0;
+  const missedPct = ticks ? (100 * missed) / ticks : 0;
+  badge(
+    "#loop-badge",
+    `loop ${fmt(loop.rate_hz, 0)} Hz · p99 ${fmt(lat.p99, 0)} µs · missed ${missed}`,
+    missedPct > 1 ? "bad" : missedPct > 0.1 ? "warn" : "ok",
+  );
+  const rows = [
+    ["status", h.status],
+    ["rate (Hz)", loop.rate_hz],
+    ["measured (Hz)", loop.measured_rate_hz ?? loop.actual_rate_hz],
+    ["ticks", ticks],
+    ["missed deadlines", `${missed} (${missedPct.toFixed(3)} %)`],
+    ["overruns", loop.overruns],
+    ["lateness p50 (µs)", lat.p50],
+    ["lateness p99 (µs)", lat.p99],
+    ["lateness max (µs)", lat.max],
+    ["compute p99 (µs)", loop.compute_us?.p99],
+  ].filter(([, v]) => v !== undefined && v !== null);
+  $("#loop-health").replaceChildren(
+    el("tr", {}, el("th", {}, "loop"), el("th", {}, "")),
+    ...rows.map(([k, v]) => el("tr", {}, el("td", {}, k), el("td", {}, fmt(v, 1)))),
+  );
+
+  const links = h.links || {};
+  const entries = Array.isArray(links) ? links.map((l, i) => [l.name ?? l.side ?? String(i), l]) : Object.entries(links);
+  const cols = ["connected", "frames_rx", "frames_tx", "crc_errors", "decode_errors", "lost_frames", "reconnects"];
+  const present = cols.filter((c) => entries.some(([, l]) => l && l[c] !== undefined));
+  $("#link-health").replaceChildren(
+    el("tr", {}, el("th", {}, "link"), ...present.map((c) => el("th", {}, c.replace("_", " ")))),
+    ...entries.map(([name, l]) =>
+      el(
+        "tr",
+        {},
+        el("td", {}, name),
+        ...present.map((c) => el("td", {}, typeof l[c] === "boolean" ? (l[c] ? "yes" : "NO") : fmt(l[c], 0))),
+      ),
+    ),
+  );
+}

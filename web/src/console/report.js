@@ -1,0 +1,2 @@
+/** Report panel (filled in once the experiments API lands). */
+export function initReport() {}

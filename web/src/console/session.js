@@ -1,0 +1,2 @@
+/** Sessions panel (filled in once the experiments API lands). */
+export function initSession() {}

@@ -1,0 +1,28 @@
+/**
+ * Every server path the pages use, in one place (the server's contract is docs/api.md).
+ * If the API moves, this file and nothing else changes.
+ */
+export const EP = {
+  health: "/api/health",
+  control: "/api/control",
+  coupling: "/api/control/coupling",
+  neutral: "/api/control/neutral",
+  limits: "/api/control/limits",
+  estop: "/api/control/estop",
+  reset: "/api/control/reset",
+  touch: "/api/sim/touch",
+  release: "/api/sim/release",
+  materials: "/api/sim/materials",
+  telemetry: "/ws/telemetry",
+  // experiments (issue 6)
+  subjects: "/api/subjects",
+  protocols: "/api/protocols",
+  sessions: "/api/sessions",
+  session: (id) => `/api/sessions/${id}`,
+  sessionTrials: (id) => `/api/sessions/${id}/trials`,
+  sessionReport: (id) => `/api/sessions/${id}/report`,
+  sessionExport: (id, fmt) => `/api/sessions/${id}/export?format=${fmt}`,
+  sessionAction: (id, action) => `/api/sessions/${id}/${action}`,
+  trialSamples: (id, fmt = "json") => `/api/trials/${id}/samples?format=${fmt}`,
+  sessionEvents: (id) => `/ws/sessions/${id}`,
+};
