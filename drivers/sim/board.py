@@ -1,0 +1,242 @@
+"""SimBoard: the simulator behind the same `drivers.base.Board` interface as a real board.
+
+One two-channel board (the seed's Fig. 8: one I/O board for both Peltier pumps) over a `Plant`.
+`read(now_s)` advances the physics to `now_s` in whole internal steps (`step_s`, default 1 ms),
+holding the last command (zero-order hold, as a real board's DAC does); `command()` stores
+setpoints, clipped to the module's limits as the board's driver stage would. The first `read` after
+`connect` sets the time origin, so any monotonic clock works. Like a real board it has a command
+watchdog: when drive is on and no command has arrived for `watchdog_s`, it turns the drive off and
+reports `Fault.WATCHDOG` until the next command. A face temperature outside the channel's declared
+limits turns that channel off and reports `Fault.OVERTEMP` while it lasts.
+
+Drive modes (DriveMode in drivers.base; positive cools the contact face):
+- CURRENT: I = value, clipped to +-max_current_a;
+- VOLTAGE: V = value clipped to +-max_voltage_v, I = (V - alpha (Th - Tc)) / R (peltier.py eq. 3),
+  then clipped to +-max_current_a;
+- PWM: an H-bridge on `supply_v`: V = duty * supply_v, then as VOLTAGE.
+
+Imports drivers only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+from drivers.base import (
+    BoardInfo,
+    BoardNotConnected,
+    ChannelLimits,
+    ChannelReading,
+    DriveCommand,
+    DriveMode,
+    Fault,
+    LinkStats,
+    Side,
+)
+from drivers.sim.materials import Material, get_material
+from drivers.sim.plant import Plant, PlantConfig
+
+#: Catch-up beyond this many internal steps in one read uses coarse steps (a paused host).
+_MAX_FINE_STEPS = 200_000
+_COARSE_STEP_S = 0.05
+
+
+def default_limits(plant: Plant) -> ChannelLimits:
+    """The Table I module's limits at a 300 K hot side, rounded down (peltier.py eq. 5)."""
+    mod = plant.config.module
+    i_max = math.floor(mod.current_max(300.0) * 10) / 10  # 2.8 A
+    v_max = math.floor(mod.voltage_max(300.0) * 10) / 10  # 3.7 V
+    return ChannelLimits(
+        max_current_a=i_max, max_voltage_v=v_max, min_temp_c=-20.0, max_temp_c=90.0
+    )
+
+
+class SimBoard:
+    """A `Board` carrying both sides, backed by a `Plant`. Not thread-safe."""
+
+    def __init__(
+        self,
+        plant: Plant | None = None,
+        *,
+        step_s: float = 1e-3,
+        watchdog_s: float | None = 0.5,
+        supply_v: float = 5.0,
+        limits: Mapping[Side, ChannelLimits] | None = None,
+        board_id: str = "sim-0",
+    ) -> None:
+        self.plant = plant if plant is not None else Plant(PlantConfig())
+        if not step_s > 0:
+            raise ValueError(f"step_s must be positive, got {step_s}")
+        self.step_s = step_s
+        self.watchdog_s = watchdog_s
+        self.supply_v = supply_v
+        lim = default_limits(self.plant)
+        self._limits: dict[Side, ChannelLimits] = dict(
+            limits or {Side.MASTER: lim, Side.SLAVE: lim}
+        )
+        self._info = BoardInfo(
+            board_id=board_id,
+            protocol_version=1,
+            sides=(Side.MASTER, Side.SLAVE),
+            limits=self._limits,
+            firmware="teletherm-sim",
+            simulated=True,
+        )
+        self._connected = False
+        self._t0: float | None = None
+        self._commands: dict[Side, DriveCommand] = {s: DriveCommand.off() for s in Side}
+        self._last_command_s: float = 0.0
+        self._faults: dict[Side, Fault] = {s: Fault.NONE for s in Side}
+        self._seq = 0
+        self._stats = LinkStats()
+        self._last: dict[Side, ChannelReading] = {}
+
+    # -- Board interface --------------------------------------------------------------------
+    @property
+    def info(self) -> BoardInfo:
+        return self._info
+
+    def connect(self) -> None:
+        self._connected = True
+        self._t0 = None
+        self._stats.connected = True
+
+    def read(self, now_s: float) -> Mapping[Side, ChannelReading]:
+        if not self._connected:
+            raise BoardNotConnected("SimBoard.read before connect()")
+        if self._t0 is None:
+            self._t0 = now_s - self.plant.time_s
+            self._last_command_s = self.plant.time_s
+        self.advance_to(now_s - self._t0)
+        master, slave = self.plant.sense()
+        self._seq += 1
+        out = {}
+        for r in (master, slave):
+            faults = self._faults[r.side]
+            if not self._commands[r.side].enabled:
+                faults |= Fault.DRIVE_DISABLED
+            out[r.side] = ChannelReading(
+                side=r.side,
+                board_time_s=r.board_time_s,
+                face_temp_c=r.face_temp_c,
+                plate_temp_c=r.plate_temp_c,
+                flux_w=r.flux_w,
+                current_a=r.current_a,
+                voltage_v=r.voltage_v,
+                contact=r.contact,
+                faults=faults,
+                received_s=now_s,
+                seq=self._seq,
+            )
+        self._stats.frames_rx += 1
+        self._stats.last_seen_age_s = 0.0
+        self._last = out
+        return out
+
+    def command(self, commands: Mapping[Side, DriveCommand]) -> None:
+        if not self._connected:
+            raise BoardNotConnected("SimBoard.command before connect()")
+        for side, cmd in commands.items():
+            if side not in self._commands:
+                raise ValueError(f"SimBoard has no side {side!r}")
+            self._commands[side] = cmd
+            self._faults[side] &= ~Fault.WATCHDOG
+        self._last_command_s = self.plant.time_s
+        self._stats.frames_tx += 1
+
+    def safe_off(self) -> None:
+        for side in self._commands:
+            self._commands[side] = DriveCommand.off()
+
+    def close(self) -> None:
+        self.safe_off()
+        self._connected = False
+        self._stats.connected = False
+
+    def stats(self) -> LinkStats:
+        return self._stats
+
+    # -- simulation controls ------------------------------------------------------------------
+    def touch(self, material: Material | str, object_temp_c: float) -> None:
+        """The slave touches a fresh object (a catalogue name or a Material) at a temperature."""
+        mat = get_material(material) if isinstance(material, str) else material
+        self.plant.touch(mat, float(object_temp_c))
+
+    def release(self) -> None:
+        self.plant.release()
+
+    @property
+    def commands(self) -> Mapping[Side, DriveCommand]:
+        """The setpoints currently held (after any watchdog or fault turned a side off)."""
+        return dict(self._commands)
+
+    # -- physics --------------------------------------------------------------------------
+    def current_for(self, side: Side, cmd: DriveCommand) -> float:
+        """The current a command drives now, A, clipped to the channel's limits."""
+        lim = self._limits[side]
+        if cmd.mode is DriveMode.OFF or not math.isfinite(cmd.value):
+            return 0.0
+        if cmd.mode is DriveMode.CURRENT:
+            current = cmd.value
+        else:
+            volts = cmd.value if cmd.mode is DriveMode.VOLTAGE else cmd.value * self.supply_v
+            volts = max(-lim.max_voltage_v, min(lim.max_voltage_v, volts))
+            mod = self.plant.config.module
+            current = mod.current_for_voltage(volts, self.plant.plate_difference_k(side))
+        return max(-lim.max_current_a, min(lim.max_current_a, current))
+
+    def _check_faults(self) -> None:
+        truth = self.plant.truth()
+        for side, face_c in ((Side.MASTER, truth.T_display_c), (Side.SLAVE, truth.T_robot_c)):
+            lim = self._limits[side]
+            if not lim.min_temp_c <= face_c <= lim.max_temp_c:
+                self._faults[side] |= Fault.OVERTEMP
+            else:
+                self._faults[side] &= ~Fault.OVERTEMP
+        drive_on = any(c.enabled for c in self._commands.values())
+        if (
+            drive_on
+            and self.watchdog_s is not None
+            and self.plant.time_s - self._last_command_s > self.watchdog_s
+        ):
+            for side in self._commands:
+                if self._commands[side].enabled:
+                    self._faults[side] |= Fault.WATCHDOG
+                self._commands[side] = DriveCommand.off()
+
+    def advance_to(self, plant_time_s: float) -> None:
+        """Step the plant in whole `step_s` steps up to `plant_time_s` (plant seconds)."""
+        remaining = plant_time_s - self.plant.time_s
+        steps = math.floor(remaining / self.step_s + 1e-9)
+        if steps <= 0:
+            return
+        if steps > _MAX_FINE_STEPS:
+            coarse = int((steps - _MAX_FINE_STEPS) * self.step_s / _COARSE_STEP_S)
+            self._run(coarse, _COARSE_STEP_S)
+            steps = math.floor((plant_time_s - self.plant.time_s) / self.step_s + 1e-9)
+        self._run(steps, self.step_s)
+
+    def _run(self, steps: int, dt_s: float) -> None:
+        plant = self.plant
+        # Faults and the watchdog are checked every 10 ms of plant time (a board's slow loop).
+        check_every = max(1, round(0.01 / dt_s))
+        i_m = i_s = 0.0
+        for k in range(steps):
+            if k % check_every == 0:
+                self._check_faults()
+                i_m = self._drive(Side.MASTER)
+                i_s = self._drive(Side.SLAVE)
+            elif self._voltage_mode:
+                i_m = self._drive(Side.MASTER)
+                i_s = self._drive(Side.SLAVE)
+            plant.step(dt_s, i_m, i_s)
+
+    @property
+    def _voltage_mode(self) -> bool:
+        return any(c.mode in (DriveMode.VOLTAGE, DriveMode.PWM) for c in self._commands.values())
+
+    def _drive(self, side: Side) -> float:
+        if self._faults[side] & Fault.OVERTEMP:
+            return 0.0
+        return self.current_for(side, self._commands[side])

@@ -1,0 +1,495 @@
+"""The two sides of the thermal teleoperator assembled into one plant, stepped by dt.
+
+Master (seed Fig. 3), from the operator inward:
+    skin cells over a 37 C perfused core (conduction.py) --Rc_finger-- flux-sensor copper layer
+    --R_sensor (thermopile)-- display Peltier face plate ==Peltier (peltier.py)== sink-side plate
+    --grease-- heat sink --fins-- ambient
+Slave (seed Fig. 4), from the robot outward:
+    ambient --fins-- heat sink --grease-- sink-side plate ==Peltier== robot face plate
+    --R_sensor-- flux-sensor copper layer --Rc_object-- object cells (conduction.py), back insulated
+Out of contact the robot's sensor layer and the object's surface lose heat to the ambient by natural
+convection (h ~ 10 W/(m^2 K), Incropera Table 1.1: 2-25 for free convection in air).
+
+Every node obeys the network balance of network.py; the Peltier terms of peltier.py eqs. (1)-(2)
+enter as heat inputs, P_face = -alpha I Tc + I^2 R/2 into the face plate and
+P_sink = alpha I Th + I^2 R/2 into the sink plate, with the conductance K as a link between the
+plates. The alpha I T terms use the temperatures at the start of each step (their relative change in
+1 ms is ~1e-4, far below the sensors' resolution); everything else is stepped exactly.
+
+Quantities (the seed's eqs. 8 and 11 give the signs):
+- phi_master_w: heat from the finger into the display, across the finger's contact resistance;
+- phi_slave_w: heat from the robot finger into the object, zero out of contact;
+- T_finger_c / T_object_c: the true skin and object *surface* temperatures (extrapolated from the
+  first cell through its half width);
+- T_display_c / T_robot_c: the true temperatures of the flux sensors' copper layers, where the
+  integrated thermocouples sit; `sense()` adds the sensors' noise and resolution;
+- the heat-flux sensors measure the flux through their thermopile (between the copper layer and the
+  Peltier face), which lags the interface flux by the layer's heat storage, as the real sensor does.
+
+Imports numpy and drivers (base, sim) only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from drivers.base import ChannelReading, Side
+from drivers.sim.conduction import (
+    Body,
+    SkinParams,
+    add_body,
+    add_skin,
+    skin_steady_profile,
+    widths_for,
+)
+from drivers.sim.materials import MATERIALS, Material
+from drivers.sim.network import FloatArray, ThermalNetwork, discretize
+from drivers.sim.peltier import KELVIN, PeltierModule
+from drivers.sim.sensors import ContactSwitch, HeatFluxSensor, NormalStream, ThermocoupleT
+
+#: Inputs u of the state-space form, in this order.
+INPUTS = ("core", "ambient", "p_face_m", "p_sink_m", "p_face_s", "p_sink_s")
+
+#: Rows of `Plant.truth_vector()` (all linear in the state).
+OUTPUTS = (
+    "T_finger_c",
+    "T_display_c",
+    "T_robot_c",
+    "T_object_c",
+    "phi_master_w",
+    "phi_slave_w",
+    "T_display_plate_c",
+    "T_robot_plate_c",
+    "flux_sensor_master_w",
+    "flux_sensor_slave_w",
+    "T_display_face_c",
+    "T_robot_face_c",
+)
+_O = {name: k for k, name in enumerate(OUTPUTS)}
+
+COPPER = MATERIALS["copper"]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantConfig:
+    """Everything that defines the plant. Temperatures deg C, SI otherwise.
+
+    Defaults and their sources: contact area 15 x 15 mm (seed II-E); Peltier from Table I; face and
+    sink plates 0.6 J/K each (ceramic + legs + solder, REFERENCES section 2); grease to the heat
+    sink 0.1 K/W (R'' ~2e-5 m^2 K/W over 2.25 cm^2, silicone grease); a 35 g aluminium heat sink
+    (0.035 kg * 903 J/(kg K) ~ 30 J/K) with 2 K/W to ambient (small passive finned sink);
+    finger contact resistance 3e-3 m^2 K/W (REFERENCES section 1: reproduces the measured ~5 C in
+    10 s on copper, Ho & Jones 2006); robot-to-object 5e-4 m^2 K/W (dry flat contact at light
+    pressure, typical range 1e-4..3e-3, ibid.); objects 30 mm deep.
+    """
+
+    area_m2: float = 15e-3 * 15e-3
+    module: PeltierModule = field(default_factory=PeltierModule.from_table_i)
+    skin: SkinParams = field(default_factory=SkinParams)
+    finger_contact_resistance_m2k_per_w: float = 3e-3
+    object_contact_resistance_m2k_per_w: float = 5e-4
+    flux_sensor: HeatFluxSensor = field(default_factory=HeatFluxSensor)
+    thermocouple: ThermocoupleT = field(default_factory=ThermocoupleT)
+    contact_switch: ContactSwitch = field(default_factory=ContactSwitch)
+    face_plate_capacity_j_per_k: float = 0.6
+    sink_plate_capacity_j_per_k: float = 0.6
+    plate_to_sink_w_per_k: float = 10.0
+    sink_capacity_j_per_k: float = 30.0
+    sink_to_ambient_w_per_k: float = 0.5
+    convection_w_per_m2k: float = 10.0
+    object_depth_m: float = 0.03
+    finger_present: bool = True
+    finger_temp_c: float = 34.0
+    display_temp_c: float = 32.0
+    robot_temp_c: float = 32.0
+    ambient_c: float = 25.0
+    material: Material = MATERIALS["aluminum"]
+    object_temp_c: float = 22.0
+
+    def with_(self, **changes: object) -> PlantConfig:
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantTruth:
+    """What the simulator knows and no sensor measures exactly (see the module docstring)."""
+
+    time_s: float
+    T_finger_c: float
+    T_display_c: float
+    T_robot_c: float
+    T_object_c: float
+    phi_master_w: float
+    phi_slave_w: float
+    T_display_plate_c: float
+    T_robot_plate_c: float
+    flux_sensor_master_w: float
+    flux_sensor_slave_w: float
+    i_master_a: float
+    i_slave_a: float
+    v_master_v: float
+    v_slave_v: float
+    contact: bool
+
+
+@dataclass(slots=True)
+class _Layout:
+    """Node indices of one assembled plant (one object material and depth)."""
+
+    n: int
+    skin: Body | None
+    obj: Body
+    sensor_m: int
+    face_m: int
+    hot_m: int
+    sink_m: int
+    sensor_s: int
+    face_s: int
+    hot_s: int
+    sink_s: int
+    g_finger_w_per_k: float  # skin first cell centre -> master sensor layer
+    g_object_w_per_k: float  # slave sensor layer -> object first cell centre
+    a: dict[bool, FloatArray] = field(default_factory=dict)
+    b: dict[bool, FloatArray] = field(default_factory=dict)
+    out: dict[bool, FloatArray] = field(default_factory=dict)
+
+
+def _build(cfg: PlantConfig, material: Material, contact: bool) -> tuple[ThermalNetwork, _Layout]:
+    net = ThermalNetwork()
+    area = cfg.area_m2
+    fs = cfg.flux_sensor
+    c_sensor = COPPER.volumetric_heat_capacity * fs.copper_thickness_m * area
+    g_sensor = area / fs.resistance_m2k_per_w
+    g_conv = cfg.convection_w_per_m2k * area
+    mod = cfg.module
+
+    skin = add_skin(net, area, cfg.skin, "core") if cfg.finger_present else None
+    sensor_m = net.add_node("sensor_m", c_sensor)
+    face_m = net.add_node("face_m", cfg.face_plate_capacity_j_per_k)
+    hot_m = net.add_node("hot_m", cfg.sink_plate_capacity_j_per_k)
+    sink_m = net.add_node("sink_m", cfg.sink_capacity_j_per_k)
+    sensor_s = net.add_node("sensor_s", c_sensor)
+    face_s = net.add_node("face_s", cfg.face_plate_capacity_j_per_k)
+    hot_s = net.add_node("hot_s", cfg.sink_plate_capacity_j_per_k)
+    sink_s = net.add_node("sink_s", cfg.sink_capacity_j_per_k)
+    obj = add_body(net, "obj", material, widths_for(material, cfg.object_depth_m), area)
+
+    g_finger = 0.0
+    if skin is not None:
+        g_finger = 1.0 / (
+            cfg.finger_contact_resistance_m2k_per_w / area + skin.surface_resistance_k_per_w
+        )
+        net.link(skin.surface_node, sensor_m, g_finger)
+    else:
+        net.link_input(sensor_m, "ambient", g_conv)
+    g_object = 1.0 / (
+        cfg.object_contact_resistance_m2k_per_w / area + obj.surface_resistance_k_per_w
+    )
+    for sensor, face, hot, sink, p_face, p_sink in (
+        (sensor_m, face_m, hot_m, sink_m, "p_face_m", "p_sink_m"),
+        (sensor_s, face_s, hot_s, sink_s, "p_face_s", "p_sink_s"),
+    ):
+        net.link(sensor, face, g_sensor)
+        net.link(face, hot, mod.conductance_w_per_k)
+        net.link(hot, sink, cfg.plate_to_sink_w_per_k)
+        net.link_input(sink, "ambient", cfg.sink_to_ambient_w_per_k)
+        net.heat_input(face, p_face)
+        net.heat_input(hot, p_sink)
+    if contact:
+        net.link(sensor_s, obj.surface_node, g_object)
+    else:
+        net.link_input(sensor_s, "ambient", g_conv)
+        if g_conv > 0:
+            g_obj_conv = 1.0 / (1.0 / g_conv + obj.surface_resistance_k_per_w)
+            net.link_input(obj.surface_node, "ambient", g_obj_conv)
+
+    layout = _Layout(
+        n=net.size,
+        skin=skin,
+        obj=obj,
+        sensor_m=sensor_m,
+        face_m=face_m,
+        hot_m=hot_m,
+        sink_m=sink_m,
+        sensor_s=sensor_s,
+        face_s=face_s,
+        hot_s=hot_s,
+        sink_s=sink_s,
+        g_finger_w_per_k=g_finger,
+        g_object_w_per_k=g_object,
+    )
+    return net, layout
+
+
+def _outputs(lay: _Layout, cfg: PlantConfig, contact: bool) -> FloatArray:
+    """The matrix mapping the state to OUTPUTS (all linear in the state)."""
+    out = np.zeros((len(OUTPUTS), lay.n))
+    g_sensor = cfg.area_m2 / cfg.flux_sensor.resistance_m2k_per_w
+    if lay.skin is not None:
+        s0 = lay.skin.surface_node
+        phi = np.zeros(lay.n)
+        phi[s0] += lay.g_finger_w_per_k
+        phi[lay.sensor_m] -= lay.g_finger_w_per_k
+        out[_O["phi_master_w"]] = phi
+        finger = -phi * lay.skin.surface_resistance_k_per_w
+        finger[s0] += 1.0
+        out[_O["T_finger_c"]] = finger
+    else:
+        out[_O["T_finger_c"], lay.sensor_m] = 1.0
+    o0 = lay.obj.surface_node
+    if contact:
+        phi_s = np.zeros(lay.n)
+        phi_s[lay.sensor_s] += lay.g_object_w_per_k
+        phi_s[o0] -= lay.g_object_w_per_k
+        out[_O["phi_slave_w"]] = phi_s
+        obj_surface = phi_s * lay.obj.surface_resistance_k_per_w
+        obj_surface[o0] += 1.0
+        out[_O["T_object_c"]] = obj_surface
+    else:
+        out[_O["T_object_c"], o0] = 1.0
+    out[_O["T_display_c"], lay.sensor_m] = 1.0
+    out[_O["T_robot_c"], lay.sensor_s] = 1.0
+    out[_O["T_display_plate_c"], lay.hot_m] = 1.0
+    out[_O["T_robot_plate_c"], lay.hot_s] = 1.0
+    out[_O["T_display_face_c"], lay.face_m] = 1.0
+    out[_O["T_robot_face_c"], lay.face_s] = 1.0
+    out[_O["flux_sensor_master_w"], lay.sensor_m] = g_sensor
+    out[_O["flux_sensor_master_w"], lay.face_m] = -g_sensor
+    out[_O["flux_sensor_slave_w"], lay.face_s] = g_sensor
+    out[_O["flux_sensor_slave_w"], lay.sensor_s] = -g_sensor
+    return out
+
+
+class Plant:
+    """Both sides of the teleoperator; see the module docstring. Not thread-safe.
+
+    `step(dt_s, i_master_a, i_slave_a)` advances by dt with the currents held (positive cools
+    the contact face). Discretisations are cached per (dt, contact), so use a few fixed steps.
+    """
+
+    def __init__(self, config: PlantConfig | None = None, seed: int | None = 0) -> None:
+        self.config = config or PlantConfig()
+        self.time_s = 0.0
+        self._noise = NormalStream(seed)
+        self._i_m = 0.0
+        self._i_s = 0.0
+        self._contact = False
+        self._contact_changed_s = -1e9
+        self._material = self.config.material
+        self._layouts: dict[tuple[str, float, float], _Layout] = {}
+        self._disc: dict[tuple[int, bool, float], FloatArray] = {}
+        cfg = self.config
+        self._set_material(self._material)
+        lay = self._lay
+        x = np.empty(lay.n)
+        if lay.skin is not None:
+            x[list(lay.skin.nodes)] = skin_steady_profile(lay.skin, cfg.skin, cfg.finger_temp_c)
+        x[[lay.sensor_m, lay.face_m]] = cfg.display_temp_c
+        x[[lay.sensor_s, lay.face_s]] = cfg.robot_temp_c
+        x[[lay.hot_m, lay.sink_m, lay.hot_s, lay.sink_s]] = cfg.ambient_c
+        x[list(lay.obj.nodes)] = cfg.object_temp_c
+        self._x = x
+        self._u = np.array([cfg.skin.core_temp_c, cfg.ambient_c, 0.0, 0.0, 0.0, 0.0])
+        self._v = np.concatenate([x, self._u])
+        self._w = self._v.copy()
+        self._m = self._matrix(1e-3)
+        self._m_dt, self._m_contact, self._m_lay = 1e-3, self._contact, self._lay
+
+    # -- structure -------------------------------------------------------------------------
+    def _set_material(self, material: Material) -> None:
+        key = (material.name, material.effusivity, material.diffusivity)
+        lay = self._layouts.get(key)
+        if lay is None:
+            for contact in (False, True):
+                net, lay_c = _build(self.config, material, contact)
+                a, b = net.matrices(INPUTS)
+                if lay is None:
+                    lay = lay_c
+                lay.a[contact], lay.b[contact] = a, b
+                lay.out[contact] = _outputs(lay, self.config, contact)
+            assert lay is not None
+            self._layouts[key] = lay
+        self._lay = lay
+        self._material = material
+        mod = self.config.module
+        self._alpha = mod.seebeck_v_per_k
+        self._half_r = 0.5 * mod.resistance_ohm
+        self._ix = (lay.face_m, lay.hot_m, lay.face_s, lay.hot_s)
+
+    def _matrix(self, dt_s: float) -> FloatArray:
+        key = (id(self._lay), self._contact, dt_s)
+        m = self._disc.get(key)
+        if m is None:
+            phi, gamma = discretize(self._lay.a[self._contact], self._lay.b[self._contact], dt_s)
+            m = np.ascontiguousarray(np.hstack([phi, gamma]))
+            self._disc[key] = m
+        return m
+
+    @property
+    def size(self) -> int:
+        """Number of thermal nodes."""
+        return self._lay.n
+
+    @property
+    def contact(self) -> bool:
+        return self._contact
+
+    @property
+    def material(self) -> Material:
+        return self._material
+
+    # -- dynamics --------------------------------------------------------------------------
+    def step(self, dt_s: float, i_master_a: float, i_slave_a: float) -> None:
+        """Advance by dt_s with both currents held (A, positive cools the contact face)."""
+        if (
+            dt_s != self._m_dt
+            or self._contact is not self._m_contact
+            or self._lay is not self._m_lay
+        ):
+            self._m = self._matrix(dt_s)
+            self._m_dt, self._m_contact, self._m_lay = dt_s, self._contact, self._lay
+        v = self._v
+        n = self._lay.n
+        fm, hm, fs, hs = self._ix
+        a, hr = self._alpha, self._half_r
+        jm = hr * i_master_a * i_master_a
+        js = hr * i_slave_a * i_slave_a
+        v[n + 2 :] = (
+            jm - a * i_master_a * (v.item(fm) + KELVIN),
+            jm + a * i_master_a * (v.item(hm) + KELVIN),
+            js - a * i_slave_a * (v.item(fs) + KELVIN),
+            js + a * i_slave_a * (v.item(hs) + KELVIN),
+        )
+        # Double buffer: the product lands in the other vector's state part (no copy); the
+        # constant inputs (core, ambient) are the same in both buffers.
+        other = self._w
+        np.dot(self._m, v, out=other[:n])
+        self._v, self._w = other, v
+        self._i_m = i_master_a
+        self._i_s = i_slave_a
+        self.time_s += dt_s
+
+    def touch(self, material: Material, object_temp_c: float) -> None:
+        """The slave makes contact with a fresh object of `material` at a uniform temperature."""
+        if material.name == "skin":
+            raise ValueError("skin is the operator's finger, not an object")
+        old = self._lay
+        self._set_material(material)
+        lay = self._lay
+        if lay is not old:
+            v = np.empty(lay.n + len(INPUTS))
+            keep = (
+                "sensor_m",
+                "face_m",
+                "hot_m",
+                "sink_m",
+                "sensor_s",
+                "face_s",
+                "hot_s",
+                "sink_s",
+            )
+            for name in keep:
+                v[getattr(lay, name)] = self._v[getattr(old, name)]
+            if lay.skin is not None and old.skin is not None:
+                v[list(lay.skin.nodes)] = self._v[list(old.skin.nodes)]
+            v[lay.n :] = self._v[old.n :]
+            self._v = v
+            self._w = v.copy()
+        self._v[list(lay.obj.nodes)] = object_temp_c
+        if not self._contact:
+            self._contact_changed_s = self.time_s
+        self._contact = True
+
+    def release(self) -> None:
+        """The slave breaks contact (the object stays where it is, cooling in the air)."""
+        if self._contact:
+            self._contact_changed_s = self.time_s
+        self._contact = False
+
+    # -- observation ------------------------------------------------------------------------
+    def state(self) -> FloatArray:
+        """A copy of the node temperatures, deg C."""
+        return self._v[: self._lay.n].copy()
+
+    def truth_vector(self) -> FloatArray:
+        """OUTPUTS at the current state, as one array (cheap: one matrix-vector product)."""
+        return self._lay.out[self._contact] @ self._v[: self._lay.n]
+
+    def output_matrix(self) -> FloatArray:
+        """The matrix that maps `state()` to OUTPUTS for the current contact state."""
+        return self._lay.out[self._contact]
+
+    def voltages(self) -> tuple[float, float]:
+        """Terminal voltages (master, slave) at the last currents, V (peltier.py eq. 3)."""
+        v = self._v
+        fm, hm, fs, hs = self._ix
+        mod = self.config.module
+        return (
+            mod.voltage(self._i_m, v.item(hm) - v.item(fm)),
+            mod.voltage(self._i_s, v.item(hs) - v.item(fs)),
+        )
+
+    def plate_difference_k(self, side: Side) -> float:
+        """Th - Tc of one side's module, K (for voltage drive)."""
+        v = self._v
+        fm, hm, fs, hs = self._ix
+        if side is Side.MASTER:
+            return v.item(hm) - v.item(fm)
+        return v.item(hs) - v.item(fs)
+
+    def truth(self) -> PlantTruth:
+        y = self.truth_vector().tolist()
+        vm, vs = self.voltages()
+        return PlantTruth(
+            time_s=self.time_s,
+            T_finger_c=y[0],
+            T_display_c=y[1],
+            T_robot_c=y[2],
+            T_object_c=y[3],
+            phi_master_w=y[4],
+            phi_slave_w=y[5],
+            T_display_plate_c=y[6],
+            T_robot_plate_c=y[7],
+            flux_sensor_master_w=y[8],
+            flux_sensor_slave_w=y[9],
+            i_master_a=self._i_m,
+            i_slave_a=self._i_s,
+            v_master_v=vm,
+            v_slave_v=vs,
+            contact=self._contact,
+        )
+
+    def contact_switch(self) -> bool:
+        """The slave's pressure switch output (debounced true contact)."""
+        since = self.time_s - self._contact_changed_s
+        return self.config.contact_switch.state(self._contact, since + 1e-12)
+
+    def sense(self) -> tuple[ChannelReading, ChannelReading]:
+        """(master, slave) readings with the sensors' noise and resolution."""
+        y = self.truth_vector().tolist()
+        vm, vs = self.voltages()
+        tc, fsens, nz = self.config.thermocouple, self.config.flux_sensor, self._noise
+        t = self.time_s
+        master = ChannelReading(
+            side=Side.MASTER,
+            board_time_s=t,
+            face_temp_c=tc.measure(y[1], nz.next()),
+            plate_temp_c=tc.measure(y[6], nz.next()),
+            flux_w=fsens.measure(y[8], nz.next()),
+            current_a=self._i_m,
+            voltage_v=vm,
+            contact=self.config.finger_present,
+        )
+        slave = ChannelReading(
+            side=Side.SLAVE,
+            board_time_s=t,
+            face_temp_c=tc.measure(y[2], nz.next()),
+            plate_temp_c=tc.measure(y[7], nz.next()),
+            flux_w=fsens.measure(y[9], nz.next()),
+            current_a=self._i_s,
+            voltage_v=vs,
+            contact=self.contact_switch(),
+        )
+        return master, slave
