@@ -105,7 +105,7 @@ class LumpedTeleoperator:
         th, td, phi_m = self.master.stepped(finger_c, display_c, dt, steps)
         ts, to, phi_s = self.slave.stepped(robot_c, object_c, dt, steps)
         return {
-            "t_s": np.arange(steps + 1) * dt,
+            "t_s": np.arange(steps + 1, dtype=np.float64) * dt,
             "T_finger_c": th,
             "T_display_c": td,
             "T_robot_c": ts,
