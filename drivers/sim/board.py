@@ -109,26 +109,25 @@ class SimBoard:
             self._t0 = now_s - self.plant.time_s
             self._last_command_s = self.plant.time_s
         self.advance_to(now_s - self._t0)
-        master, slave = self.plant.sense()
+        plant = self.plant
+        dm, pm, fm, ds, ps, fs, vm, vs, switch = plant.sense_values()
+        i_m, i_s = plant.currents
         self._seq += 1
-        out = {}
-        for r in (master, slave):
-            faults = self._faults[r.side]
-            if not self._commands[r.side].enabled:
-                faults |= Fault.DRIVE_DISABLED
-            out[r.side] = ChannelReading(
-                side=r.side,
-                board_time_s=r.board_time_s,
-                face_temp_c=r.face_temp_c,
-                plate_temp_c=r.plate_temp_c,
-                flux_w=r.flux_w,
-                current_a=r.current_a,
-                voltage_v=r.voltage_v,
-                contact=r.contact,
-                faults=faults,
-                received_s=now_s,
-                seq=self._seq,
-            )
+        t, seq = plant.time_s, self._seq
+        f_m, f_s = self._faults[Side.MASTER], self._faults[Side.SLAVE]
+        if not self._commands[Side.MASTER].enabled:
+            f_m |= Fault.DRIVE_DISABLED
+        if not self._commands[Side.SLAVE].enabled:
+            f_s |= Fault.DRIVE_DISABLED
+        present = plant.config.finger_present
+        out = {
+            Side.MASTER: ChannelReading(
+                Side.MASTER, t, dm, pm, fm, i_m, vm, present, f_m, now_s, False, seq
+            ),
+            Side.SLAVE: ChannelReading(
+                Side.SLAVE, t, ds, ps, fs, i_s, vs, switch, f_s, now_s, False, seq
+            ),
+        }
         self._stats.frames_rx += 1
         self._stats.last_seen_age_s = 0.0
         self._last = out

@@ -466,30 +466,42 @@ class Plant:
         since = self.time_s - self._contact_changed_s
         return self.config.contact_switch.state(self._contact, since + 1e-12)
 
-    def sense(self) -> tuple[ChannelReading, ChannelReading]:
-        """(master, slave) readings with the sensors' noise and resolution."""
+    def sense_values(self) -> tuple[float, float, float, float, float, float, float, float, bool]:
+        """Sensed (display face, display plate, master flux, robot face, robot plate, slave flux)
+        temperatures [C] and fluxes [W], then the voltages (master, slave) and the contact switch.
+
+        The raw numbers behind `sense()`, for callers that build their own readings.
+        """
         y = self.truth_vector().tolist()
         vm, vs = self.voltages()
         tc, fsens, nz = self.config.thermocouple, self.config.flux_sensor, self._noise
+        return (
+            tc.measure(y[1], nz.next()),
+            tc.measure(y[6], nz.next()),
+            fsens.measure(y[8], nz.next()),
+            tc.measure(y[2], nz.next()),
+            tc.measure(y[7], nz.next()),
+            fsens.measure(y[9], nz.next()),
+            vm,
+            vs,
+            self.contact_switch(),
+        )
+
+    def sense(self) -> tuple[ChannelReading, ChannelReading]:
+        """(master, slave) readings with the sensors' noise and resolution."""
+        dm, pm, fm, ds, ps, fs, vm, vs, switch = self.sense_values()
         t = self.time_s
         master = ChannelReading(
-            side=Side.MASTER,
-            board_time_s=t,
-            face_temp_c=tc.measure(y[1], nz.next()),
-            plate_temp_c=tc.measure(y[6], nz.next()),
-            flux_w=fsens.measure(y[8], nz.next()),
-            current_a=self._i_m,
-            voltage_v=vm,
-            contact=self.config.finger_present,
+            Side.MASTER, t, dm, pm, fm, self._i_m, vm, self.config.finger_present
         )
-        slave = ChannelReading(
-            side=Side.SLAVE,
-            board_time_s=t,
-            face_temp_c=tc.measure(y[2], nz.next()),
-            plate_temp_c=tc.measure(y[7], nz.next()),
-            flux_w=fsens.measure(y[9], nz.next()),
-            current_a=self._i_s,
-            voltage_v=vs,
-            contact=self.contact_switch(),
-        )
+        slave = ChannelReading(Side.SLAVE, t, ds, ps, fs, self._i_s, vs, switch)
         return master, slave
+
+    @property
+    def currents(self) -> tuple[float, float]:
+        """The currents (master, slave) held over the last step, A."""
+        return self._i_m, self._i_s
+
+    def state_into(self, out: FloatArray) -> None:
+        """Copy the node temperatures into `out` (a preallocated row; no allocation)."""
+        out[:] = self._v[: self._lay.n]
