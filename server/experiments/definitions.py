@@ -323,14 +323,19 @@ def load_definition(source: str | bytes | dict[str, Any]) -> DefinitionModel:
     if isinstance(source, dict):
         data = source
     else:
-        text = source.decode() if isinstance(source, bytes) else source
+        try:
+            text = source.decode() if isinstance(source, bytes) else source
+        except UnicodeDecodeError as exc:
+            raise DefinitionError(f"not UTF-8 text: {exc}") from exc
         try:
             data = json.loads(text)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             try:
                 data = yaml.safe_load(text)
             except yaml.YAMLError as exc:
                 raise DefinitionError(f"neither JSON nor YAML: {exc}") from exc
+            except RecursionError as exc:  # both parsers recurse per nesting level
+                raise DefinitionError("nested too deeply to be a protocol definition") from exc
     if not isinstance(data, dict):
         raise DefinitionError("a protocol definition must be a mapping with a 'kind'")
     if data.get("kind") not in KINDS:

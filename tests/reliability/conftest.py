@@ -1,0 +1,34 @@
+"""Fixtures for the reliability suite: the real server process, started and always killed."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.reliability.serverproc import ServerProcess, free_port, require_serve
+
+
+@pytest.fixture
+def server(tmp_path: Path) -> Iterator[ServerProcess]:
+    """`teletherm serve` on the simulator, on a free loopback port, with a known token."""
+    require_serve()
+    proc = ServerProcess(data_dir=tmp_path / "data", port=free_port())
+    try:
+        yield proc.start()
+    finally:
+        proc.stop()
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def shared_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
+    """One server for a module of read-mostly tests (security, bad input): starts once."""
+    require_serve()
+    proc = ServerProcess(data_dir=tmp_path_factory.mktemp("srv") / "data", port=free_port())
+    try:
+        yield proc.start()
+    finally:
+        proc.stop()
+        proc.kill()
