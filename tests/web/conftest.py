@@ -102,7 +102,16 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     env = {**os.environ, "TELETHERM_TOKEN": TOKEN, "PYTHONUNBUFFERED": "1"}
     with log_path.open("wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "serve", "--port", str(port), "--data-dir", str(data_dir)],
+            [
+                sys.executable,
+                "-m",
+                "server",
+                "serve",
+                "--port",
+                str(port),
+                "--data-dir",
+                str(data_dir),
+            ],
             cwd=ROOT,
             env=env,
             stdout=log,
@@ -129,7 +138,9 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Any]:
     if not CHROMIUM.exists():
-        pytest.skip("Debian chromium is not installed (`make browser` or `apt-get install chromium`)")
+        pytest.skip(
+            "Debian chromium is not installed (`make browser` or `apt-get install chromium`)"
+        )
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
@@ -142,7 +153,9 @@ def browser() -> Iterator[Any]:
 
 @pytest.fixture
 def context(browser: Any) -> Iterator[Any]:
-    ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+    # bypass_csp: playwright's polling `wait_for_function` evaluates strings, which the pages'
+    # CSP (script-src 'self', no eval) forbids; the CSP header itself is checked in a test.
+    ctx = browser.new_context(viewport={"width": 1440, "height": 900}, bypass_csp=True)
     ctx.set_default_timeout(15_000)
     try:
         yield ctx

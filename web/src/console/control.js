@@ -8,21 +8,58 @@ import { $, el, showAnswer } from "../lib/dom.js";
 import { EP } from "../lib/endpoints.js";
 
 const SCHEMES = ["none", "flux-flux", "flux-temperature", "temperature-temperature", "temperature-flux"];
+/** The simulator's catalogue (drivers/sim/materials.py); the API has no list endpoint yet. */
+const MATERIALS = [
+  "copper", "aluminum", "stainless_steel", "marble", "granite", "glass", "polyethylene", "nylon",
+  "acrylic", "pvc", "rubber", "oak", "pine", "cork", "polystyrene_foam", "skin",
+];
 
-function numberInputs(container, values, prefix = "") {
-  container.replaceChildren(
-    ...Object.entries(values || {})
-      .filter(([, v]) => typeof v === "number" || v === null)
-      .map(([k, v]) =>
-        el("label", {}, k, el("input", { type: "number", step: "any", name: prefix + k, value: v ?? "" })),
-      ),
-  );
+/** Gains arrive per loop: {master_temp: {kp, ki, kd, tau_d_s}, ...}; inputs are named loop.gain. */
+function gainInputs(container, gains) {
+  const rows = [];
+  for (const [loop, values] of Object.entries(gains || {})) {
+    if (!values || typeof values !== "object") continue;
+    for (const [k, v] of Object.entries(values)) {
+      if (typeof v !== "number") continue;
+      rows.push(el("label", {}, `${loop} ${k}`, el("input", { type: "number", step: "any", name: `${loop}.${k}`, value: v })));
+    }
+  }
+  container.replaceChildren(...rows);
 }
 
-function readNumbers(container) {
+function readGains(container) {
   const out = {};
   for (const i of container.querySelectorAll("input[type=number]")) {
     if (i.value === "") continue;
+    const [loop, k] = i.name.split(".");
+    (out[loop] ||= {})[k] = Number(i.value);
+  }
+  return out;
+}
+
+/**
+ * Limits from GET /api/control/limits: {field: {value, unit, min, max, startup_only, doc}}.
+ * The allowed range is shown, not enforced by the browser: the server is the judge, and its
+ * 422 is what the experimenter must see.
+ */
+function limitInputs(container, described) {
+  container.replaceChildren(
+    ...Object.entries(described || {}).map(([k, d]) =>
+      el(
+        "label",
+        { title: `${d.doc ?? ""} (${d.min}..${d.max} ${d.unit})${d.startup_only ? " — start-up only" : ""}` },
+        `${k} (${d.unit}) ${d.min}..${d.max}`,
+        el("input", { type: "number", step: "any", name: k, value: d.value, disabled: d.startup_only, "data-value": d.value }),
+      ),
+    ),
+  );
+}
+
+/** Only the limits the experimenter changed are sent. */
+function changedLimits(container) {
+  const out = {};
+  for (const i of container.querySelectorAll("input[type=number]:not(:disabled)")) {
+    if (i.value === "" || Number(i.value) === Number(i.dataset.value)) continue;
     out[i.name] = Number(i.value);
   }
   return out;
@@ -30,40 +67,38 @@ function readNumbers(container) {
 
 async function loadControl() {
   const c = await get(EP.control);
-  const coupling = c.coupling ?? {};
-  const scheme = typeof coupling === "string" ? coupling : coupling.scheme ?? c.scheme;
-  const schemes = c.schemes ?? c.couplings ?? SCHEMES;
   const sel = $("#scheme");
-  sel.replaceChildren(...schemes.map((s) => el("option", { value: s, selected: s === scheme }, s)));
-  numberInputs($("#gains"), coupling.gains ?? c.gains ?? {});
-  const neutral = c.neutral_c ?? coupling.neutral_c;
-  if (neutral != null) $("#neutral-c").value = neutral;
-  numberInputs($("#limits"), c.limits ?? {});
+  const schemes = c.couplings ?? SCHEMES;
+  sel.replaceChildren(...schemes.map((s) => el("option", { value: s, selected: s === c.coupling }, s)));
+  gainInputs($("#gains"), c.gains);
+  if (c.neutral_c != null) $("#neutral-c").value = c.neutral_c;
   return c;
 }
 
-async function loadMaterials() {
-  let names = [];
-  try {
-    const m = await get(EP.materials);
-    names = Array.isArray(m) ? m.map((x) => (typeof x === "string" ? x : x.name)) : Object.keys(m.materials ?? m);
-  } catch {
-    names = ["copper", "aluminum", "stainless_steel", "glass", "nylon", "pmma", "oak", "cork"];
-  }
-  $("#material").replaceChildren(...names.map((n) => el("option", { value: n }, n)));
+async function loadLimits() {
+  limitInputs($("#limits"), await get(EP.limits));
+}
+
+function loadMaterials() {
+  $("#material").replaceChildren(...MATERIALS.map((n) => el("option", { value: n, selected: n === "aluminum" }, n)));
 }
 
 export function initControls() {
   loadControl().catch((err) => showAnswer($("#coupling-answer"), err));
+  loadLimits().catch((err) => showAnswer($("#limits-answer"), err));
   loadMaterials();
+  $("#scheme").addEventListener("change", () => $("#gains").replaceChildren());
 
   $("#coupling-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
     const form = ev.currentTarget;
-    const body = { scheme: $("#scheme").value, gains: readNumbers($("#gains")) };
+    const gains = readGains($("#gains"));
+    const body = { coupling: $("#scheme").value };
+    if (Object.keys(gains).length) body.gains = gains;
     try {
       const r = await api("PUT", EP.coupling, body);
-      showAnswer($("#coupling-answer"), `coupling ${r?.scheme ?? body.scheme} accepted`, form);
+      showAnswer($("#coupling-answer"), `coupling ${r?.control?.coupling ?? body.coupling} accepted`, form);
+      await loadControl();
     } catch (err) {
       showAnswer($("#coupling-answer"), err, form);
     }
@@ -75,7 +110,7 @@ export function initControls() {
     const neutral_c = Number($("#neutral-c").value);
     try {
       const r = await api("PUT", EP.neutral, { neutral_c });
-      showAnswer($("#coupling-answer"), `neutral ${r?.neutral_c ?? neutral_c} °C accepted`, form);
+      showAnswer($("#coupling-answer"), `neutral ${r?.control?.neutral_c ?? neutral_c} °C accepted`, form);
     } catch (err) {
       showAnswer($("#coupling-answer"), err, form);
     }
@@ -85,9 +120,14 @@ export function initControls() {
     ev.preventDefault();
     const form = ev.currentTarget;
     try {
-      await api("PUT", EP.limits, readNumbers($("#limits")));
-      showAnswer($("#limits-answer"), "limits accepted", form);
-      await loadControl();
+      const changed = changedLimits($("#limits"));
+      if (!Object.keys(changed).length) {
+        showAnswer($("#limits-answer"), "nothing changed", form);
+        return;
+      }
+      await api("PUT", EP.limits, changed);
+      showAnswer($("#limits-answer"), `accepted: ${Object.entries(changed).map(([k, v]) => `${k}=${v}`).join(", ")}`, form);
+      await loadLimits();
     } catch (err) {
       showAnswer($("#limits-answer"), err, form);
     }
@@ -117,8 +157,7 @@ export function initControls() {
   $("#reset-btn").addEventListener("click", async () => {
     try {
       const r = await post(EP.reset);
-      const ok = r?.ok ?? r?.reset ?? true;
-      showAnswer($("#safety-answer"), ok ? "reset: faults cleared" : new Error("reset refused: condition still present"));
+      showAnswer($("#safety-answer"), `reset: ${r?.state ?? "cleared"}`);
     } catch (err) {
       showAnswer($("#safety-answer"), err);
     }

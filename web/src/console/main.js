@@ -83,7 +83,8 @@ async function pollHealth() {
 }
 
 // ---- plots ------------------------------------------------------------------------------
-const ring = new ColumnRing(PLOT_COLUMNS, BUFFER_S * 1000);
+const RING_COLUMNS = [...PLOT_COLUMNS, "i_master_a", "i_slave_a"];
+const ring = new ColumnRing(RING_COLUMNS, BUFFER_S * 1000);
 const plots = new LivePlots({
   ring,
   tempEl: $("#plot-temp"),
@@ -137,6 +138,8 @@ setInterval(() => {
     ["T robot", ring.last("T_robot_c"), "°C"],
     ["φ master", ring.last("phi_master_w"), "W"],
     ["φ slave", ring.last("phi_slave_w"), "W"],
+    ["I master", ring.last("i_master_a"), "A"],
+    ["I slave", ring.last("i_slave_a"), "A"],
     ["contact", ring.last("contact") > 0.5 ? "yes" : "no", ""],
     ["rx", telemetry.rateEstimate, "samples/s"],
   ];
@@ -172,6 +175,12 @@ window.teletherm.stats = () => ({
   xMax: plots.temp.scales.x.max,
   heapBytes: performance.memory ? performance.memory.usedJSHeapSize : null,
 });
+
+/** The newest `n` samples of some columns, as plain arrays (tests, debugging). */
+window.teletherm.ringWindow = (columns, n) => {
+  const w = ring.window(n);
+  return Object.fromEntries(columns.map((c) => [c, Array.from(w[c] ?? [])]));
+};
 
 // ---- start ------------------------------------------------------------------------------
 async function start() {

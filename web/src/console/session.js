@@ -1,2 +1,207 @@
-/** Sessions panel (filled in once the experiments API lands). */
-export function initSession() {}
+/**
+ * The session panel: create a subject and a session from a protocol, show the subject's join
+ * code and QR code, run the trial sequence and watch the answers arrive.
+ *
+ * The runner's snapshot (GET /api/sessions/{id}/status, docs/api.md) says what to do next:
+ * `instruction` (e.g. which object to place at the slave), `awaiting_confirm`, the current
+ * trial's state and stimulus. It is polled twice a second while the Session tab is open or a
+ * session is live; the trial list (with the answers) is refreshed when the snapshot changes.
+ */
+import { get, post } from "../lib/api.js";
+import { $, el, fmt, showAnswer } from "../lib/dom.js";
+import { EP } from "../lib/endpoints.js";
+import { renderQr } from "../lib/qr.js";
+
+const LIVE = new Set(["running", "paused"]);
+const cur = { id: null, snapshot: null, key: "", answered: new Set(), timer: 0 };
+
+/** A stimulus as the experimenter should read it (never sent to the subject). */
+export function stimulusText(st) {
+  if (!st) return "";
+  if (Array.isArray(st)) return st.map(stimulusText).join(" | ");
+  if (Array.isArray(st.stimuli)) return st.stimuli.map(stimulusText).join(" | ");
+  if (st.label) return st.temp_c != null ? `${st.label} @ ${fmt(st.temp_c, 1)} °C` : st.label;
+  if (st.material || st.effusivity != null) {
+    const what = st.material ?? `e=${fmt(st.effusivity, 0)}`;
+    return st.temp_c != null || st.object_temp_c != null ? `${what} @ ${fmt(st.temp_c ?? st.object_temp_c, 1)} °C` : what;
+  }
+  if (st.ramp || st.direction) return `ramp ${st.direction ?? st.ramp?.direction ?? ""}`;
+  return JSON.stringify(st);
+}
+
+async function loadLists() {
+  const [subjects, protocols] = await Promise.all([get(EP.subjects), get(EP.protocols)]);
+  const subs = subjects.items ?? subjects;
+  const prots = protocols.items ?? protocols;
+  $("#session-subject").replaceChildren(...subs.map((s) => el("option", { value: s.id }, s.code)));
+  $("#session-protocol").replaceChildren(
+    ...prots.map((p) => el("option", { value: p.id }, `${p.name} v${p.version} (${p.kind})`)),
+  );
+  return { subs, prots };
+}
+
+async function loadSessionsInto(select, selectedId) {
+  const r = await get(EP.sessions);
+  const items = r.items ?? r;
+  select.replaceChildren(
+    ...items.map((s) =>
+      el("option", { value: s.id, selected: String(s.id) === String(selectedId) }, `#${s.id} ${s.subject_code ?? s.subject?.code ?? ""} ${s.protocol_name ?? ""} (${s.state})`),
+    ),
+  );
+  return items;
+}
+
+function joinUrl(code) {
+  return `${location.origin}/s/${encodeURIComponent(code)}`;
+}
+
+function showJoin(session) {
+  const code = session.join_code;
+  $("#join-code").textContent = code ?? "—";
+  $("#join-url").textContent = code ? joinUrl(code) : "";
+  if (code) renderQr($("#qr"), joinUrl(code));
+  else $("#qr").replaceChildren();
+}
+
+export async function selectSession(id) {
+  cur.id = id;
+  cur.key = "";
+  cur.answered = new Set();
+  const s = await get(EP.session(id));
+  $("#run-session").textContent = `#${id} · ${s.subject_code ?? ""} · ${s.protocol_name ?? ""}`;
+  showJoin(s);
+  await refresh();
+}
+
+function setButtons(snap) {
+  const st = snap?.state;
+  const trial = snap?.trial;
+  $("#trial-start").disabled = st !== "created";
+  $("#trial-confirm").disabled = !(snap?.awaiting_confirm);
+  $("#trial-pause").disabled = st !== "running";
+  $("#trial-resume").disabled = st !== "paused";
+  $("#trial-repeat").disabled = !LIVE.has(st) || !trial || trial.answered;
+  $("#trial-skip").disabled = !LIVE.has(st) || !trial;
+  $("#trial-abort").disabled = !(LIVE.has(st) || st === "created");
+}
+
+function renderSnapshot(snap) {
+  cur.snapshot = snap;
+  const t = snap.trial;
+  $("#trial-index").textContent = t ? `${t.index + 1}${t.n_intervals > 1 ? ` · interval ${t.interval + 1}/${t.n_intervals}` : ""}${t.practice ? " (practice)" : ""}` : "—";
+  $("#trial-state").textContent = `${snap.state}${t ? ` / ${t.state}` : ""}`;
+  let place = snap.instruction || "";
+  if (!place && t) place = `stimulus: ${stimulusText(t.stimulus)}`;
+  if (!place) place = snap.state === "created" ? "Press Start when the subject has joined." : snap.state;
+  if (snap.error) place += `\nerror: ${snap.error}`;
+  $("#place-next").textContent = place;
+  $("#place-next").classList.toggle("confirm", Boolean(snap.awaiting_confirm));
+  setButtons(snap);
+}
+
+function renderTrials(trials) {
+  const body = $("#answers tbody");
+  const rows = trials
+    .filter((t) => t.response || t.answer != null)
+    .map((t) => {
+      const r = t.response ?? t;
+      const isNew = !cur.answered.has(t.id);
+      cur.answered.add(t.id);
+      return el(
+        "tr",
+        { class: isNew ? "flash" : "", dataset: { trial: t.id } },
+        el("td", {}, t.index + 1),
+        el("td", {}, stimulusText(t.stimulus)),
+        el("td", {}, r.answer),
+        el("td", {}, r.correct == null ? "–" : r.correct ? "✓" : "✗"),
+        el("td", {}, fmt(r.reaction_time_s, 2)),
+        el("td", {}, fmt(r.confidence, 0)),
+      );
+    });
+  body.replaceChildren(...rows.reverse());
+}
+
+async function refresh() {
+  if (cur.id == null) return;
+  let snap;
+  try {
+    snap = await get(EP.sessionStatus(cur.id));
+  } catch (err) {
+    showAnswer($("#run-answer"), err);
+    return;
+  }
+  renderSnapshot(snap);
+  const key = JSON.stringify([snap.state, snap.trials_started, snap.trial?.state, snap.trial?.answered]);
+  if (key !== cur.key) {
+    cur.key = key;
+    const trials = await get(EP.sessionTrials(cur.id));
+    renderTrials(trials.items ?? trials);
+    document.dispatchEvent(new CustomEvent("teletherm:session-changed", { detail: { id: cur.id, snap } }));
+  }
+}
+
+async function action(name) {
+  if (cur.id == null) return;
+  try {
+    await post(EP.sessionAction(cur.id, name));
+    showAnswer($("#run-answer"), `${name}: ok`);
+  } catch (err) {
+    showAnswer($("#run-answer"), err);
+  }
+  await refresh();
+}
+
+export function initSession({ selectTab }) {
+  loadLists().catch((err) => showAnswer($("#session-answer"), err));
+
+  $("#subject-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const form = ev.currentTarget;
+    try {
+      const s = await post(EP.subjects, { code: $("#subject-code").value.trim(), consent: $("#subject-consent").checked });
+      showAnswer($("#session-answer"), `subject ${s.code} created`, form);
+      await loadLists();
+      $("#session-subject").value = String(s.id);
+    } catch (err) {
+      showAnswer($("#session-answer"), err, form);
+    }
+  });
+
+  $("#session-form").addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    const form = ev.currentTarget;
+    const body = {
+      subject_id: Number($("#session-subject").value),
+      protocol_id: Number($("#session-protocol").value),
+    };
+    const notes = $("#session-notes").value.trim();
+    if (notes) body.notes = notes;
+    try {
+      const s = await post(EP.sessions, body);
+      showAnswer($("#session-answer"), `session #${s.id} created; join code ${s.join_code}`, form);
+      await selectSession(s.id);
+    } catch (err) {
+      showAnswer($("#session-answer"), err, form);
+    }
+  });
+
+  for (const [id, name] of [
+    ["#trial-start", "start"],
+    ["#trial-confirm", "confirm"],
+    ["#trial-pause", "pause"],
+    ["#trial-resume", "resume"],
+    ["#trial-repeat", "repeat"],
+    ["#trial-skip", "skip"],
+    ["#trial-abort", "abort"],
+  ]) {
+    $(id).addEventListener("click", () => action(name));
+  }
+  setButtons(null);
+  window.teletherm.currentSession = () => cur.id;
+  cur.timer = setInterval(() => {
+    if (cur.id != null && (LIVE.has(cur.snapshot?.state) || !$("[data-panel=session]").hidden)) refresh();
+  }, 500);
+  void selectTab;
+}
+
+export { loadSessionsInto };

@@ -20,6 +20,7 @@ export const EP = {
   sessions: "/api/sessions",
   session: (id) => `/api/sessions/${id}`,
   sessionTrials: (id) => `/api/sessions/${id}/trials`,
+  sessionStatus: (id) => `/api/sessions/${id}/status`,
   sessionReport: (id) => `/api/sessions/${id}/report`,
   sessionExport: (id, fmt) => `/api/sessions/${id}/export?format=${fmt}`,
   sessionAction: (id, action) => `/api/sessions/${id}/${action}`,

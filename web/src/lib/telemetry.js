@@ -1,8 +1,10 @@
 /**
  * /ws/telemetry client (issue 5, docs/api.md): JSON text frames
  *   {"type": "samples", "data": {"t_s": [...], "T_display_c": [...], ...}}
- *   {"type": "event", ...}        contact, mode changes, safety trips
- * and, on connect, the server's recent history as ordinary sample frames.
+ *   {"type": "hello", columns, rate_hz, ...}   first, once
+ *   {"type": "event", "event": name, ...}      contact, mode changes, safety trips
+ *   {"type": "dropped", "frames": n}           this client read too slowly and lost n frames
+ * and, after the hello, the server's recent history as ordinary sample frames.
  *
  * It reconnects with a capped back-off, counts what it received and what the server says
  * it dropped, and hands samples to a ColumnRing (no per-sample allocation on our side).
@@ -25,6 +27,7 @@ export class Telemetry {
     this.frames = 0;
     this.samples = 0;
     this.droppedByServer = 0;
+    this.hello = null;
     this.lastFrameAt = 0;
     this.epoch = 0; // bumped at each (re)connect: the plot resets its view
     // received-sample rate estimate (samples/s), exponentially smoothed over ~1 s
@@ -79,8 +82,6 @@ export class Telemetry {
     }
     this.frames += 1;
     this.lastFrameAt = performance.now();
-    const dropped = msg.dropped ?? msg.data?.dropped ?? msg.lost;
-    if (typeof dropped === "number" && msg.type !== "event") this.droppedByServer = Math.max(this.droppedByServer, dropped);
     if (msg.type === "samples" || msg.type === "history") {
       const data = msg.data || {};
       const n = this.ring.push(data);
@@ -93,8 +94,11 @@ export class Telemetry {
         this._rateN = 0;
         this._rateT0 = now;
       }
-    } else if (msg.type === "dropped" || msg.type === "lost") {
-      this.droppedByServer = (msg.total ?? this.droppedByServer + (msg.count ?? msg.n ?? 0));
+    } else if (msg.type === "dropped") {
+      // our queue on the server overflowed: `frames` frames were lost since the last notice
+      this.droppedByServer += Number(msg.frames ?? msg.count ?? 0);
+    } else if (msg.type === "hello") {
+      this.hello = msg;
     } else {
       this.onEvent(msg);
     }

@@ -4,6 +4,6 @@
  */
 export const SUBJECT = {
   join: "/api/subject/join",
-  prompt: (code) => `/api/subject/${encodeURIComponent(code)}/prompt`,
+  prompt: (code, after) => `/api/subject/${encodeURIComponent(code)}/prompt?after=${after}`,
   answer: (code) => `/api/subject/${encodeURIComponent(code)}/answer`,
 };

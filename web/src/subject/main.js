@@ -16,7 +16,7 @@ function show(name) {
   for (const s of screens) $(s).hidden = s !== name;
 }
 
-const state = { code: null, token: null, prompt: null, answer: null, shownAt: 0, busy: false, pollTimer: 0, ws: null };
+const state = { code: null, token: null, prompt: null, answer: null, shownAt: 0, busy: false, version: -1, epoch: 0 };
 
 async function call(method, path, body) {
   const headers = { Accept: "application/json" };
@@ -68,41 +68,56 @@ $("join-form").addEventListener("submit", (ev) => {
 });
 
 // ---- prompts --------------------------------------------------------------------------
-function render(prompt) {
-  if (!prompt || prompt.state === "waiting" || !prompt.prompt_id) {
+/**
+ * The subject channel's message (server/experiments/hub.py): {type: "prompt", prompt_id,
+ * question, choices: [{value, label}], confidence: {min, max, min_label, max_label} | null,
+ * trial_number, version} | {type: "wait" | "done", message, version}.
+ */
+function render(msg) {
+  if (!msg) return;
+  state.version = msg.version ?? state.version;
+  if (msg.type === "done") {
     state.prompt = null;
-    $("wait-text").textContent = prompt?.message || "Please wait…";
-    show(prompt?.state === "finished" ? "done" : "wait");
+    show("done");
     return;
   }
-  if (state.prompt && state.prompt.prompt_id === prompt.prompt_id) return; // same question
-  state.prompt = prompt;
+  if (msg.type !== "prompt" || !msg.prompt_id) {
+    state.prompt = null;
+    $("wait-text").textContent = "Please wait…";
+    show("wait");
+    return;
+  }
+  if (state.prompt && state.prompt.prompt_id === msg.prompt_id) return; // same question
+  state.prompt = msg;
   state.answer = null;
   state.shownAt = performance.now();
-  $("prompt").textContent = prompt.text ?? prompt.question ?? "";
-  $("choices").replaceChildren(
-    ...(prompt.choices ?? []).map((c, i) => choiceButton(c, i, () => choose(c))),
-  );
-  const conf = prompt.confidence;
+  $("prompt").textContent = msg.question ?? "";
+  $("choices").replaceChildren(...(msg.choices ?? []).map((c, i) => choiceButton(c.label, i, () => choose(c, i))));
   $("confidence").hidden = true;
   $("confidence-choices").replaceChildren(
-    ...(conf ? confidenceLevels(conf) : []).map((c, i) => choiceButton(c, i, () => rate(c.value))),
+    ...(msg.confidence ? confidenceLevels(msg.confidence) : []).map((c, i) => choiceButton(c.label, i, () => rate(c.value))),
   );
   show("ask");
 }
 
 function confidenceLevels(conf) {
-  const n = typeof conf === "object" && conf.levels ? conf.levels : 5;
-  const labels = typeof conf === "object" && Array.isArray(conf.labels) ? conf.labels : null;
-  return Array.from({ length: n }, (_, i) => ({ value: i + 1, label: labels?.[i] ?? String(i + 1) }));
+  const lo = Number.isInteger(conf.min) ? conf.min : 1;
+  const hi = Number.isInteger(conf.max) ? conf.max : 4;
+  const out = [];
+  for (let v = lo; v <= hi; v++) {
+    let label = String(v);
+    if (v === lo && conf.min_label) label = `${v} ${conf.min_label}`;
+    if (v === hi && conf.max_label) label = `${v} ${conf.max_label}`;
+    out.push({ value: v, label });
+  }
+  return out;
 }
 
-function choiceButton(c, i, onClick) {
-  const label = typeof c === "string" ? c : c.label ?? String(c.value);
+function choiceButton(label, i, onClick) {
   const b = document.createElement("button");
   b.type = "button";
   b.dataset.index = String(i);
-  b.append(label);
+  b.append(String(label));
   const k = document.createElement("span");
   k.className = "key";
   k.textContent = `key ${i + 1}`;
@@ -111,14 +126,11 @@ function choiceButton(c, i, onClick) {
   return b;
 }
 
-function choiceValue(c) {
-  return typeof c === "string" ? c : c.value ?? c.label;
-}
-
-function choose(c) {
+function choose(c, i) {
   if (!state.prompt || state.busy) return;
-  state.answer = { choice: choiceValue(c), client_rt_s: (performance.now() - state.shownAt) / 1000 };
-  for (const b of $("choices").children) b.classList.toggle("chosen", b.textContent.startsWith(typeof c === "string" ? c : c.label ?? ""));
+  // Reaction time on this page's clock: prompt shown -> choice made (the server keeps its own).
+  state.answer = { answer: c.value, reaction_time_s: (performance.now() - state.shownAt) / 1000 };
+  for (const b of $("choices").children) b.classList.toggle("chosen", b.dataset.index === String(i));
   if (state.prompt.confidence) {
     $("confidence").hidden = false;
     return;
@@ -143,6 +155,7 @@ async function submit() {
     show("wait");
   } catch (err) {
     $("wait-text").textContent = `Your answer was not taken (${err.message}). Please tell the experimenter.`;
+    state.prompt = null;
     show("wait");
   } finally {
     state.busy = false;
@@ -152,7 +165,7 @@ async function submit() {
 window.addEventListener("keydown", (ev) => {
   if ($("ask").hidden) return;
   const n = Number.parseInt(ev.key, 10);
-  if (!Number.isInteger(n) || n < 1) return;
+  if (!Number.isInteger(n) || n < 1 || ev.ctrlKey || ev.altKey || ev.metaKey) return;
   const box = $("confidence").hidden ? $("choices") : $("confidence-choices");
   const b = box.children[n - 1];
   if (b) {
@@ -161,20 +174,28 @@ window.addEventListener("keydown", (ev) => {
   }
 });
 
-// ---- listening: the subject websocket, with polling as the fallback ----------------------
-function listen() {
-  clearInterval(state.pollTimer);
-  const poll = async () => {
+// ---- listening: long-poll the subject channel (?after=version answers when it changes) ----
+async function listen() {
+  const epoch = (state.epoch = (state.epoch ?? 0) + 1);
+  while (epoch === state.epoch) {
+    const t0 = performance.now();
     try {
-      render(await call("GET", SUBJECT.prompt(state.code)));
+      render(await call("GET", SUBJECT.prompt(state.code, state.version ?? -1)));
     } catch (err) {
-      if (err.status === 404 || err.status === 401) {
+      if (err.status === 404 || err.status === 401 || err.status === 403) {
+        sessionStorage.removeItem("teletherm-subject");
         show("join");
+        const e = $("join-error");
+        e.hidden = false;
+        e.textContent = "This session is over or the code has expired.";
+        return;
       }
+      await new Promise((r) => setTimeout(r, 1000));
     }
-  };
-  poll();
-  state.pollTimer = setInterval(poll, 500);
+    // A server that answers at once (no long-poll) is asked again a little later.
+    const spent = performance.now() - t0;
+    if (spent < 250) await new Promise((r) => setTimeout(r, 250 - spent));
+  }
 }
 
 const remembered = JSON.parse(sessionStorage.getItem("teletherm-subject") || "null");

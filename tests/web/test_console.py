@@ -1,0 +1,150 @@
+"""The experimenter's console in headless Chromium against the real server (issue 7).
+
+Covers: the login flow (token -> cookie, refused token, pages behind it), the live plots
+following the stream, the e-stop button and key driving the real loop into its safe state, and
+the server's 422 naming the refused field shown under the form.
+"""
+
+from __future__ import annotations
+
+import urllib.error
+import urllib.request
+from typing import Any
+
+import pytest
+
+from tests.web.conftest import TOKEN, Server
+
+pytestmark = pytest.mark.browser
+
+
+def test_login_sets_cookie_and_guards_console(context: Any, server: Server) -> None:
+    page = context.new_page()
+    # Without the cookie the console redirects to the login page.
+    page.goto(f"{server.base_url}/")
+    assert page.url.startswith(f"{server.base_url}/login")
+    # A wrong token is refused and says so.
+    page.fill("#token", "not-the-token")
+    page.click("button[type=submit]")
+    page.wait_for_selector("#login-error:not([hidden])")
+    assert not any(c["name"] == "teletherm_login" for c in context.cookies())
+    # The right one sets the HttpOnly cookie and lands on the console.
+    page.fill("#token", TOKEN)
+    page.click("button[type=submit]")
+    page.wait_for_url(f"{server.base_url}/")
+    cookie = next(c for c in context.cookies() if c["name"] == "teletherm_login")
+    assert cookie["httpOnly"] and cookie["sameSite"] == "Strict"
+    assert TOKEN not in cookie["value"]  # the cookie is an HMAC, not the token
+    page.wait_for_selector("#stream-badge.ok")
+    # Scripts cannot read it; the console's REST calls carry it anyway.
+    assert "teletherm_login" not in page.evaluate("document.cookie")
+    control = page.evaluate("fetch('/api/control').then(r => r.status)")
+    assert control == 200
+
+
+def test_rest_refuses_without_login(server: Server) -> None:
+    req = urllib.request.Request(server.base_url + "/api/control")
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(req, timeout=5)
+    assert err.value.code == 401
+
+
+def test_live_plots_follow_the_stream(console: Any) -> None:
+    page = console
+    first = page.evaluate("window.teletherm.stats()")
+    page.wait_for_timeout(1500)
+    later = page.evaluate("window.teletherm.stats()")
+    # Samples keep arriving at about the loop's rate (1 kHz; loose bound, noisy machine).
+    new_samples = later["samples"] - first["samples"]
+    assert new_samples > 500, later
+    # The plots were redrawn and their x axis moved forward with the newest sample.
+    assert later["plot"]["draws"] > first["plot"]["draws"]
+    assert later["xMax"] > first["xMax"]
+    assert later["xMax"] == pytest.approx(later["lastT"], abs=0.5)
+    # The view shows the selected window (20 s by default, less while the history is short).
+    assert later["xMax"] - later["xMin"] <= 20.0 + 0.1
+    # The uPlot canvases exist and have been drawn at a real size.
+    box = page.locator("#plot-temp canvas").first.bounding_box()
+    assert box is not None and box["width"] > 300 and box["height"] > 100
+
+
+def test_pause_freezes_and_zoom_window(console: Any) -> None:
+    page = console
+    page.click("[data-testid=pause]")
+    paused = page.evaluate("window.teletherm.stats()")
+    assert paused["view"]["mode"] == "paused"
+    page.wait_for_timeout(600)
+    still = page.evaluate("window.teletherm.stats()")
+    assert still["xMax"] == paused["xMax"]  # the view is frozen ...
+    assert still["samples"] > paused["samples"]  # ... while the buffer keeps filling
+    # Drag across the temperature plot: zoom into that range.
+    over = page.locator("#plot-temp .u-over").bounding_box()
+    assert over is not None
+    y = over["y"] + over["height"] / 2
+    page.mouse.move(over["x"] + over["width"] * 0.4, y)
+    page.mouse.down()
+    page.mouse.move(over["x"] + over["width"] * 0.6, y, steps=5)
+    page.mouse.up()
+    zoomed = page.evaluate("window.teletherm.stats()")
+    assert zoomed["view"]["zoom"] is not None
+    assert (zoomed["xMax"] - zoomed["xMin"]) < 0.5 * (paused["xMax"] - paused["xMin"])
+    page.click("[data-testid=pause]")  # back to live
+    page.wait_for_timeout(300)
+    assert page.evaluate("window.teletherm.stats()")["view"]["mode"] == "live"
+
+
+def _safety(server: Server) -> dict[str, Any]:
+    return server.request("GET", "/api/health", auth=False)["safety"]
+
+
+def test_estop_button_stops_the_drive(console: Any, server: Server, safe_reset: None) -> None:
+    page = console
+    assert _safety(server)["estop"] is False
+    page.click("[data-testid=estop]")
+    page.wait_for_function("document.querySelector('#safety-badge').textContent.includes('E-STOP')")
+    s = _safety(server)
+    assert s["estop"] is True
+    # The drive really is off: the streamed currents go to zero after the trip.
+    page.wait_for_timeout(300)
+    currents = page.evaluate(
+        "(() => { const r = window.teletherm.ringWindow(['i_master_a','i_slave_a'], 50);"
+        " return r; })()"
+    )
+    assert all(abs(v) < 1e-9 for v in currents["i_master_a"] + currents["i_slave_a"]), currents
+    assert page.locator("#fault-banner").is_visible()
+    # Reset from the page clears it.
+    page.click("[data-testid=reset]")
+    page.wait_for_function(
+        "!document.querySelector('#safety-badge').textContent.includes('E-STOP')"
+    )
+    assert _safety(server)["estop"] is False
+
+
+def test_estop_escape_key_from_anywhere(console: Any, server: Server, safe_reset: None) -> None:
+    page = console
+    page.focus("#object-temp")  # even with the focus in an input
+    page.keyboard.press("Escape")
+    page.wait_for_function("document.querySelector('#safety-badge').textContent.includes('E-STOP')")
+    assert _safety(server)["estop"] is True
+
+
+def test_invalid_limit_shows_the_servers_422(console: Any) -> None:
+    page = console
+    page.click("#limits-card summary")
+    page.wait_for_selector("#limits input[name=display_max_c]")
+    page.fill("#limits input[name=display_max_c]", "60")
+    page.click("#limits-form button[type=submit]")
+    answer = page.locator("[data-testid=limits-answer]")
+    page.wait_for_function(
+        "document.querySelector('[data-testid=limits-answer]').textContent.length > 0"
+    )
+    text = answer.text_content() or ""
+    assert "422" in text and "display_max_c" in text
+    assert "err" in (answer.get_attribute("class") or "")
+    assert "field-error" in (page.get_attribute("#limits input[name=display_max_c]", "class") or "")
+    # A neutral setpoint outside the neutral zone is refused the same way.
+    page.fill("#neutral-c", "40")
+    page.click("#neutral-form button[type=submit]")
+    page.wait_for_function(
+        "document.querySelector('[data-testid=coupling-answer]').textContent.includes('neutral_c')"
+    )
