@@ -57,6 +57,7 @@ from drivers.protocol.messages import (
     NackReason,
     Telemetry,
     TelemetryChannel,
+    f32,
 )
 
 Layout = Literal["one", "two"]
@@ -309,12 +310,12 @@ class _Port:
         for side in self.sides:
             r = readings[side]
             channels.append(
-                TelemetryChannel(
-                    r.face_temp_c,
-                    r.plate_temp_c,
-                    r.flux_w,
-                    r.current_a,
-                    r.voltage_v,
+                TelemetryChannel(  # as the wire carries them, so `sent` is what arrives
+                    f32(r.face_temp_c),
+                    f32(r.plate_temp_c),
+                    f32(r.flux_w),
+                    f32(r.current_a),
+                    f32(r.voltage_v),
                     (int(r.faults) | self.board_faults(side)) & _WIRE_MASK,
                     r.contact,
                 )

@@ -113,7 +113,7 @@ class SerialBoard:
         self.reconnect_max_s = max(reconnect_max_s, reconnect_min_s)
         self._clock = clock
 
-        self._lock = threading.Lock()  # state shared with the reader thread
+        self._lock = threading.RLock()  # state shared with the reader thread
         self._tx_lock = threading.Lock()  # the port and the tx sequence number
         self._fresh = threading.Condition(self._lock)
         self._stop = threading.Event()
@@ -257,9 +257,16 @@ class SerialBoard:
 
     # -- conveniences for tests and benches ---------------------------------------------
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
-        """Block until `predicate()` (evaluated under the state lock at each new frame)."""
+        """Block until `predicate()` holds, up to `timeout_s`. It is evaluated under the state
+        lock at each new frame and at least every 20 ms (so it also sees a silent link)."""
+        deadline = self._clock() + timeout_s
         with self._lock:
-            return self._fresh.wait_for(predicate, timeout=timeout_s)
+            while not predicate():
+                left = deadline - self._clock()
+                if left <= 0:
+                    return False
+                self._fresh.wait(timeout=min(left, 0.02))
+            return True
 
     def wait_fresh(self, timeout_s: float) -> bool:
         """Block until a new telemetry frame arrives (and the link is up)."""

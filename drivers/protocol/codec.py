@@ -62,7 +62,7 @@ def encode_frame(message: Message, seq: int) -> bytes:
     that cannot be represented (e.g. a field out of its integer range)."""
     try:
         payload = HEADER.pack(int(message.TYPE), seq % SEQ_MODULO) + message.pack()
-    except struct.error as exc:
+    except (struct.error, OverflowError) as exc:
         raise MessageError(f"{type(message).__name__}: {exc}") from exc
     payload += crc32(payload).to_bytes(CRC_SIZE, "little")
     if len(payload) > MAX_PAYLOAD:

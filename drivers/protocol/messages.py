@@ -83,6 +83,18 @@ SIDE_CODES: dict[Side, int] = {Side.MASTER: 0, Side.SLAVE: 1}
 CODE_SIDES: dict[int, Side] = {v: k for k, v in SIDE_CODES.items()}
 
 
+def f32(value: float) -> float:
+    """`value` rounded to the nearest float32: exactly what the wire will carry (a finite value
+    beyond float32's range becomes +-inf, as a C cast does)."""
+    try:
+        return float(_F32.unpack(_F32.pack(value))[0])
+    except OverflowError:
+        return math.copysign(math.inf, value)
+
+
+_F32 = struct.Struct("<f")
+
+
 def _unpack(fmt: str, body: bytes) -> tuple[int | float, ...]:
     if len(body) != struct.calcsize(fmt):
         raise MessageError(f"body is {len(body)} bytes, expected {struct.calcsize(fmt)}")

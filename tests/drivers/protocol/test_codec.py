@@ -176,6 +176,8 @@ def test_unrepresentable_messages_raise_message_error() -> None:
         encode_frame(Heartbeat(1 << 32), 0)
     with pytest.raises(MessageError):
         encode_frame(Command(()), 0)
+    with pytest.raises(MessageError):  # beyond float32's range
+        encode_frame(Command((Setpoint(DriveMode.CURRENT, 1e39),)), 0)
 
 
 @pytest.mark.parametrize(

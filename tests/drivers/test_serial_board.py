@@ -1,0 +1,237 @@
+"""SerialBoard against the emulator through real pseudo-terminals (no mocked pyserial).
+
+The emulator keeps every telemetry frame it built by sequence number, so each reading the
+driver hands out is checked against what the board really sent: a fault may cost samples,
+never correctness. Waits are bounded (wait_for), never timed assertions.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from drivers.base import BoardError, BoardNotConnected, DriveCommand, DriveMode, Fault, Side
+from drivers.emulator import Emulator, FaultConfig
+from drivers.protocol.messages import Telemetry
+from drivers.serial_board import SerialBoard
+from tests.drivers.standin import LIMITS, StandInBoard
+
+
+def f32(x: float) -> float:
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+
+
+@pytest.fixture
+def emu(tmp_path: object) -> Iterator[Emulator]:
+    with Emulator(StandInBoard(), rate_hz=500.0, link_dir=str(tmp_path)) as emulator:
+        yield emulator
+    assert emulator.error is None
+
+
+@pytest.fixture
+def board(emu: Emulator) -> Iterator[SerialBoard]:
+    b = SerialBoard(emu.path("board"), heartbeat_period_s=0.02, reconnect_min_s=0.02)
+    b.connect()
+    yield b
+    b.close()
+
+
+def matches_sent(emu: Emulator, name: str, readings: dict, sides: tuple[Side, ...]) -> None:
+    """Every fresh reading equals, field for field, the telemetry frame the board sent."""
+    sent = emu.sent_telemetry(name)
+    for i, side in enumerate(sides):
+        r = readings[side]
+        tel = sent[r.seq]
+        assert isinstance(tel, Telemetry)
+        ch = tel.channels[i]
+        got = (r.face_temp_c, r.plate_temp_c, r.flux_w, r.current_a, r.voltage_v, r.contact)
+        assert got == (
+            ch.face_temp_c,
+            ch.plate_temp_c,
+            ch.flux_w,
+            ch.current_a,
+            ch.voltage_v,
+            ch.contact,
+        )
+        assert int(r.faults) == ch.faults
+        assert r.board_time_s == pytest.approx(tel.board_time_us * 1e-6, abs=1e-9)
+
+
+def test_handshake_gives_the_boards_identity(board: SerialBoard) -> None:
+    info = board.info
+    assert info.board_id == "emu-board" and info.simulated and info.protocol_version == 1
+    assert info.sides == (Side.MASTER, Side.SLAVE)
+    assert info.limits[Side.SLAVE].max_current_a == LIMITS.max_current_a
+    assert "flux" in info.sensors and "contact" in info.sensors
+    assert board.stats().connected
+
+
+def test_readings_are_exactly_what_the_board_sent(board: SerialBoard, emu: Emulator) -> None:
+    assert board.wait_fresh(2.0)
+    r = board.read(time.monotonic())
+    assert not r[Side.MASTER].stale and r[Side.MASTER].face_temp_c == 25.0
+    matches_sent(emu, "board", r, board.info.sides)
+    t0 = r[Side.MASTER].board_time_s
+    assert board.wait_fresh(2.0)
+    assert board.read(time.monotonic())[Side.MASTER].board_time_s > t0
+
+
+def test_command_drives_and_is_acknowledged(board: SerialBoard, emu: Emulator) -> None:
+    board.command({Side.MASTER: DriveCommand.current(1.5)})
+    board.command({Side.SLAVE: DriveCommand.voltage(2.0)})  # master keeps its 1.5 A
+    drive = emu.drive("board")
+    assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].enabled, 2.0)
+    drive = emu.drive("board")
+    assert drive[Side.MASTER] == DriveCommand(DriveMode.CURRENT, 1.5)
+    assert drive[Side.SLAVE] == DriveCommand(DriveMode.VOLTAGE, 2.0)
+
+    def applied() -> bool:
+        r = board.read(time.monotonic())
+        return r[Side.MASTER].current_a == 1.5 and r[Side.SLAVE].current_a == 2.0  # V / 1 ohm
+
+    assert board.wait_for(applied, 2.0)
+    r = board.read(time.monotonic())
+    assert not r[Side.MASTER].faults & Fault.DRIVE_DISABLED
+    assert board.wait_for(lambda: math.isfinite(board.stats().rtt_p50_s), 2.0)
+    stats = board.stats()
+    assert 0 < stats.rtt_p50_s <= stats.rtt_p99_s
+    assert 0 < stats.extra["cmd_ack_p50_s"] <= stats.extra["cmd_ack_p99_s"]
+    board.safe_off()
+    assert board.wait_for(lambda: not emu.drive("board")[Side.MASTER].enabled, 2.0)
+
+
+def test_bad_commands_are_refused_before_the_wire(board: SerialBoard, emu: Emulator) -> None:
+    sent_before = board.stats().frames_tx
+    with pytest.raises(BoardError, match="non-finite"):
+        board.command({Side.MASTER: DriveCommand.current(math.nan)})
+    assert board.stats().frames_tx == sent_before
+
+
+def test_unconnected_board_says_so() -> None:
+    b = SerialBoard("/dev/null-does-not-exist")
+    with pytest.raises(BoardNotConnected):
+        b.read(0.0)
+    with pytest.raises(BoardError, match="cannot open"):
+        b.connect()
+    b.close()  # idempotent, never raises
+    with pytest.raises(BoardError, match="URL"):
+        SerialBoard("")
+
+
+def test_a_silent_port_fails_the_handshake() -> None:
+    master_fd, slave_fd = os.openpty()  # a pty with no board behind it
+    try:
+        b = SerialBoard(os.ttyname(slave_fd), handshake_timeout_s=0.3)
+        with pytest.raises(BoardError, match="handshake"):
+            b.connect()
+    finally:
+        os.close(master_fd)
+        os.close(slave_fd)
+
+
+def test_a_board_with_other_sides_is_refused(emu: Emulator) -> None:
+    b = SerialBoard(emu.path("board"), expected_sides=(Side.MASTER,), handshake_timeout_s=0.5)
+    with pytest.raises(BoardError, match="another board"):
+        b.connect()
+
+
+def test_a_stall_is_flagged_stale_and_the_watchdog_trip_is_seen(
+    board: SerialBoard, emu: Emulator
+) -> None:
+    board.command({Side.MASTER: DriveCommand.current(1.0)})
+    assert board.wait_fresh(2.0)
+    emu.stall(0.4)
+    assert board.wait_for(lambda: board.read(time.monotonic())[Side.MASTER].stale, 2.0)
+    r = board.read(time.monotonic())[Side.MASTER]
+    assert r.faults & Fault.LINK and board.stats().stale_reads > 0
+    # after the stall: fresh again, and the board reports it turned the drive off meanwhile
+    assert board.wait_for(lambda: board.stats().extra["fault_reports"] >= 1, 3.0)
+    assert board.last_fault_report is not None
+    assert board.last_fault_report.raised & Fault.WATCHDOG
+
+    def fresh_with_watchdog() -> bool:
+        r = board.read(time.monotonic())[Side.MASTER]
+        return not r.stale and bool(r.faults & Fault.WATCHDOG) and r.current_a == 0.0
+
+    assert board.wait_for(fresh_with_watchdog, 3.0)
+
+
+def _watch(board: SerialBoard, emu: Emulator, duration_s: float) -> int:
+    """Read for a while; check every fresh reading against the board's record."""
+    checked = 0
+    deadline = time.monotonic() + duration_s
+    while time.monotonic() < deadline:
+        board.wait_fresh(0.1)
+        r = board.read(time.monotonic())
+        if not r[Side.MASTER].stale:
+            matches_sent(emu, "board", r, board.info.sides)
+            checked += 1
+    return checked
+
+
+def test_dropped_frames_are_counted_exactly(board: SerialBoard, emu: Emulator) -> None:
+    emu.set_faults(FaultConfig(drop_p=0.1))
+    assert _watch(board, emu, 0.6) > 20
+    emu.set_faults(FaultConfig())
+    assert board.wait_fresh(2.0)
+    s, e = board.stats(), emu.stats("board")
+    assert e.dropped > 5
+    assert s.lost_frames == e.dropped + e.overflows
+    assert s.crc_errors == s.decode_errors == 0
+
+
+def test_garbage_and_bit_flips_are_counted_never_accepted(
+    board: SerialBoard, emu: Emulator
+) -> None:
+    emu.set_faults(FaultConfig(garbage_p=0.05, bitflip_p=0.05))
+    assert _watch(board, emu, 0.8) > 20
+    emu.set_faults(FaultConfig())
+    assert board.wait_fresh(2.0)
+    s, e = board.stats(), emu.stats("board")
+    assert e.garbage_bursts > 3 and e.bitflips > 3
+    assert s.crc_errors + s.decode_errors >= e.garbage_bursts
+    assert s.lost_frames >= e.bitflips  # a flipped frame is dropped, and its seq missed
+    assert s.resyncs >= 1 and s.connected
+
+
+def test_corrupted_commands_are_dropped_by_the_board(board: SerialBoard, emu: Emulator) -> None:
+    emu.set_faults(FaultConfig(rx_bitflip_p=0.3))
+    for i in range(200):
+        board.command({Side.MASTER: DriveCommand.current(0.001 * i)})
+        time.sleep(0.002)
+    emu.set_faults(FaultConfig())
+    board.command({Side.MASTER: DriveCommand.current(0.5)})
+    assert board.wait_for(lambda: emu.drive("board")[Side.MASTER].value == 0.5, 2.0)
+    e = emu.stats("board")
+    assert e.rx_bitflips > 10 and e.rx_errors >= 1
+    assert e.commands_rx < 201  # the corrupted ones never reached the drive
+
+
+def test_unplug_replug_recovers_by_itself(board: SerialBoard, emu: Emulator) -> None:
+    assert board.wait_fresh(2.0)
+    emu.unplug(0.3)
+    assert board.wait_for(lambda: not board.connected, 3.0)
+    r = board.read(time.monotonic())
+    assert all(x.stale and x.faults & Fault.LINK for x in r.values())
+    assert board.wait_for(lambda: board.connected, 5.0)
+    assert board.wait_fresh(2.0)
+    r = board.read(time.monotonic())
+    assert not r[Side.MASTER].stale
+    matches_sent(emu, "board", r, board.info.sides)
+    assert board.stats().reconnects == 1
+    board.command({Side.SLAVE: DriveCommand.current(0.25)})
+    assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].value == 0.25, 2.0)
+
+
+def test_repeated_unplugs_each_recover(board: SerialBoard, emu: Emulator) -> None:
+    emu.set_faults(FaultConfig(disconnect_every_s=0.35, disconnect_s=0.1))
+    assert board.wait_for(lambda: board.stats().reconnects >= 2, 5.0)
+    emu.set_faults(FaultConfig())
+    assert board.wait_for(lambda: board.connected, 5.0)
+    assert board.wait_fresh(2.0)
+    assert emu.stats("board").disconnects >= 2
