@@ -485,6 +485,10 @@ class Emulator:
                 port.faults = faults
                 port.schedule(now)
 
+    def fault_config(self, name: str) -> FaultConfig:
+        with self._lock:
+            return self._targets(name)[0].faults
+
     def stall(self, duration_s: float, name: str | None = None) -> None:
         with self._lock:
             for port in self._targets(name):
