@@ -154,6 +154,7 @@ class _Layout:
     a: dict[bool, FloatArray] = field(default_factory=dict)
     b: dict[bool, FloatArray] = field(default_factory=dict)
     out: dict[bool, FloatArray] = field(default_factory=dict)
+    capacities_j_per_k: FloatArray = field(default_factory=lambda: np.zeros(0))
 
 
 def _build(cfg: PlantConfig, material: Material, contact: bool) -> tuple[ThermalNetwork, _Layout]:
@@ -219,6 +220,7 @@ def _build(cfg: PlantConfig, material: Material, contact: bool) -> tuple[Thermal
         sink_s=sink_s,
         g_finger_w_per_k=g_finger,
         g_object_w_per_k=g_object,
+        capacities_j_per_k=np.asarray(net.capacities_j_per_k),
     )
     return net, layout
 
@@ -294,6 +296,7 @@ class Plant:
         self._u = np.array([cfg.skin.core_temp_c, cfg.ambient_c, 0.0, 0.0, 0.0, 0.0])
         self._v = np.concatenate([x, self._u])
         self._w = self._v.copy()
+        self._inputs_on = False
         self._m = self._matrix(1e-3)
         self._m_dt, self._m_contact, self._m_lay = 1e-3, self._contact, self._lay
 
@@ -324,6 +327,9 @@ class Plant:
         if m is None:
             phi, gamma = discretize(self._lay.a[self._contact], self._lay.b[self._contact], dt_s)
             m = np.ascontiguousarray(np.hstack([phi, gamma]))
+            # Entries below 1e-30 are physically nothing, but their products with the state can
+            # underflow into subnormal numbers, which multiply ~100x slower on x86.
+            m[np.abs(m) < 1e-30] = 0.0
             self._disc[key] = m
         return m
 
@@ -352,16 +358,22 @@ class Plant:
             self._m_dt, self._m_contact, self._m_lay = dt_s, self._contact, self._lay
         v = self._v
         n = self._lay.n
-        fm, hm, fs, hs = self._ix
-        a, hr = self._alpha, self._half_r
-        jm = hr * i_master_a * i_master_a
-        js = hr * i_slave_a * i_slave_a
-        v[n + 2 :] = (
-            jm - a * i_master_a * (v.item(fm) + KELVIN),
-            jm + a * i_master_a * (v.item(hm) + KELVIN),
-            js - a * i_slave_a * (v.item(fs) + KELVIN),
-            js + a * i_slave_a * (v.item(hs) + KELVIN),
-        )
+        if i_master_a or i_slave_a:
+            fm, hm, fs, hs = self._ix
+            a, hr = self._alpha, self._half_r
+            jm = hr * i_master_a * i_master_a
+            js = hr * i_slave_a * i_slave_a
+            v[n + 2 :] = (
+                jm - a * i_master_a * (v.item(fm) + KELVIN),
+                jm + a * i_master_a * (v.item(hm) + KELVIN),
+                js - a * i_slave_a * (v.item(fs) + KELVIN),
+                js + a * i_slave_a * (v.item(hs) + KELVIN),
+            )
+            self._inputs_on = True
+        elif self._inputs_on:  # drive just turned off: clear the Peltier inputs of both buffers
+            v[n + 2 :] = 0.0
+            self._w[n + 2 :] = 0.0
+            self._inputs_on = False
         # Double buffer: the product lands in the other vector's state part (no copy); the
         # constant inputs (core, ambient) are the same in both buffers.
         other = self._w
@@ -370,6 +382,69 @@ class Plant:
         self._i_m = i_master_a
         self._i_s = i_slave_a
         self.time_s += dt_s
+
+    def run_held(
+        self, dt_s: float, steps: int, i_master_a: float = 0.0, i_slave_a: float = 0.0
+    ) -> FloatArray:
+        """OUTPUTS at the start of each of `steps` steps of dt_s, currents held: in closed form.
+
+        With the currents held the plant is linear and time-invariant, the Peltier alpha I T terms
+        included (as diagonal terms: exact here, where `step` takes them from the start of each
+        step). A = C^-1 S with S symmetric (a network of conductances), so
+        C^1/2 A C^-1/2 = Q diag(lambda) Q^T and
+
+            x(t) = x_ss + C^-1/2 Q exp(lambda t) Q^T C^1/2 (x(0) - x_ss),
+
+        evaluated at all sample times at once in numpy: the open-loop path of the simulator
+        (coupling "none", sweeps), hundreds of times faster than stepping. The plant is left at
+        the end, as after `steps` calls of `step`. Returns an array (steps, len(OUTPUTS)).
+        """
+        lay, contact = self._lay, self._contact
+        n = lay.n
+        cap = lay.capacities_j_per_k
+        a = lay.a[contact].copy()
+        fm, hm, fs, hs = self._ix
+        al, hr = self._alpha, self._half_r
+        a[fm, fm] -= al * i_master_a / cap[fm]
+        a[hm, hm] += al * i_master_a / cap[hm]
+        a[fs, fs] -= al * i_slave_a / cap[fs]
+        a[hs, hs] += al * i_slave_a / cap[hs]
+        u = self._v[n:].copy()
+        jm, js = hr * i_master_a**2, hr * i_slave_a**2
+        u[2:] = (
+            jm - al * i_master_a * KELVIN,
+            jm + al * i_master_a * KELVIN,
+            js - al * i_slave_a * KELVIN,
+            js + al * i_slave_a * KELVIN,
+        )
+        forcing = lay.b[contact] @ u
+        x_ss = np.linalg.solve(a, -forcing)
+        root = np.sqrt(cap)
+        sym = root[:, None] * a / root[None, :]
+        lam, q = np.linalg.eigh(0.5 * (sym + sym.T))
+        to_state = q / root[:, None]  # C^-1/2 Q
+        y0 = (q.T * root[None, :]) @ (self._v[:n] - x_ss)
+        out = lay.out[contact]
+        weights = (out @ to_state) * y0[None, :]  # (n_out, n)
+        y_ss = out @ x_ss
+        result = np.empty((steps, out.shape[0]))
+        # exp(lambda (k0 + j) dt) = exp(lambda j dt) exp(lambda k0 dt): one table of exponentials
+        # for a chunk, the chunk's offset folded into the weights, so each chunk is one product.
+        # Both factors are flushed to 0 below 1e-150 so that no product is a (slow) subnormal.
+        chunk = min(steps, 10_000)
+        base = np.exp(np.maximum(np.outer(np.arange(chunk) * dt_s, lam), -700.0))
+        base[base < 1e-150] = 0.0
+        for k0 in range(0, steps, chunk):
+            k1 = min(steps, k0 + chunk)
+            offset = np.exp(np.maximum(lam * (k0 * dt_s), -700.0))
+            offset[offset < 1e-150] = 0.0
+            w = weights * offset[None, :]
+            w[np.abs(w) < 1e-150] = 0.0
+            result[k0:k1] = base[: k1 - k0] @ w.T + y_ss
+        self._v[:n] = x_ss + to_state @ (np.exp(lam * steps * dt_s) * y0)
+        self._i_m, self._i_s = i_master_a, i_slave_a
+        self.time_s += steps * dt_s
+        return result
 
     def touch(self, material: Material, object_temp_c: float) -> None:
         """The slave makes contact with a fresh object of `material` at a uniform temperature."""

@@ -1,23 +1,273 @@
 """`teletherm simulate`: run the thermal teleoperator headless, faster than real time.
 
-Placeholder registered so that `--help` works; the owning issue replaces it.
+Flags, CSV columns and JSON keys are a public interface (issue 2 section 3); the runner is
+server.simulation. Every bad value is one line naming it, exit status 2 (server.cli.UsageError),
+checked before anything runs or any file is written, so a typo loses nothing.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
 from typing import Any
+
+from server.cli import UsageError
+
+D = {
+    "coupling": "none",
+    "material": "aluminum",
+    "object_temp": 22.0,
+    "finger_temp": 34.0,
+    "display_temp": 32.0,
+    "robot_temp": 32.0,
+    "ambient": 25.0,
+    "contact_at": 1.0,
+    "duration": 10.0,
+    "rate": 1000.0,
+    "seed": 0,
+}
 
 
 def register(sub: Any) -> None:
     parser = sub.add_parser(
         "simulate",
         help="run the thermal teleoperator headless, faster than real time",
-        description="run the thermal teleoperator headless, faster than real time.",
+        description=(
+            "Run the thermal teleoperator headless, faster than real time: the master (finger on "
+            "the display Peltier) and the slave (robot Peltier finger touching an object), one "
+            "sample per control tick. --coupling none is the seed's 'no control law' (Fig. 5)."
+        ),
+        epilog=(
+            "Fig. 5 of the seed: teletherm simulate --finger-temp 37 --display-temp 25 "
+            "--robot-temp 17 --object-temp 15 --contact-at 0 --plot fig5.png"
+        ),
+    )
+    # Values are parsed here rather than by argparse so that every bad one gets one line.
+    add = parser.add_argument
+    add(
+        "--coupling",
+        default=D["coupling"],
+        metavar="SCHEME",
+        help="none|flux-flux|flux-temperature|temperature-temperature|temperature-flux "
+        "(default: %(default)s)",
+    )
+    add(
+        "--material",
+        default=D["material"],
+        metavar="NAME",
+        help="object material from the catalogue, e.g. aluminum, copper, nylon, pine, cork "
+        "(default: %(default)s)",
+    )
+    add(
+        "--object-temp",
+        default=D["object_temp"],
+        metavar="C",
+        help="object temperature, -40..150 C (default: %(default)s)",
+    )
+    add(
+        "--finger-temp",
+        default=D["finger_temp"],
+        metavar="C",
+        help="operator's skin surface temperature at the start, 20..42 C (default: %(default)s)",
+    )
+    add(
+        "--display-temp",
+        default=D["display_temp"],
+        metavar="C",
+        help="display face temperature at the start, 5..48 C (default: %(default)s)",
+    )
+    add(
+        "--robot-temp",
+        default=D["robot_temp"],
+        metavar="C",
+        help="robot finger face temperature at the start, -40..150 C (default: %(default)s)",
+    )
+    add(
+        "--ambient",
+        default=D["ambient"],
+        metavar="C",
+        help="room and heat-sink temperature, -10..45 C (default: %(default)s)",
+    )
+    add(
+        "--contact-at",
+        default=D["contact_at"],
+        metavar="S",
+        help="time the slave touches the object, s; 'never' for no contact (default: %(default)s)",
+    )
+    add(
+        "--release-at",
+        default=None,
+        metavar="S",
+        help="time the slave lets go, s (default: holds contact to the end)",
+    )
+    add(
+        "--duration",
+        default=D["duration"],
+        metavar="S",
+        help="simulated time, s (default: %(default)s)",
+    )
+    add(
+        "--rate",
+        default=D["rate"],
+        metavar="HZ",
+        help="control rate, one sample per tick, 1..100000 Hz (default: %(default)s)",
+    )
+    add(
+        "--seed",
+        default=D["seed"],
+        metavar="N",
+        help="seed of the sensors' noise (default: %(default)s)",
+    )
+    add("--out", default=None, metavar="FILE.csv", help="write every sample as CSV (default: none)")
+    add(
+        "--plot",
+        default=None,
+        metavar="FILE.png",
+        help="write temperatures and fluxes of both sides as PNG (default: none)",
+    )
+    add(
+        "--json",
+        action="store_true",
+        help="print one JSON object (the run's summary and metrics) last on stdout",
     )
     parser.set_defaults(func=run)
 
 
+def _number(flag: str, text: object) -> float:
+    try:
+        value = float(str(text))
+    except ValueError:
+        raise UsageError(f"{flag} {text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise UsageError(f"{flag} {text!r} is not a finite number")
+    return value
+
+
+def _optional_time(flag: str, text: object) -> float | None:
+    if text is None or str(text).lower() in ("never", "none"):
+        return None
+    return _number(flag, text)
+
+
+def _seed(text: object) -> int:
+    try:
+        return int(str(text))
+    except ValueError:
+        raise UsageError(f"--seed {text!r} is not an integer") from None
+
+
+def _writable(flag: str, path: str | None, suffix: str) -> Path | None:
+    if path is None:
+        return None
+    p = Path(path)
+    if p.suffix.lower() != suffix:
+        raise UsageError(f"{flag} {path!r} must end in {suffix}")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"{flag} {path!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UsageError(f"{flag} {path!r} is not writable")
+    return p
+
+
+class _ProgressBar:
+    """A bar on stderr, only on a terminal and only once the run has taken over 2 s."""
+
+    def __init__(self) -> None:
+        self.enabled = sys.stderr.isatty()
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.start
+        if elapsed < 2.0 and not self.shown:
+            return
+        self.shown = True
+        frac = done / total if total else 1.0
+        eta = elapsed / frac - elapsed if frac > 0 else math.inf
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(
+            f"\r  [{bar:<30}] {100 * frac:3.0f}%  {elapsed:5.1f} s, ~{eta:4.0f} s left"
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\r" + " " * 72 + "\r")
+            sys.stderr.flush()
+
+
 def run(args: argparse.Namespace) -> int:
-    print("teletherm simulate: not available yet")
-    return 2
+    if "numpy" not in sys.modules:
+        # The simulator's matrices are small (~50 x 50): OpenBLAS threads only add overhead, and
+        # on a shared machine they contend for the cores (measured 2-3x slower).
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from server.simulation import Scenario, ScenarioError, plot, run_scenario
+
+    scenario = Scenario(
+        coupling=str(args.coupling),
+        material=str(args.material),
+        object_temp_c=_number("--object-temp", args.object_temp),
+        finger_temp_c=_number("--finger-temp", args.finger_temp),
+        display_temp_c=_number("--display-temp", args.display_temp),
+        robot_temp_c=_number("--robot-temp", args.robot_temp),
+        ambient_c=_number("--ambient", args.ambient),
+        contact_at_s=_optional_time("--contact-at", args.contact_at),
+        release_at_s=_optional_time("--release-at", args.release_at),
+        duration_s=_number("--duration", args.duration),
+        rate_hz=_number("--rate", args.rate),
+        seed=_seed(args.seed),
+    )
+    out = _writable("--out", args.out, ".csv")
+    png = _writable("--plot", args.plot, ".png")
+    bar = _ProgressBar()
+    try:
+        scenario.validate()
+        if scenario.coupling != "none":
+            from server.simulation import load_control
+
+            load_control(scenario.coupling, scenario.rate_hz)  # refuse before running
+        result = run_scenario(scenario, progress=bar)
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        bar.close()
+    if out is not None:
+        result.write_csv(out)
+    if png is not None:
+        plot(result, png)
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary, allow_nan=False))
+    else:
+        _print_summary(summary, out, png)
+    return 0
+
+
+def _print_summary(s: dict[str, Any], out: Path | None, png: Path | None) -> None:
+    def fmt(v: Any, unit: str) -> str:
+        return "n/a" if v is None else f"{v:.3f} {unit}"
+
+    print(
+        f"simulated {s['duration_s']:g} s of {s['material']} with coupling {s['coupling']} at "
+        f"{s['rate_hz']:g} Hz: {s['steps']:,} ticks in {s['wall_s']:.2f} s "
+        f"({s['realtime_factor']:.0f}x real time)"
+    )
+    print(
+        f"  display {s['display_temp_min_c']:.2f}..{s['display_temp_max_c']:.2f} C; "
+        f"stable: {'yes' if s['stable'] else 'NO'}; safety events: {s['safety_events']}"
+    )
+    print(
+        f"  in contact: rms temperature error {fmt(s['rms_temperature_error_c'], 'C')}, "
+        f"rms flux error {fmt(s['rms_flux_error_w'], 'W')}"
+    )
+    for label, path in (("samples", out), ("plot", png)):
+        if path is not None:
+            print(f"  {label}: {path}")
