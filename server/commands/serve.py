@@ -1,11 +1,18 @@
 """`teletherm serve`: run the control loop and the web server (console, subject page, API).
 
-Placeholder registered so that `--help` works; the owning issue replaces it.
+    teletherm serve                                   simulator, ./data, http://127.0.0.1:8000
+    teletherm serve --master-port /dev/ttyUSB0 --slave-port /dev/ttyUSB1
+    teletherm serve --master-port /dev/pts/5          one two-channel board (or the emulator)
+
+Every flag has a `TELETHERM_*` variable (server/settings.py); a flag wins over the variable.
+Prints the console's login URL (with the experimenter token) once the server is up. Ctrl-C
+stops the server: the loop puts both sides in the safe state before the boards are closed.
 """
 
 from __future__ import annotations
 
 import argparse
+import socket
 from typing import Any
 
 
@@ -15,9 +22,92 @@ def register(sub: Any) -> None:
         help="run the control loop and the web server (console, subject page, API)",
         description="run the control loop and the web server (console, subject page, API).",
     )
+    parser.add_argument("--master-port", metavar="PORT", help="serial port or pyserial URL")
+    parser.add_argument("--slave-port", metavar="PORT", help="serial port or pyserial URL")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate, 100-2000 Hz")
+    parser.add_argument("--host", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--port", type=int, help="TCP port (default 8000)")
+    parser.add_argument("--db", metavar="URL", help="SQLAlchemy URL (default SQLite in data dir)")
+    parser.add_argument("--data-dir", metavar="DIR", help="data directory (default ./data)")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    print("teletherm serve: not available yet")
-    return 2
+    from pydantic import ValidationError
+
+    from server.cli import UsageError
+
+    try:
+        from server.settings import Settings
+
+        settings = Settings().with_overrides(
+            master_port=args.master_port,
+            slave_port=args.slave_port,
+            rate=args.rate,
+            host=args.host,
+            port=args.port,
+            db=args.db,
+            data_dir=args.data_dir,
+        )
+    except ValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
+        )
+        raise UsageError(problems) from exc
+    return serve(settings)
+
+
+#: Kernel send buffer of every accepted connection (inherited from the listening socket).
+#: Setting it turns off Linux's send-buffer autotuning, which otherwise lets a websocket client
+#: that stopped reading park up to 4 MiB (tcp_wmem max) in the kernel before any backpressure
+#: reaches the per-client queue (server.runtime.fanout). 256 KiB (the kernel doubles it) keeps
+#: loopback and LAN throughput far above the telemetry's ~0.4 MB/s per full-rate JSON client.
+SEND_BUFFER_BYTES = 256 * 1024
+
+
+def listening_socket(host: str, port: int) -> socket.socket:
+    """The server's listening socket, with the bounded send buffer its connections inherit."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.create_server((host, port), family=family, backlog=2048)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+    return sock
+
+
+def serve(settings: Any) -> int:
+    import uvicorn
+
+    from server.api.auth import login_url
+    from server.app import create_app
+
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        ws="websockets-sansio",
+        ws_per_message_deflate=False,  # REFERENCES.md section 7: deflate cut JSON throughput 4x
+        lifespan="on",
+        log_level="info",
+        access_log=False,
+    )
+    server = uvicorn.Server(config)
+    url = login_url(settings.host, settings.port, app.state.token)
+    mode = "simulator" if settings.simulated else "boards"
+
+    original_startup = server.startup
+
+    async def startup(sockets: Any = None) -> None:
+        await original_startup(sockets)
+        if server.started:
+            print(f"teletherm: console ({mode}, {settings.rate:g} Hz): {url}", flush=True)
+
+    server.startup = startup  # type: ignore[method-assign]
+    try:
+        sock = listening_socket(settings.host, settings.port)
+    except OSError as exc:
+        from server.cli import UsageError
+
+        raise UsageError(f"cannot listen on {settings.host}:{settings.port}: {exc}") from exc
+    with sock:
+        server.run(sockets=[sock])
+    return 0 if server.started else 1

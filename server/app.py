@@ -1,0 +1,147 @@
+"""The composition root: `create_app(settings)` builds the FastAPI app and its lifespan.
+
+Only here are the concrete parts chosen and wired (STYLE: dependency rule): the database
+(migrated to head at start, runs left open by a crash marked interrupted), the control runtime
+(the loop in its own process on the simulator or the boards, docs/architecture.md), the
+recorder (subscribed to every sample batch) and the routers.
+
+Lifespan, in order: open and migrate the database; start the loop (it connects the boards and
+says hello, or start-up fails with the loop's error); start the recorder. On ANY exit —
+normal shutdown, Ctrl-C, an exception during start-up or while serving — the loop is stopped
+first, which puts both sides in the safe state and closes the boards; if the loop could not
+say it did (it died), the boards are opened from here once more and switched off. Then the
+recorder is flushed (an active recording ends as interrupted) and the database closed.
+
+To add a router, add its module to `ROUTERS` (each module has a `router`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import importlib
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+
+from server import __version__
+from server.api.auth import install_log_redaction, load_or_create_token
+from server.runtime.parts import LoopSpec, resolve
+from server.runtime.service import Runtime
+from server.settings import Settings
+
+log = logging.getLogger("teletherm.app")
+
+#: Router modules, in the order their routes are matched. Add one line per module.
+ROUTERS: tuple[str, ...] = (
+    "server.api.health",
+    "server.api.control",
+    "server.api.recording",
+    "server.api.telemetry",
+    "server.api.pages",
+)
+
+
+def loop_spec(settings: Settings, **overrides: Any) -> LoopSpec:
+    """The control process's spec from the settings (`overrides`: factories, for tests)."""
+    limits = dict(settings.limits)
+    limits.setdefault("neutral_c", settings.neutral_c)
+    spec = LoopSpec(
+        rate_hz=settings.rate,
+        spin_us=settings.spin_us,
+        realtime=settings.realtime,
+        master_port=settings.master_port,
+        slave_port=settings.slave_port,
+        baudrate=settings.baudrate,
+        seed=settings.seed,
+        coupling=settings.coupling,
+        neutral_c=settings.neutral_c,
+        limits=limits,
+    )
+    for key, value in overrides.items():
+        setattr(spec, key, value)
+    return spec
+
+
+def _fallback_safe_off(spec: LoopSpec) -> None:
+    """The loop died without confirming the safe state: switch the boards off from here."""
+    if spec.simulated:
+        return
+    try:
+        boards = resolve(spec.boards_factory)(spec)
+    except Exception as exc:
+        log.error("could not rebuild the boards to switch them off: %s", exc)
+        return
+    for board in boards:
+        try:
+            board.connect()
+            board.safe_off()
+        except Exception as exc:
+            log.error("fallback safe_off failed on %s: %s", board, exc)
+        finally:
+            with contextlib.suppress(Exception):
+                board.close()
+
+
+def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastAPI:
+    settings = settings or Settings()
+    install_log_redaction()
+    token = load_or_create_token(
+        settings.data_dir, settings.token.get_secret_value() if settings.token else None
+    )
+    spec = loop_spec(settings, **spec_overrides)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        engine: Any = None
+        recorder: Any = None
+        runtime = Runtime(
+            spec,
+            runner=settings.loop_runner,
+            history_s=settings.history_s,
+            ws_period_s=settings.ws_batch_ms / 1000.0,
+            ws_max_frames=settings.ws_queue_frames,
+        )
+        try:
+            from server.storage.db import open_database
+
+            engine, factory = await asyncio.to_thread(open_database, settings.database_url())
+            app.state.engine = engine
+            app.state.session_factory = factory
+            await runtime.start()
+            app.state.runtime = runtime
+            from server.storage.recorder import Recorder
+
+            recorder = Recorder(engine, runtime.columns, spec.rate_hz)
+            runtime.sample_listeners.append(recorder.offer)
+            app.state.recorder = recorder
+            yield
+        finally:
+            app.state.runtime = None
+            try:
+                await runtime.stop()
+            finally:
+                if runtime.hello and runtime.bye is None:
+                    await asyncio.to_thread(_fallback_safe_off, spec)
+                if recorder is not None:
+                    app.state.recorder = None
+                    await asyncio.to_thread(recorder.close)
+                if engine is not None:
+                    engine.dispose()
+
+    app = FastAPI(
+        title="teletherm",
+        version=__version__,
+        summary="Operator console and experiment server for thermal teleoperation",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.token = token
+    app.state.runtime = None
+    app.state.recorder = None
+    for name in ROUTERS:
+        app.include_router(importlib.import_module(name).router)
+    return app

@@ -1,0 +1,380 @@
+"""The bilateral control loop: one tick, its self-measurement and its fixed-rate scheduler.
+
+A tick (docs/interfaces.md): read both sides -> `supervisor.check` -> `controller.update` ->
+`supervisor.filter` -> command both sides -> publish one sample row. `ControlLoop.tick` does
+exactly that and nothing else; it never waits on I/O it does not own (`Board.read` and
+`Board.command` never block by contract), so the only thing that can make it late is the OS.
+
+`run_periodic` schedules ticks on absolute deadlines `t0 + k * period_s` (no drift: a late tick
+does not push the next one). It sleeps until `spin_s` before the deadline, then spins on the
+monotonic clock: `time.sleep` wakes up 50-100 us late at best on this VM, the spin removes that
+(REFERENCES.md section 7: p99 ~0.24 ms for sleep+spin against ~0.5 ms for a selector loop).
+A tick that starts one period or more after its deadline is a *missed deadline*; the deadlines
+it overran are skipped (counted as missed too), never run in a burst.
+
+`LatencyStats` keeps lateness and compute time per tick: a sliding window (last `window_s`) and a
+since-start histogram with 1 us bins, so p50/p99/max are available without storing every tick.
+
+This module is pure: it imports only `drivers.base` and numpy (the import-linter contract), and
+takes the clock and the sleep function as parameters, so tests can drive it with a fake clock.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from drivers.base import Board, ChannelReading, DriveCommand, DriveMode, Side
+
+#: Columns of a published sample, in order. The first names are the simulator's CSV columns
+#: (docs/interfaces.md "Sample columns"); then what the loop adds: the command it sent (value in
+#: the command's unit, A for current mode), whether any drive is on, its own timing and tick index.
+BASE_COLUMNS: tuple[str, ...] = (
+    "t_s",
+    "T_display_c",
+    "T_robot_c",
+    "phi_master_w",
+    "phi_slave_w",
+    "i_master_a",
+    "i_slave_a",
+    "contact",
+    "T_display_plate_c",
+    "T_robot_plate_c",
+    "v_master_v",
+    "v_slave_v",
+    "cmd_master_a",
+    "cmd_slave_a",
+    "drive_on",
+    "lateness_us",
+    "compute_us",
+    "tick",
+)
+#: Ground truth only a simulator knows (appended when a board exposes `plant.truth()`).
+TRUTH_COLUMNS: tuple[str, ...] = ("T_finger_c", "T_object_c")
+
+
+class Controller(Protocol):
+    """What the loop needs of a coupling controller (server.control.schemes)."""
+
+    def update(
+        self, master: ChannelReading, slave: ChannelReading
+    ) -> tuple[DriveCommand, DriveCommand]: ...
+
+    def set_gains(self, gains: Any = None, **loops: Any) -> None: ...
+
+    def set_neutral(self, temp_c: float) -> None: ...
+
+
+class SupervisorLike(Protocol):
+    """What the loop needs of the safety supervisor (server.control.supervisor)."""
+
+    def check(self, now_s: float, readings: Mapping[Side, ChannelReading]) -> Any: ...
+
+    def filter(
+        self,
+        now_s: float,
+        readings: Mapping[Side, ChannelReading],
+        commands: Mapping[Side, DriveCommand],
+    ) -> Mapping[Side, DriveCommand]: ...
+
+    def estop(self, reason: str) -> Any: ...
+
+    def reset(self) -> bool: ...
+
+    @property
+    def state(self) -> Any: ...
+
+    @property
+    def limits(self) -> Any: ...
+
+    def set_limits(self, limits: Any) -> None: ...
+
+
+# ---------------------------------------------------------------------------------------------
+# self-measurement
+
+
+@dataclass(frozen=True, slots=True)
+class Percentiles:
+    """p50 / p99 / max of a quantity in microseconds (NaN before the first tick)."""
+
+    p50: float
+    p99: float
+    max: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"p50": self.p50, "p99": self.p99, "max": self.max}
+
+
+_NAN3 = Percentiles(math.nan, math.nan, math.nan)
+
+
+class LatencyStats:
+    """Lateness and compute time per tick, in a sliding window and since start.
+
+    Recording a tick is O(1) and allocation-free (numpy scalar stores). The since-start
+    histogram has 1 us bins below 1 ms and 100 us bins from 1 ms to 100 ms (beyond: the last
+    bin; the max is kept exactly), so since-start percentiles are exact to 1 us where it
+    matters. `snapshot` costs ~0.1-0.3 ms at 1 kHz with a 5 s window; the scheduler calls it
+    in a tick's slack, a few times a second, never per tick.
+    """
+
+    FINE_US = 1000  # 1 us bins below this
+    COARSE_US = 100  # bin width above it
+    NBINS = FINE_US + (100_000 - FINE_US) // COARSE_US + 1
+
+    def __init__(self, rate_hz: float, window_s: float = 5.0) -> None:
+        self.window_n = max(1, round(rate_hz * window_s))
+        self.window_s = window_s
+        self._late = np.zeros(self.window_n)
+        self._comp = np.zeros(self.window_n)
+        self._hist_late = np.zeros(self.NBINS, dtype=np.int64)
+        self._hist_comp = np.zeros(self.NBINS, dtype=np.int64)
+        edges = np.arange(self.NBINS, dtype=float)
+        coarse = edges >= self.FINE_US
+        edges[coarse] = self.FINE_US + (edges[coarse] - self.FINE_US) * self.COARSE_US
+        self._bin_us = edges  # lower edge of each bin, us
+        self.n = 0
+        self.max_late_us = 0.0
+        self.max_comp_us = 0.0
+
+    def _bin(self, us: float) -> int:
+        if us < self.FINE_US:
+            return int(us) if us > 0 else 0
+        return min(self.FINE_US + int((us - self.FINE_US) // self.COARSE_US), self.NBINS - 1)
+
+    def record(self, lateness_us: float, compute_us: float) -> None:
+        i = self.n % self.window_n
+        self._late[i] = lateness_us
+        self._comp[i] = compute_us
+        self._hist_late[self._bin(lateness_us)] += 1
+        self._hist_comp[self._bin(compute_us)] += 1
+        self.n += 1
+        if lateness_us > self.max_late_us:
+            self.max_late_us = lateness_us
+        if compute_us > self.max_comp_us:
+            self.max_comp_us = compute_us
+
+    def _window(self, values: np.ndarray) -> Percentiles:
+        m = min(self.n, self.window_n)
+        if m == 0:
+            return _NAN3
+        w = values[:m]
+        p50, p99 = np.percentile(w, [50.0, 99.0])
+        return Percentiles(float(p50), float(p99), float(w.max()))
+
+    def _since_start(self, hist: np.ndarray, max_us: float) -> Percentiles:
+        if self.n == 0:
+            return _NAN3
+        cum = np.cumsum(hist)
+        i50, i99 = np.searchsorted(cum, [0.50 * self.n, 0.99 * self.n])
+        return Percentiles(float(self._bin_us[i50]), float(self._bin_us[i99]), max_us)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Window and since-start percentiles (us); since-start ones are bin lower edges."""
+        return {
+            "window_s": self.window_s,
+            "lateness_us": self._window(self._late).as_dict(),
+            "compute_us": self._window(self._comp).as_dict(),
+            "since_start": {
+                "lateness_us": self._since_start(self._hist_late, self.max_late_us).as_dict(),
+                "compute_us": self._since_start(self._hist_comp, self.max_comp_us).as_dict(),
+            },
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# one tick
+
+
+def _value(cmd: DriveCommand | None) -> float:
+    return 0.0 if cmd is None or cmd.mode is DriveMode.OFF else cmd.value
+
+
+class ControlLoop:
+    """Boards + controller + supervisor, ticked by a scheduler. Owns nothing else.
+
+    `boards` may be one two-sided board (SimBoard, a two-channel SerialBoard or a Rig) or two
+    one-sided boards; each side is routed to the board that reported it at the first read.
+    `controller` and `supervisor` may be replaced between ticks (the runtime does it on a
+    coupling change); the loop reads them afresh every tick.
+    """
+
+    def __init__(
+        self,
+        boards: Sequence[Board],
+        controller: Controller,
+        supervisor: SupervisorLike,
+        truth: Callable[[], tuple[float, float]] | None = None,
+    ) -> None:
+        self.boards = tuple(boards)
+        self.controller = controller
+        self.supervisor = supervisor
+        self.truth = truth
+        self.columns = BASE_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
+        self._route: dict[Side, Board] = {}
+        for board in self.boards:
+            for side in board.info.sides:
+                self._route.setdefault(side, board)
+        missing = {Side.MASTER, Side.SLAVE} - set(self._route)
+        if missing:
+            raise ValueError(f"no board carries the side(s) {sorted(missing)}")
+        self.last_commands: dict[Side, DriveCommand] = {
+            Side.MASTER: DriveCommand.off(),
+            Side.SLAVE: DriveCommand.off(),
+        }
+        self.last_readings: dict[Side, ChannelReading] = {}
+        self.ticks = 0
+
+    def read(self, now_s: float) -> dict[Side, ChannelReading]:
+        readings: dict[Side, ChannelReading] = {}
+        for board in self.boards:
+            readings.update(board.read(now_s))
+        return readings
+
+    def tick(self, now_s: float, t_s: float, lateness_us: float) -> list[float]:
+        """Run one tick at monotonic time `now_s`; return the sample row (without compute_us).
+
+        `t_s` is the sample time published (seconds since the loop started). The row's
+        `compute_us` slot is left 0 for the scheduler to fill once the tick has ended.
+        """
+        readings = self.read(now_s)
+        sup = self.supervisor
+        sup.check(now_s, readings)
+        master = readings[Side.MASTER]
+        slave = readings[Side.SLAVE]
+        cmd_m, cmd_s = self.controller.update(master, slave)
+        safe = sup.filter(now_s, readings, {Side.MASTER: cmd_m, Side.SLAVE: cmd_s})
+        self.command(safe)
+        self.last_readings = readings
+        self.ticks += 1
+        out_m = safe.get(Side.MASTER)
+        out_s = safe.get(Side.SLAVE)
+        u_m = _value(out_m)
+        u_s = _value(out_s)
+        row = [
+            t_s,
+            master.face_temp_c,
+            slave.face_temp_c,
+            master.flux_w,
+            slave.flux_w,
+            master.current_a,
+            slave.current_a,
+            1.0 if slave.contact else 0.0,
+            master.plate_temp_c,
+            slave.plate_temp_c,
+            master.voltage_v,
+            slave.voltage_v,
+            u_m,
+            u_s,
+            1.0 if (u_m != 0.0 or u_s != 0.0) else 0.0,
+            lateness_us,
+            0.0,
+            float(self.ticks),
+        ]
+        if self.truth is not None:
+            row.extend(self.truth())
+        return row
+
+    def command(self, commands: Mapping[Side, DriveCommand]) -> None:
+        """Send each side's command to the board carrying it (one call per board)."""
+        if len(self.boards) == 1:  # one two-sided board: no routing
+            self.boards[0].command(commands)
+            self.last_commands.update(commands)
+            return
+        per_board: dict[int, dict[Side, DriveCommand]] = {}
+        for side, cmd in commands.items():
+            board = self._route.get(side)
+            if board is not None:
+                per_board.setdefault(id(board), {})[side] = cmd
+                self.last_commands[side] = cmd
+        for board in self.boards:
+            cmds = per_board.get(id(board))
+            if cmds:
+                board.command(cmds)
+
+    def safe_off(self) -> None:
+        """Drive off on every board. Never raises (called from `finally`)."""
+        for board in self.boards:
+            with contextlib.suppress(Exception):
+                board.safe_off()
+        self.last_commands = {Side.MASTER: DriveCommand.off(), Side.SLAVE: DriveCommand.off()}
+
+
+# ---------------------------------------------------------------------------------------------
+# the scheduler
+
+
+@dataclass(slots=True)
+class SchedulerCounters:
+    """What the scheduler counts since start."""
+
+    ticks: int = 0
+    missed_deadlines: int = 0  # deadlines with no tick started within one period
+    overruns: int = 0  # ticks that ended after the next deadline
+
+
+def run_periodic(
+    rate_hz: float,
+    tick: Callable[[int, float, float, float], float | None],
+    should_stop: Callable[[], bool],
+    *,
+    spin_s: float = 200e-6,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    stats: LatencyStats | None = None,
+    counters: SchedulerCounters | None = None,
+    after_tick: Iterable[Callable[[float], None]] = (),
+    max_ticks: int | None = None,
+    t0: float | None = None,
+) -> SchedulerCounters:
+    """Call `tick(k, deadline_s, now_s, lateness_us)` on absolute deadlines until `should_stop()`.
+
+    `tick` returns its compute time in us, or None to let the scheduler measure it. Each of
+    `after_tick(slack_s)` runs after the tick with the time left before the next deadline (for
+    bookkeeping that must not eat into the next tick: stats snapshots, publishing). Returns the
+    counters. `t0` (monotonic s) is the loop's zero; deadlines are `t0 + k / rate_hz`, k >= 1.
+    """
+    if not (rate_hz > 0 and math.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+    period_s = 1.0 / rate_hz
+    counters = counters if counters is not None else SchedulerCounters()
+    hooks = tuple(after_tick)
+    start = clock() if t0 is None else t0
+    k = 0
+    while not should_stop():
+        if max_ticks is not None and counters.ticks >= max_ticks:
+            break
+        k += 1
+        deadline = start + k * period_s
+        remaining = deadline - clock()
+        if remaining > spin_s:
+            sleep(remaining - spin_s)
+        now = clock()
+        while now < deadline:
+            now = clock()
+        lateness_s = now - deadline
+        if lateness_s >= period_s:
+            skipped = int(lateness_s // period_s)
+            counters.missed_deadlines += skipped
+            k += skipped  # the overrun deadlines are skipped, not run in a burst
+        lateness_us = lateness_s * 1e6
+        compute_us = tick(k, deadline, now, lateness_us)
+        end = clock()
+        if compute_us is None:
+            compute_us = (end - now) * 1e6
+        counters.ticks += 1
+        next_deadline = start + (k + 1) * period_s
+        if end > next_deadline:
+            counters.overruns += 1
+        if stats is not None:
+            stats.record(lateness_us, compute_us)
+        for hook in hooks:
+            hook(next_deadline - clock())
+    return counters

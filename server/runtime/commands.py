@@ -1,0 +1,137 @@
+"""Commands the server sends to the running loop, applied between two ticks.
+
+Each command runs at the start of a tick, before the boards are read, so an e-stop received
+during tick k is in force for tick k's drive command (the reply carries that tick's index).
+Ops and their arguments (the server's REST layer validates first; this layer validates again,
+because the loop is what touches the hardware):
+
+- `estop` {reason}: latch the supervisor's e-stop.
+- `reset` {}: clear a latched trip if the supervisor allows it -> {"reset": bool}.
+- `set_control` {coupling?, gains?, neutral_c?}: a new coupling builds a fresh controller
+  (integrators start from zero); gains or the neutral setpoint alone update the current one.
+- `set_limits` {field: value, ...}: new operating limits (start-up-only fields refused).
+- `touch` {material, object_temp_c} / `release` {}: the simulated slave's object.
+
+Failures raise `CommandError` with the offending field, turned into a 422/409 by the API.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from server.control.limits import LimitsError, check_neutral
+from server.runtime.parts import build_controller
+
+if TYPE_CHECKING:
+    from server.runtime.control_process import ControlRuntime
+
+
+class CommandError(Exception):
+    """A command the loop refused. `status` is the HTTP status the API should answer with."""
+
+    def __init__(self, message: str, field: str | None = None, status: int = 422) -> None:
+        super().__init__(message)
+        self.field = field
+        self.status = status
+
+
+def apply_command(rt: ControlRuntime, op: str, args: dict[str, Any]) -> dict[str, Any] | None:
+    handler = _HANDLERS.get(op)
+    if handler is None:
+        raise CommandError(f"unknown command {op!r}", field="op", status=400)
+    return handler(rt, args)
+
+
+def _estop(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    reason = str(args.get("reason") or "e-stop")
+    rt.loop.supervisor.estop(reason)
+    rt.event("estop", reason=reason, tick=rt.loop.ticks + 1)
+    return {"reason": reason}
+
+
+def _reset(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    sup = rt.loop.supervisor
+    ok = bool(sup.reset())
+    rt.event("reset", ok=ok, tick=rt.loop.ticks + 1)
+    return {"reset": ok, "state": str(getattr(sup.state, "value", sup.state))}
+
+
+def _set_control(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    coupling = args.get("coupling", rt.coupling)
+    gains = args.get("gains")
+    neutral_c = rt.neutral_c
+    if args.get("neutral_c") is not None:
+        try:
+            neutral_c = check_neutral(args["neutral_c"])
+        except LimitsError as exc:
+            raise CommandError(str(exc), field="neutral_c") from exc
+    if coupling != rt.coupling:
+        try:
+            ctl = build_controller(rt.spec, coupling, gains or rt.gains, neutral_c)
+        except (ValueError, TypeError, KeyError) as exc:
+            raise CommandError(str(exc), field="coupling" if gains is None else "gains") from exc
+        rt.loop.controller = ctl
+        rt.coupling = coupling
+    else:
+        ctl = rt.loop.controller
+        if gains is not None:
+            try:
+                ctl.set_gains(gains)
+            except (ValueError, TypeError, KeyError) as exc:
+                raise CommandError(str(exc), field="gains") from exc
+        if neutral_c != rt.neutral_c:
+            ctl.set_neutral(neutral_c)
+    if gains is not None:
+        rt.gains = gains
+    rt.neutral_c = neutral_c
+    state = rt.control_state()
+    rt.event("mode", **state)
+    return {"control": state}
+
+
+def _set_limits(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    sup = rt.loop.supervisor
+    try:
+        new = sup.limits.with_operating(**args)
+        sup.set_limits(new)
+    except LimitsError as exc:
+        raise CommandError(str(exc), field=exc.field) from exc
+    rt.event("limits", limits=new.as_dict())
+    return {"limits": new.as_dict()}
+
+
+def _sim_board(rt: ControlRuntime) -> Any:
+    for board in rt.boards:
+        if hasattr(board, "touch") and hasattr(board, "release"):
+            return board
+    raise CommandError("touch/release exist only on the simulator", field="mode", status=409)
+
+
+def _touch(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    board = _sim_board(rt)
+    material = args.get("material")
+    temp_c = args.get("object_temp_c", 23.0)
+    try:
+        board.touch(material, float(temp_c))
+    except KeyError as exc:
+        raise CommandError(f"unknown material {material!r}", field="material") from exc
+    except (ValueError, TypeError) as exc:
+        raise CommandError(str(exc), field="object_temp_c") from exc
+    rt.event("touch", material=str(material), object_temp_c=float(temp_c))
+    return {"material": material, "object_temp_c": float(temp_c)}
+
+
+def _release(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    _sim_board(rt).release()
+    rt.event("release")
+    return {}
+
+
+_HANDLERS = {
+    "estop": _estop,
+    "reset": _reset,
+    "set_control": _set_control,
+    "set_limits": _set_limits,
+    "touch": _touch,
+    "release": _release,
+}

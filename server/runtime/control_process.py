@@ -1,0 +1,409 @@
+"""The control process: the bilateral loop in its own interpreter, at real-time priority.
+
+Why a separate process (docs/architecture.md has the measurements): in the server's process the
+loop shares the GIL with uvicorn, the websocket fan-out and the recorder, and a full garbage
+collection of the web server's heap holds the GIL for 20-25 ms (REFERENCES.md section 7). Here
+the loop owns an interpreter with a small heap, frozen after start-up (`gc.freeze()`), runs at
+SCHED_FIFO where permitted and sleeps to 200 us before each deadline, then spins.
+
+It talks to the server over one SOCK_SEQPACKET socket (server.runtime.wire): sample batches and
+stats out, commands in, polled without blocking once per tick. It never blocks on that socket:
+when the server does not drain it, batches are dropped and counted. When the socket reports EOF
+(the server died) or on SIGTERM or a `stop` command, the loop ends and both sides are put in the
+safe state (`safe_off`) before the boards are closed — in a `finally`, whatever happened.
+
+Run as `python -m server.runtime.control_process FD SPEC_JSON` (the server does it), or in a
+thread of the calling process with `run(sock, spec)` (`runner="thread"`, for comparison benches).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import os
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import orjson
+
+from drivers.base import Board, BoardError, Side
+from server.control.loop import ControlLoop, LatencyStats, SchedulerCounters, run_periodic
+from server.runtime import wire
+from server.runtime.commands import CommandError, apply_command
+from server.runtime.parts import LoopSpec, build_controller, resolve
+
+
+def _set_realtime(spec: LoopSpec) -> str:
+    """SCHED_FIFO at `rt_priority` when permitted; the policy in force, as a name."""
+    if spec.realtime and hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.rt_priority))
+            return "SCHED_FIFO"
+        except (PermissionError, OSError):
+            pass
+    return "SCHED_OTHER"
+
+
+def _truth_of(boards: Sequence[Board]) -> Callable[[], tuple[float, float]] | None:
+    """A (T_finger_c, T_object_c) getter when a board is a simulator that knows them."""
+    for board in boards:
+        plant = getattr(board, "plant", None)
+        if plant is not None and hasattr(plant, "truth"):
+
+            def truth(plant: Any = plant) -> tuple[float, float]:
+                t = plant.truth()
+                return (float(t.T_finger_c), float(t.T_object_c))
+
+            return truth
+    return None
+
+
+def _state_name(sup: Any) -> str:
+    state = getattr(sup, "state", "unknown")
+    return str(getattr(state, "value", state))
+
+
+class ControlRuntime:
+    """One run of the loop on a socket: build, hello, tick until stopped, go safe, bye."""
+
+    def __init__(self, sock: socket.socket, spec: LoopSpec) -> None:
+        self.sock = sock
+        self.spec = spec
+        self.stop_requested = False
+        self.peer_gone = False
+        self.sent_batches = 0
+        self.dropped_batches = 0
+        self.dropped_samples = 0
+        self.tick_errors = 0
+        self.publish_errors = 0
+        self.last_error = ""
+        self.policy = "SCHED_OTHER"
+        self.boards: list[Board] = []
+        self.coupling = spec.coupling
+        self.gains = spec.gains
+        self.neutral_c = spec.neutral_c
+        self._pending_replies: list[dict[str, Any]] = []
+        self._contact = False
+        self._state = ""
+        self._next_stats = 0.0
+        self.t0 = time.monotonic()
+
+    # -- messages ------------------------------------------------------------------------------
+    def send(self, packet: bytes | memoryview) -> bool:
+        """Send without blocking; False (and counted by the caller) when the socket is full."""
+        try:
+            self.sock.send(packet, socket.MSG_DONTWAIT)
+            return True
+        except BlockingIOError:
+            return False
+        except OSError:  # EPIPE / ECONNRESET: the server is gone
+            self.peer_gone = True
+            return False
+
+    def send_json(self, kind: str, body: dict[str, Any]) -> None:
+        self.send(wire.encode_json(kind, body))
+
+    def event(self, name: str, **data: Any) -> None:
+        self.send_json("event", {**data, "event": name, "t_s": time.monotonic() - self.t0})
+
+    def poll_commands(self) -> None:
+        while True:
+            try:
+                packet = self.sock.recv(65536, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except OSError:
+                self.peer_gone = True
+                return
+            if not packet:
+                self.peer_gone = True
+                return
+            try:
+                kind, msg = wire.decode(packet, 0)
+            except ValueError:
+                continue
+            if kind == "command":
+                self._handle(msg)
+
+    def _handle(self, msg: dict[str, Any]) -> None:
+        op = str(msg.get("op", ""))
+        reply: dict[str, Any] = {"id": msg.get("id"), "op": op, "ok": True}
+        try:
+            if op == "stop":
+                self.stop_requested = True
+            else:
+                result = apply_command(self, op, dict(msg.get("args") or {}))
+                if result:
+                    reply.update(result)
+        except CommandError as exc:
+            reply.update(ok=False, error=str(exc), field=exc.field, status=exc.status)
+        except Exception as exc:  # a bad command must never stop the loop
+            reply.update(ok=False, error=f"{type(exc).__name__}: {exc}", status=500)
+        self._pending_replies.append(reply)
+
+    # -- the loop ------------------------------------------------------------------------------
+    def build(self) -> None:
+        spec = self.spec
+        self.boards = list(resolve(spec.boards_factory)(spec))
+        for board in self.boards:
+            board.connect()
+        controller = build_controller(spec, spec.coupling, spec.gains, spec.neutral_c)
+        supervisor = resolve(spec.supervisor_factory)(spec)
+        self.loop = ControlLoop(self.boards, controller, supervisor, truth=_truth_of(self.boards))
+        self.stats = LatencyStats(spec.rate_hz, spec.stats_window_s)
+        self.counters = SchedulerCounters()
+        per_batch = max(1, round(spec.publish_period_s * spec.rate_hz))
+        self.packer = wire.BatchPacker(len(self.loop.columns), per_batch)
+        self._compute_col = self.loop.columns.index("compute_us")
+
+    def hello(self) -> None:
+        self._state = _state_name(self.loop.supervisor)
+        self.send_json(
+            "hello",
+            {
+                "columns": list(self.loop.columns),
+                "rate_hz": self.spec.rate_hz,
+                "t0_monotonic_s": self.t0,
+                "mode": "sim" if self.spec.simulated else "hardware",
+                "policy": self.policy,
+                "pid": os.getpid(),
+                "boards": [_board_info(b) for b in self.boards],
+                "control": self.control_state(),
+            },
+        )
+
+    def control_state(self) -> dict[str, Any]:
+        sup = self.loop.supervisor
+        limits: Any = getattr(sup, "limits", None)
+        return {
+            "coupling": self.coupling,
+            "gains": _jsonable(getattr(self.loop.controller, "gains", self.gains)),
+            "neutral_c": self.neutral_c,
+            "limits": limits.as_dict() if hasattr(limits, "as_dict") else None,
+        }
+
+    def tick(self, k: int, deadline: float, now: float, lateness_us: float) -> None:
+        self.poll_commands()
+        try:
+            row = self.loop.tick(now, now - self.t0, lateness_us)
+        except Exception as exc:  # a board or controller failure: trip, go safe, keep measuring
+            self.tick_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self.loop.safe_off()
+            with contextlib.suppress(Exception):
+                self.loop.supervisor.estop(f"loop error: {self.last_error}")
+            if self.tick_errors == 1 or self.tick_errors % 1000 == 0:
+                self.event("loop_error", error=self.last_error, count=self.tick_errors)
+            row = None
+        try:  # publishing must never stop the loop: count the failure and go on
+            if row is not None:
+                row[self._compute_col] = (time.monotonic() - now) * 1e6
+                if self.packer.add(row):
+                    self.flush()
+                self._watch(row)
+            for reply in self._pending_replies:
+                reply["tick"] = self.loop.ticks
+                reply["safety"] = self.safety()
+                reply["control"] = self.control_state()
+                self.send_json("reply", reply)
+        except Exception as exc:
+            self.publish_errors += 1
+            self.last_error = f"publish: {type(exc).__name__}: {exc}"
+        finally:
+            self._pending_replies.clear()
+
+    def flush(self) -> None:
+        n = self.packer.n
+        if n == 0:
+            return
+        if self.send(self.packer.take()):
+            self.sent_batches += 1
+        else:
+            self.dropped_batches += 1
+            self.dropped_samples += n
+
+    def _watch(self, row: list[float]) -> None:
+        """Events for contact changes, safety-state changes and the supervisor's own events."""
+        contact = row[7] != 0.0
+        if contact != self._contact:
+            self._contact = contact
+            self.event("contact", contact=contact, tick=self.loop.ticks)
+        sup = self.loop.supervisor
+        state = _state_name(sup)
+        if state != self._state:
+            self.event("safety_state", state=state, previous=self._state, tick=self.loop.ticks)
+            self._state = state
+            self._next_stats = 0.0  # health should show it now, not in 250 ms
+        pop = getattr(sup, "pop_events", None)
+        if pop is not None:
+            for ev in pop():
+                self.event("safety", **_jsonable(ev))  # SafetyEvent.as_dict keys
+
+    def after_tick(self, slack_s: float) -> None:
+        now = time.monotonic()
+        if now >= self._next_stats and slack_s > 0.6 / self.spec.rate_hz:
+            self._next_stats = now + self.spec.stats_period_s
+            self.send_json("stats", self.status())
+
+    def status(self) -> dict[str, Any]:
+        snap = self.stats.snapshot()
+        cpu_s = time.thread_time() if self.spec_thread else time.process_time()
+        elapsed = time.monotonic() - self.t0
+        return {
+            "loop": {
+                "rate_hz": self.spec.rate_hz,
+                "ticks": self.counters.ticks,
+                "missed_deadlines": self.counters.missed_deadlines,
+                "overruns": self.counters.overruns,
+                "lateness_us": snap["lateness_us"],
+                "compute_us": snap["compute_us"],
+                "window_s": snap["window_s"],
+                "since_start": snap["since_start"],
+                "policy": self.policy,
+                "spin_us": self.spec.spin_us,
+                "cpu_percent": 100.0 * cpu_s / elapsed if elapsed > 0 else 0.0,
+                "uptime_s": elapsed,
+                "tick_errors": self.tick_errors,
+                "publish_errors": self.publish_errors,
+                "pid": os.getpid(),
+                "last_error": self.last_error,
+                "dropped_batches": self.dropped_batches,
+                "dropped_samples": self.dropped_samples,
+            },
+            "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
+            "safety": self.safety(),
+            "control": self.control_state(),
+        }
+
+    def safety(self) -> dict[str, Any]:
+        sup = self.loop.supervisor
+        return {
+            "state": _state_name(sup),
+            "estop": bool(getattr(sup, "estopped", _state_name(sup) == "estop")),
+            "faults": _jsonable(getattr(sup, "faults", [])),
+        }
+
+    spec_thread = False
+
+    def run(self) -> int:
+        """Build, run until stopped, go safe. Returns a process exit status."""
+        self.t0 = time.monotonic()
+        try:
+            try:
+                self.build()
+            except (BoardError, OSError, ImportError, ValueError, TypeError) as exc:
+                self.send_json("hello", {"error": f"{type(exc).__name__}: {exc}"})
+                return 1
+            if not self.spec_thread:
+                self.policy = _set_realtime(self.spec)
+            gc.collect()
+            gc.freeze()  # the start-up heap is never scanned again (REFERENCES.md section 7)
+            self.t0 = time.monotonic()
+            self._next_stats = self.t0 + self.spec.stats_period_s
+            self.hello()
+            run_periodic(
+                self.spec.rate_hz,
+                self.tick,
+                lambda: self.stop_requested or self.peer_gone,
+                spin_s=self.spec.spin_us * 1e-6,
+                stats=self.stats,
+                counters=self.counters,
+                after_tick=(self.after_tick,),
+                t0=self.t0,
+            )
+            return 0
+        finally:
+            self._shutdown()
+
+    def _shutdown(self) -> None:
+        for board in self.boards:
+            with contextlib.suppress(Exception):
+                board.safe_off()
+        for board in self.boards:
+            with contextlib.suppress(Exception):
+                board.close()
+        if hasattr(self, "loop"):
+            self.flush()
+            with contextlib.suppress(Exception):
+                self.send_json("stats", self.status())
+        self.send_json("bye", {"safe": True, "peer_gone": self.peer_gone})
+
+
+def _board_name(board: Board, index: int) -> str:
+    try:
+        sides = "+".join(s.value for s in board.info.sides)
+    except Exception:
+        sides = str(index)
+    return sides
+
+
+def _board_info(board: Board) -> dict[str, Any]:
+    info = board.info
+    return {
+        "board_id": info.board_id,
+        "sides": [s.value for s in info.sides],
+        "simulated": info.simulated,
+        "firmware": info.firmware,
+        "protocol_version": info.protocol_version,
+    }
+
+
+def _link_stats(board: Board) -> dict[str, Any]:
+    try:
+        return board.stats().as_dict()
+    except Exception as exc:
+        return {"error": str(exc)}
+
+
+def _jsonable(value: Any) -> Any:
+    """Round-trip through orjson (dataclasses, enums, NaN -> null)."""
+    try:
+        return orjson.loads(orjson.dumps(value, default=_default))
+    except TypeError:
+        return str(value)
+
+
+def _default(obj: Any) -> Any:
+    if hasattr(obj, "as_dict"):
+        return obj.as_dict()
+    if hasattr(obj, "__dict__"):
+        return vars(obj)
+    if hasattr(obj, "__slots__"):
+        return {s: getattr(obj, s) for s in obj.__slots__ if hasattr(obj, s)}
+    return str(obj)
+
+
+def run_in_thread(sock: socket.socket, spec: LoopSpec) -> threading.Thread:
+    """The same runtime in a daemon thread of this process (for comparison only)."""
+    rt = ControlRuntime(sock, spec)
+    rt.spec_thread = True
+    thread = threading.Thread(target=rt.run, name="teletherm-control", daemon=True)
+    thread.start()
+    return thread
+
+
+def main(argv: list[str]) -> int:
+    fd = int(argv[1])
+    spec = LoopSpec.from_dict(orjson.loads(argv[2]))
+    sock = socket.socket(fileno=fd)
+    rt = ControlRuntime(sock, spec)
+
+    def _term(_signum: int, _frame: Any) -> None:
+        rt.stop_requested = True
+
+    signal.signal(signal.SIGTERM, _term)
+    # Ctrl-C reaches the whole process group: the server decides when the loop stops (and the
+    # loop stops by itself when the server is gone), so the loop ignores SIGINT.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return rt.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
+
+__all__ = ["ControlRuntime", "LoopSpec", "Side", "main", "run_in_thread"]

@@ -1,0 +1,98 @@
+"""What the control process is built from: boards, controller and supervisor, from a `LoopSpec`.
+
+The control process is a second composition root (the first is `server.app`): it runs in its
+own interpreter, so it builds its parts itself from a JSON-able spec. Each part comes from a
+factory named `"module:attribute"`, so a test or a bench can substitute one without patching;
+the defaults are the real parts:
+
+- boards: `build_boards(spec)` — the simulator (`drivers.sim.board.SimBoard` over a `Plant`)
+  when no port is given, else `drivers.serial_board.SerialBoard` on the master/slave ports
+  (one board when both sides are on the same port or only `master_port` is given).
+- controller: `server.control.schemes.make_controller(coupling, rate_hz, gains, neutral_c)`.
+- supervisor: `build_supervisor(spec)` — `Supervisor(SafetyLimits(**spec.limits), rate_hz)`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from drivers.base import Board
+
+
+@dataclass(slots=True)
+class LoopSpec:
+    """Everything the control process needs, as plain JSON-able values."""
+
+    rate_hz: float = 1000.0
+    spin_us: float = 200.0
+    realtime: bool = True  # try SCHED_FIFO (needs root or CAP_SYS_NICE); falls back silently
+    rt_priority: int = 50
+    publish_period_s: float = 0.005  # sample batches to the server this often
+    stats_period_s: float = 0.25
+    stats_window_s: float = 5.0
+    master_port: str | None = None
+    slave_port: str | None = None
+    baudrate: int | None = None
+    seed: int = 0
+    coupling: str = "none"
+    gains: dict[str, Any] | None = None
+    neutral_c: float = 32.0
+    limits: dict[str, float] = field(default_factory=dict)
+    boards_factory: str = "server.runtime.parts:build_boards"
+    controller_factory: str = "server.control.schemes:make_controller"
+    supervisor_factory: str = "server.runtime.parts:build_supervisor"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LoopSpec:
+        return cls(**data)
+
+    @property
+    def simulated(self) -> bool:
+        return self.master_port is None and self.slave_port is None
+
+
+def resolve(name: str) -> Callable[..., Any]:
+    """Import `"package.module:attribute"`."""
+    module_name, _, attr = name.partition(":")
+    if not attr:
+        raise ValueError(f"factory {name!r} is not of the form 'module:attribute'")
+    obj = getattr(importlib.import_module(module_name), attr)
+    if not callable(obj):
+        raise TypeError(f"factory {name!r} is not callable")
+    return obj  # type: ignore[no-any-return]
+
+
+def build_boards(spec: LoopSpec) -> Sequence[Board]:
+    """The real boards: the simulator, or serial boards on the given ports (not yet connected)."""
+    if spec.simulated:
+        from drivers.sim.board import SimBoard
+        from drivers.sim.plant import Plant, PlantConfig
+
+        return [SimBoard(Plant(PlantConfig(), seed=spec.seed))]
+    from drivers.serial_board import SerialBoard
+
+    kwargs: dict[str, Any] = {}
+    if spec.baudrate is not None:
+        kwargs["baudrate"] = spec.baudrate
+    ports = [p for p in (spec.master_port, spec.slave_port) if p]
+    if len(ports) == 2 and ports[0] != ports[1]:
+        return [SerialBoard(ports[0], **kwargs), SerialBoard(ports[1], **kwargs)]
+    return [SerialBoard(ports[0], **kwargs)]
+
+
+def build_supervisor(spec: LoopSpec) -> Any:
+    from server.control.limits import SafetyLimits
+    from server.control.supervisor import Supervisor
+
+    return Supervisor(SafetyLimits(**spec.limits), rate_hz=spec.rate_hz)
+
+
+def build_controller(spec: LoopSpec, coupling: str, gains: Any, neutral_c: float) -> Any:
+    factory = resolve(spec.controller_factory)
+    return factory(coupling, rate_hz=spec.rate_hz, gains=gains, neutral_c=neutral_c)

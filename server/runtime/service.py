@@ -1,0 +1,332 @@
+"""The server's side of the control loop: start it, hear it, command it, stop it safely.
+
+`Runtime` lives on the server's asyncio event loop. It starts the control process (or, for
+comparison benches, a thread: `runner="thread"`), waits for its hello, then drains the socket
+whenever it is readable: sample batches go into the 60 s `SampleRing` and to every sample
+listener (the recorder); stats are kept for `/api/health`; events go to the websocket
+broadcaster and to every event listener; replies resolve the awaiting `command()`.
+
+Listeners are plain callables run on the event loop; they must not block (the recorder's
+`offer` only puts into a bounded queue). Nothing here can stall the loop: it is another process,
+and its socket never blocks the loop's side.
+
+Stopping: `stop()` asks the loop to stop, which puts both sides in the safe state and closes the
+boards before it says bye; a loop that does not answer in time is sent SIGTERM (same path), then
+SIGKILL. If the server process itself dies, the loop sees EOF on the socket and goes safe alone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import orjson
+
+from server.runtime import wire
+from server.runtime.fanout import Broadcaster
+from server.runtime.parts import LoopSpec
+from server.runtime.ring import SampleRing
+
+log = logging.getLogger("teletherm.runtime")
+
+SampleListener = Callable[[np.ndarray], None]
+EventListener = Callable[[dict[str, Any]], None]
+
+
+class RuntimeError_(Exception):
+    """The control loop could not start, or is not running."""
+
+
+class CommandFailed(Exception):
+    """The loop refused a command; `status` and `field` say why (for the API's error)."""
+
+    def __init__(self, message: str, status: int = 422, field: str | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.field = field
+
+
+class Runtime:
+    """Owns the control process and everything the server hears from it."""
+
+    def __init__(
+        self,
+        spec: LoopSpec,
+        *,
+        runner: str = "process",
+        history_s: float = 60.0,
+        ws_period_s: float = 0.02,
+        ws_max_frames: int = 100,
+        start_timeout_s: float = 15.0,
+    ) -> None:
+        if runner not in ("process", "thread"):
+            raise ValueError(f"runner must be 'process' or 'thread', got {runner!r}")
+        self.spec = spec
+        self.runner = runner
+        self.history_s = history_s
+        self.ws_period_s = ws_period_s
+        self.ws_max_frames = ws_max_frames
+        self.start_timeout_s = start_timeout_s
+        self.hello: dict[str, Any] = {}
+        self.columns: tuple[str, ...] = ()
+        self.stats: dict[str, Any] = {}
+        self.events: deque[dict[str, Any]] = deque(maxlen=200)
+        self.sample_listeners: list[SampleListener] = []
+        self.event_listeners: list[EventListener] = []
+        self.running = False
+        self.ended = False
+        self.bye: dict[str, Any] | None = None
+        self.samples_received = 0
+        self.batches_received = 0
+        self.bad_packets = 0
+        self._ids = itertools.count(1)
+        self._pending: dict[int, asyncio.Future[dict[str, Any]]] = {}
+        self._sock: socket.socket | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._thread: threading.Thread | None = None
+        self._flush_task: asyncio.Task[None] | None = None
+        self._aloop: asyncio.AbstractEventLoop | None = None
+        self.ring: SampleRing | None = None
+        self.broadcaster: Broadcaster | None = None
+
+    # -- start -----------------------------------------------------------------------------------
+    async def start(self) -> None:
+        self._aloop = asyncio.get_running_loop()
+        ours, theirs = wire.socketpair()
+        self._sock = ours
+        if self.runner == "process":
+            fd = theirs.fileno()
+            self._proc = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "server.runtime.control_process",
+                    str(fd),
+                    orjson.dumps(self.spec.to_dict()).decode(),
+                ],
+                pass_fds=(fd,),
+            )
+            theirs.close()
+        else:
+            from server.runtime.control_process import run_in_thread
+
+            self._thread = run_in_thread(theirs, self.spec)
+        ours.setblocking(False)
+        try:
+            packet = await asyncio.wait_for(
+                self._aloop.sock_recv(ours, 1 << 16), self.start_timeout_s
+            )
+        except (TimeoutError, OSError) as exc:
+            await self._reap(0.5)
+            raise RuntimeError_(f"the control loop did not start: {exc!r}") from exc
+        if not packet:
+            await self._reap(2.0)
+            raise RuntimeError_("the control loop exited during start-up")
+        kind, hello = wire.decode(packet, 0)
+        if kind != "hello" or "error" in hello:
+            await self._reap(2.0)
+            raise RuntimeError_(f"the control loop could not start: {hello.get('error', kind)}")
+        self.hello = hello
+        self.columns = tuple(hello["columns"])
+        ncols = len(self.columns)
+        self.ring = SampleRing(int(self.history_s * self.spec.rate_hz) + 1, ncols)
+        self.broadcaster = Broadcaster(
+            self.ring, self.columns, self.spec.rate_hz, self.ws_period_s, self.ws_max_frames
+        )
+        self.running = True
+        self._aloop.add_reader(ours.fileno(), self._on_readable)
+        self._flush_task = asyncio.create_task(self.broadcaster.run(), name="telemetry-flush")
+        log.info(
+            "control loop running: %s Hz, %s, %s, pid %s",
+            self.spec.rate_hz,
+            hello.get("mode"),
+            hello.get("policy"),
+            hello.get("pid"),
+        )
+
+    # -- receive ---------------------------------------------------------------------------------
+    def _on_readable(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        ncols = len(self.columns)
+        for _ in range(1000):  # bounded: never starve the event loop
+            try:
+                packet = sock.recv(1 << 16)
+            except BlockingIOError:
+                return
+            except OSError:
+                packet = b""
+            if not packet:
+                self._ended("control loop closed its socket")
+                return
+            try:
+                kind, msg = wire.decode(packet, ncols)
+            except ValueError:
+                self.bad_packets += 1
+                continue
+            if kind == "samples":
+                self._on_samples(msg)
+            elif kind == "stats":
+                self.stats = msg
+            elif kind == "event":
+                self._on_event(msg)
+            elif kind == "reply":
+                if self.stats:  # the reply carries the state the command left behind
+                    for key in ("safety", "control"):
+                        if isinstance(msg.get(key), dict):
+                            self.stats[key] = msg[key]
+                fut = self._pending.pop(int(msg.get("id") or 0), None)
+                if fut is not None and not fut.done():
+                    fut.set_result(msg)
+            elif kind == "bye":
+                self.bye = msg
+
+    def _on_samples(self, rows: np.ndarray) -> None:
+        assert self.ring is not None
+        self.ring.append(rows)
+        self.samples_received += rows.shape[0]
+        self.batches_received += 1
+        for listener in self.sample_listeners:
+            try:
+                listener(rows)
+            except Exception:
+                log.exception("sample listener failed")
+
+    def _on_event(self, msg: dict[str, Any]) -> None:
+        self.events.append(msg)
+        if self.broadcaster is not None:
+            self.broadcaster.event(msg)
+        for listener in self.event_listeners:
+            try:
+                listener(msg)
+            except Exception:
+                log.exception("event listener failed")
+
+    def _ended(self, why: str) -> None:
+        if self.ended:
+            return
+        self.ended = True
+        self.running = False
+        if self._aloop is not None and self._sock is not None:
+            with contextlib.suppress(Exception):
+                self._aloop.remove_reader(self._sock.fileno())
+        for fut in self._pending.values():
+            if not fut.done():
+                fut.set_exception(RuntimeError_(why))
+        self._pending.clear()
+        self._on_event({"event": "loop_ended", "reason": why, "bye": self.bye})
+
+    # -- command ---------------------------------------------------------------------------------
+    async def command(self, op: str, timeout_s: float = 2.0, **args: Any) -> dict[str, Any]:
+        """Send a command; the reply (with the tick it took effect at). Raises CommandFailed."""
+        if not self.running or self._sock is None or self._aloop is None:
+            raise CommandFailed("the control loop is not running", status=503)
+        cid = next(self._ids)
+        fut: asyncio.Future[dict[str, Any]] = self._aloop.create_future()
+        self._pending[cid] = fut
+        try:
+            self._sock.send(wire.encode_json("command", {"id": cid, "op": op, "args": args}))
+        except OSError as exc:
+            self._pending.pop(cid, None)
+            raise CommandFailed(f"the control loop is not reachable: {exc}", status=503) from exc
+        try:
+            reply = await asyncio.wait_for(fut, timeout_s)
+        except TimeoutError as exc:
+            self._pending.pop(cid, None)
+            raise CommandFailed("the control loop did not answer in time", status=504) from exc
+        except RuntimeError_ as exc:
+            raise CommandFailed(str(exc), status=503) from exc
+        if not reply.get("ok"):
+            raise CommandFailed(
+                str(reply.get("error")), int(reply.get("status") or 422), reply.get("field")
+            )
+        return reply
+
+    # -- status ----------------------------------------------------------------------------------
+    @property
+    def t0_monotonic_s(self) -> float:
+        return float(self.hello.get("t0_monotonic_s", 0.0))
+
+    def status(self) -> dict[str, Any]:
+        stats = self.stats or {}
+        loop = dict(stats.get("loop") or {"rate_hz": self.spec.rate_hz, "ticks": 0})
+        loop["samples_received"] = self.samples_received
+        loop["runner"] = self.runner
+        loop["running"] = self.running
+        bc = self.broadcaster
+        return {
+            "mode": self.hello.get("mode", "sim" if self.spec.simulated else "hardware"),
+            "loop": loop,
+            "links": stats.get("links", {}),
+            "safety": stats.get("safety", {"state": "unknown", "estop": False, "faults": []}),
+            "control": stats.get("control", self.hello.get("control", {})),
+            "telemetry": {
+                "clients": len(bc.subscribers) if bc else 0,
+                "dropped_frames": sum(s.dropped_frames for s in bc.subscribers) if bc else 0,
+                "per_client": [
+                    {
+                        "rate_hz": self.spec.rate_hz / s.step,
+                        "format": s.fmt,
+                        "sent_frames": s.sent_frames,
+                        "queued_frames": len(s.frames),
+                        "dropped_frames": s.dropped_frames,
+                        "dropped_samples": s.dropped_samples,
+                    }
+                    for s in (bc.subscribers if bc else ())
+                ],
+            },
+        }
+
+    # -- stop ------------------------------------------------------------------------------------
+    async def stop(self, timeout_s: float = 3.0) -> None:
+        """Stop the loop (it goes safe and closes the boards), then release everything."""
+        if self._flush_task is not None:
+            self._flush_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._flush_task
+            self._flush_task = None
+        if self._sock is not None and not self.ended:
+            with contextlib.suppress(OSError):
+                self._sock.send(wire.encode_json("command", {"id": 0, "op": "stop", "args": {}}))
+        deadline = time.monotonic() + timeout_s
+        while not self.ended and self.bye is None and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        await self._reap(max(0.1, deadline - time.monotonic()))
+        self._ended("stopped")
+        if self.broadcaster is not None:
+            self.broadcaster.close()
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    async def _reap(self, timeout_s: float) -> None:
+        """Wait for the control process/thread to end; SIGTERM then SIGKILL if it does not."""
+        if self._proc is not None:
+            proc = self._proc
+            for action in (None, proc.terminate, proc.kill):
+                if action is not None and proc.poll() is None:
+                    action()
+                end = time.monotonic() + timeout_s
+                while proc.poll() is None and time.monotonic() < end:
+                    await asyncio.sleep(0.01)
+                if proc.poll() is not None:
+                    break
+            if proc.poll() is None:
+                proc.wait(1.0)
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join, timeout_s)
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None else None

@@ -1,0 +1,130 @@
+"""Typed settings of `teletherm serve`, from `TELETHERM_*` variables and the command line.
+
+Validated once, at start, and injected into `create_app(settings)` (STYLE principle 10); an
+unsafe or nonsensical value is refused with an error naming the setting, before anything
+touches a board. The safety limits (`limits`) are checked by building the supervisor's own
+`SafetyLimits` — the one declaration of every limit (server/control/limits.py) — so a start-up
+setting can never loosen a limit past what the supervisor accepts.
+
+    TELETHERM_HOST=127.0.0.1 TELETHERM_PORT=8000 TELETHERM_RATE=1000
+    TELETHERM_DB=sqlite:///... TELETHERM_DATA_DIR=./data
+    TELETHERM_MASTER_PORT=/dev/ttyUSB0 TELETHERM_SLAVE_PORT=...  (any pyserial URL)
+    TELETHERM_TOKEN=...                          (else generated once, kept in the data dir)
+    TELETHERM_COUPLING=none TELETHERM_NEUTRAL_C=32
+    TELETHERM_LIMITS='{"display_max_c": 42}'     (start-up safety limits, JSON)
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from server.control.limits import LimitsError, SafetyLimits, check_neutral
+
+#: The loop rates the runtime is built and measured for (issue 5: 100-2000 Hz).
+MIN_RATE_HZ = 100.0
+MAX_RATE_HZ = 2000.0
+KNOWN_COUPLINGS = (
+    "none",
+    "flux-flux",
+    "flux-temperature",
+    "temperature-temperature",
+    "temperature-flux",
+)
+
+
+class Settings(BaseSettings):
+    """Everything `teletherm serve` can be told. Units in the names; see the module doc."""
+
+    model_config = SettingsConfigDict(env_prefix="TELETHERM_", extra="ignore", frozen=True)
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8000, ge=0, le=65535)
+    rate: float = Field(default=1000.0, description="control loop rate, Hz (100-2000)")
+    db: str | None = Field(default=None, description="SQLAlchemy URL; default SQLite in data_dir")
+    data_dir: Path = Path("data")
+    master_port: str | None = None
+    slave_port: str | None = None
+    baudrate: int | None = Field(default=None, gt=0)
+    token: SecretStr | None = None
+    seed: int = 0
+
+    # safety start-up settings
+    coupling: str = "none"
+    neutral_c: float = 32.0
+    limits: dict[str, float] = Field(default_factory=dict)
+
+    # runtime (how the loop runs; the defaults are the measured best, docs/architecture.md)
+    loop_runner: Literal["process", "thread"] = "process"
+    realtime: bool = True
+    spin_us: float = Field(default=200.0, ge=0.0, le=2000.0)
+    ws_batch_ms: float = Field(default=20.0, ge=1.0, le=1000.0)
+    ws_queue_frames: int = Field(default=100, ge=2, le=10_000)
+    history_s: float = Field(default=60.0, ge=0.0, le=600.0)
+
+    @field_validator("rate")
+    @classmethod
+    def _rate_in_range(cls, value: float) -> float:
+        if not (math.isfinite(value) and MIN_RATE_HZ <= value <= MAX_RATE_HZ):
+            raise ValueError(f"loop rate must be {MIN_RATE_HZ:g}-{MAX_RATE_HZ:g} Hz, got {value:g}")
+        return float(value)
+
+    @field_validator("coupling")
+    @classmethod
+    def _known_coupling(cls, value: str) -> str:
+        if value not in KNOWN_COUPLINGS:
+            raise ValueError(f"unknown coupling {value!r}; known: {', '.join(KNOWN_COUPLINGS)}")
+        return value
+
+    @field_validator("neutral_c")
+    @classmethod
+    def _neutral(cls, value: float) -> float:
+        try:
+            return check_neutral(value)
+        except LimitsError as exc:
+            raise ValueError(str(exc)) from exc
+
+    @field_validator("limits")
+    @classmethod
+    def _safe_limits(cls, value: dict[str, float]) -> dict[str, float]:
+        try:
+            SafetyLimits(**value)
+        except LimitsError as exc:
+            raise ValueError(f"unsafe limit {exc}") from exc
+        except TypeError as exc:
+            raise ValueError(f"not a safety limit: {exc}") from exc
+        return dict(value)
+
+    @model_validator(mode="after")
+    def _neutral_inside_limits(self) -> Settings:
+        limits = SafetyLimits(**self.limits)
+        if not limits.display_min_c <= self.neutral_c <= limits.display_max_c:
+            raise ValueError(
+                f"neutral_c {self.neutral_c:g} C is outside the display limits "
+                f"{limits.display_min_c:g}-{limits.display_max_c:g} C"
+            )
+        return self
+
+    @property
+    def simulated(self) -> bool:
+        return self.master_port is None and self.slave_port is None
+
+    def safety_limits(self) -> SafetyLimits:
+        return SafetyLimits(**{"neutral_c": self.neutral_c, **self.limits})
+
+    def database_url(self) -> str:
+        if self.db:
+            return self.db
+        return f"sqlite:///{(self.data_dir / 'teletherm.db').resolve()}"
+
+    def with_overrides(self, **overrides: Any) -> Settings:
+        """A validated copy with some values replaced (the CLI's flags over the environment)."""
+        data = self.model_dump()
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        if isinstance(data.get("token"), SecretStr):
+            data["token"] = data["token"].get_secret_value()
+        return Settings(**data)

@@ -1,0 +1,277 @@
+"""The recorder: every sample of an active recording into `sample_chunks`, in one writer thread.
+
+The loop must never wait for the disk. Sample batches arrive on the server's event loop
+(`offer`, called by the runtime for every batch); `offer` only puts them into a bounded queue
+and returns. A single writer thread — the one writer SQLite wants (REFERENCES.md section 6,
+Qcodes#1194) — turns them into chunks of `chunk_samples` consecutive samples, stored as one
+float64 little-endian, column-major blob per chunk (docs/interfaces.md), several chunks per
+short transaction when it has a backlog. When the queue is full the batch is dropped and
+counted (`dropped_samples`), never waited for.
+
+Blobs rather than rows: REFERENCES.md section 7 measured ~3 million samples/s as 1,000-sample
+float64 blobs against ~300k rows/s for `executemany` of rows; the capacity bench
+(bench/recorder.py) measures this writer.
+
+Recordings: `start(session_id=?, trial_id=?)` creates a `recordings` row (state `recording`)
+and returns its id; `stop()` flushes, sets `complete`, `ended_at` and `n_samples`; `close()` at
+shutdown ends an active recording as `interrupted` (its samples are kept). Both go through the
+writer thread, so a recording's rows are written in order by one connection.
+
+May import: sqlalchemy, numpy, server.storage.models.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import queue
+import threading
+import time
+from concurrent.futures import Future
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine, insert, update
+
+from server.storage.models import Recording, RecordingState, SampleChunk, utcnow
+
+log = logging.getLogger("teletherm.recorder")
+
+
+class RecorderError(Exception):
+    """A recording could not be started or stopped."""
+
+
+@dataclass(slots=True)
+class _Active:
+    recording_id: int
+    chunk_index: int = 0
+    n_samples: int = 0
+    started_s: float = 0.0
+
+
+class Recorder:
+    """Batched, non-blocking writer of sample chunks for one recording at a time."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        columns: tuple[str, ...],
+        rate_hz: float,
+        *,
+        chunk_samples: int = 1000,
+        max_queue_batches: int = 4000,
+        flush_after_s: float = 0.5,
+    ) -> None:
+        self.engine = engine
+        self.columns = tuple(columns)
+        self.rate_hz = float(rate_hz)
+        self.chunk_samples = int(chunk_samples)
+        self.flush_after_s = flush_after_s
+        self._t_col = self.columns.index("t_s")
+        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=max_queue_batches)
+        self._active: _Active | None = None
+        self._active_id: int | None = None  # read by offer() on the event loop thread
+        self._pending: list[np.ndarray] = []
+        self._pending_n = 0
+        self._last_write = time.monotonic()
+        self.dropped_samples = 0
+        self.written_samples = 0
+        self.written_chunks = 0
+        self.errors = 0
+        self.last_error = ""
+        self._thread = threading.Thread(target=self._run, name="teletherm-recorder", daemon=True)
+        self._thread.start()
+
+    # -- called on the event loop (never block) --------------------------------------------------
+    def offer(self, rows: np.ndarray) -> None:
+        """Queue a batch of sample rows for the active recording; drop (counted) when full."""
+        if self._active_id is None:
+            return
+        try:
+            self._queue.put_nowait(("rows", rows))
+        except queue.Full:
+            self.dropped_samples += rows.shape[0]
+
+    @property
+    def recording_id(self) -> int | None:
+        return self._active_id
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "active": self._active_id is not None,
+            "recording_id": self._active_id,
+            "written_samples": self.written_samples,
+            "written_chunks": self.written_chunks,
+            "dropped_samples": self.dropped_samples,
+            "queued_batches": self._queue.qsize(),
+            "errors": self.errors,
+            "last_error": self.last_error,
+        }
+
+    # -- control (through the writer thread) -----------------------------------------------------
+    def _call(self, op: str, **args: Any) -> Future[Any]:
+        fut: Future[Any] = Future()
+        self._queue.put((op, (args, fut)))  # control messages wait for room: they are rare
+        return fut
+
+    def start(
+        self, *, session_id: int | None = None, trial_id: int | None = None, timeout_s: float = 10
+    ) -> int:
+        """Begin a recording (ends the previous one as complete); returns its id."""
+        return int(self._call("start", session_id=session_id, trial_id=trial_id).result(timeout_s))
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, Any] | None:
+        """End the active recording as complete; its summary, or None if none was active."""
+        self._active_id = None
+        result: dict[str, Any] | None = self._call("stop", state=RecordingState.COMPLETE).result(
+            timeout_s
+        )
+        return result
+
+    async def astart(self, *, session_id: int | None = None, trial_id: int | None = None) -> int:
+        fut = self._call("start", session_id=session_id, trial_id=trial_id)
+        return int(await asyncio.wrap_future(fut))
+
+    async def astop(self) -> dict[str, Any] | None:
+        self._active_id = None
+        result: dict[str, Any] | None = await asyncio.wrap_future(
+            self._call("stop", state=RecordingState.COMPLETE)
+        )
+        return result
+
+    def close(self, timeout_s: float = 10.0) -> None:
+        """Flush; an active recording ends as interrupted; stop the thread."""
+        if not self._thread.is_alive():
+            return
+        self._active_id = None
+        try:
+            self._call("stop", state=RecordingState.INTERRUPTED).result(timeout_s)
+        finally:
+            self._queue.put(("quit", None))
+            self._thread.join(timeout_s)
+
+    # -- the writer thread -----------------------------------------------------------------------
+    def _run(self) -> None:
+        while True:
+            try:
+                op, payload = self._queue.get(timeout=self.flush_after_s / 2)
+            except queue.Empty:
+                if self._pending_n and time.monotonic() - self._last_write >= self.flush_after_s:
+                    self._write(final=True)
+                continue
+            if op == "rows":
+                if self._active is not None:
+                    self._pending.append(payload)
+                    self._pending_n += payload.shape[0]
+                    if self._pending_n >= self.chunk_samples and self._queue.empty():
+                        self._write(final=False)
+                    elif self._pending_n >= 20 * self.chunk_samples:
+                        self._write(final=False)  # backlog: write many chunks in one go
+                continue
+            if op == "quit":
+                return
+            args, fut = payload
+            try:
+                fut.set_result(getattr(self, f"_op_{op}")(**args))
+            except Exception as exc:
+                self.errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                log.exception("recorder %s failed", op)
+                fut.set_exception(RecorderError(self.last_error))
+
+    def _op_start(self, session_id: int | None, trial_id: int | None) -> int:
+        if self._active is not None:
+            self._op_stop(RecordingState.COMPLETE)
+        with self.engine.begin() as conn:
+            result = conn.execute(
+                insert(Recording).values(
+                    session_id=session_id,
+                    trial_id=trial_id,
+                    state=RecordingState.RECORDING.value,
+                    rate_hz=self.rate_hz,
+                    started_at=utcnow(),
+                    n_samples=0,
+                )
+            )
+            pk = result.inserted_primary_key
+            assert pk is not None
+            rec_id = int(pk[0])
+        self._active = _Active(rec_id, started_s=time.monotonic())
+        self._active_id = rec_id
+        return rec_id
+
+    def _op_stop(self, state: RecordingState) -> dict[str, Any] | None:
+        active = self._active
+        if active is None:
+            return None
+        # offer() stopped queueing when stop was asked (the caller cleared _active_id): each batch
+        # is ahead of this message in the FIFO and has been appended already.
+        self._active_id = None
+        self._write(final=True, state=state)
+        self._active = None
+        return {
+            "recording_id": active.recording_id,
+            "n_samples": active.n_samples,
+            "chunks": active.chunk_index,
+            "state": state.value,
+        }
+
+    def _write(self, *, final: bool, state: RecordingState | None = None) -> None:
+        """Write whole chunks (and, when `final`, the remainder) in one transaction."""
+        active = self._active
+        self._last_write = time.monotonic()
+        if active is None:
+            self._pending.clear()
+            self._pending_n = 0
+            return
+        rows = np.concatenate(self._pending) if self._pending else np.empty((0, len(self.columns)))
+        n_whole = (rows.shape[0] // self.chunk_samples) * self.chunk_samples
+        cut = rows.shape[0] if final else n_whole
+        to_write, rest = rows[:cut], rows[cut:]
+        chunks: list[dict[str, Any]] = []
+        names = ",".join(self.columns)
+        for start in range(0, to_write.shape[0], self.chunk_samples):
+            part = to_write[start : start + self.chunk_samples]
+            chunks.append(
+                {
+                    "recording_id": active.recording_id,
+                    "chunk_index": active.chunk_index + len(chunks),
+                    "t_start_s": float(part[0, self._t_col]),
+                    "t_end_s": float(part[-1, self._t_col]),
+                    "n_samples": int(part.shape[0]),
+                    "columns": names,
+                    "data": np.ascontiguousarray(part.T, dtype="<f8").tobytes(),
+                }
+            )
+        n_new = int(to_write.shape[0])
+        try:
+            with self.engine.begin() as conn:
+                if chunks:
+                    conn.execute(insert(SampleChunk), chunks)
+                values: dict[str, Any] = {"n_samples": active.n_samples + n_new}
+                if state is not None:
+                    values.update(state=state.value, ended_at=utcnow())
+                if chunks or state is not None:
+                    conn.execute(
+                        update(Recording)
+                        .where(Recording.id == active.recording_id)
+                        .values(**values)
+                    )
+        except Exception as exc:  # keep the samples for the next attempt; count the failure
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            log.error("recorder write failed: %s", self.last_error)
+            if rows.shape[0] > 600 * self.rate_hz:  # bound memory: keep at most 10 min
+                self.dropped_samples += rows.shape[0] - int(600 * self.rate_hz)
+                rows = rows[-int(600 * self.rate_hz) :]
+            self._pending = [rows]
+            self._pending_n = rows.shape[0]
+            return
+        active.chunk_index += len(chunks)
+        active.n_samples += n_new
+        self.written_samples += n_new
+        self.written_chunks += len(chunks)
+        self._pending = [rest] if rest.shape[0] else []
+        self._pending_n = int(rest.shape[0])

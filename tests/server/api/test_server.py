@@ -1,0 +1,312 @@
+"""The real server on the simulator: REST, auth, telemetry websocket, e-stop, recording.
+
+One `teletherm serve` subprocess for the module (uvicorn on a free loopback port, the control
+loop in its own process); the tests use it through HTTP and real websockets clients only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import sqlite3
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from websockets.asyncio.client import connect
+from websockets.exceptions import InvalidStatus
+
+from tests.server.api.server_proc import TOKEN, Server
+from tests.server.api.wsclient import Telemetry, collect, url
+
+RATE_HZ = 500.0  # the loop's rate in these tests (1 kHz is measured by bench/loop_latency.py)
+
+INTERFACE_COLUMNS = {
+    "t_s",
+    "T_finger_c",
+    "T_display_c",
+    "T_robot_c",
+    "T_object_c",
+    "phi_master_w",
+    "phi_slave_w",
+    "i_master_a",
+    "i_slave_a",
+    "contact",
+    "T_display_plate_c",
+    "T_robot_plate_c",
+    "v_master_v",
+    "v_slave_v",
+}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    data = tmp_path_factory.mktemp("serve")
+    srv = Server(
+        data,
+        TELETHERM_RATE=str(RATE_HZ),
+        TELETHERM_COUPLING="flux-temperature",
+        TELETHERM_WS_QUEUE_FRAMES="8",
+    )
+    with srv:
+        yield srv
+
+
+def run(coro):  # type: ignore[no-untyped-def]
+    return asyncio.run(coro)
+
+
+def test_health_needs_no_token_and_reports_the_loop(server: Server) -> None:
+    health = server.get("/api/health", auth=False)
+    assert health["status"] == "ok"
+    assert health["mode"] == "sim"
+    loop = health["loop"]
+    assert loop["rate_hz"] == RATE_HZ
+    assert loop["ticks"] > 0
+    assert set(loop["lateness_us"]) == {"p50", "p99", "max"}
+    assert (
+        0 <= loop["lateness_us"]["p50"] <= loop["lateness_us"]["p99"] <= loop["lateness_us"]["max"]
+    )
+    assert loop["missed_deadlines"] >= 0
+    assert health["safety"]["state"] == "ok" and health["safety"]["estop"] is False
+    (link,) = health["links"].values()
+    assert link["connected"] is True and link["frames_rx"] > 0
+
+
+def test_experimenter_endpoints_need_the_token(server: Server) -> None:
+    status, _ = server.request("GET", "/api/control", auth=False)
+    assert status == 401
+    status, body = server.request("GET", "/api/control")
+    assert status == 200 and body["coupling"] == "flux-temperature"
+    req = urllib.request.Request(
+        server.base + "/api/control", headers={"Authorization": "Bearer nope"}
+    )
+    with pytest.raises(urllib.error.HTTPError) as err:
+        urllib.request.urlopen(req, timeout=5)
+    assert err.value.code == 401
+    with pytest.raises(InvalidStatus):
+        run(collect(url(server.ws, token=None), 1.0))
+    with pytest.raises(InvalidStatus):
+        run(collect(url(server.ws, token="wrong"), 1.0))
+
+
+def test_login_cookie_is_httponly_samesite_and_opens_the_websocket(server: Server) -> None:
+    class NoRedirect(urllib.request.HTTPRedirectHandler):
+        def redirect_request(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+            return None
+
+    opener = urllib.request.build_opener(NoRedirect)
+    with pytest.raises(urllib.error.HTTPError) as err:
+        opener.open(f"{server.base}/login?token={TOKEN}", timeout=5)
+    assert err.value.code == 303
+    cookie = err.value.headers["set-cookie"]
+    assert "HttpOnly" in cookie and "samesite=strict" in cookie.lower()
+    assert TOKEN not in cookie  # the cookie holds a MAC of the token, not the token
+    pair = cookie.split(";")[0]
+    tel = run(
+        collect(
+            url(server.ws, token=None, history=0),
+            0.5,
+            additional_headers={"Cookie": pair},
+        )
+    )
+    assert tel.hello["type"] == "hello"
+    # the token is printed once, in the console URL, and never logged
+    leaks = [line for line in server.log().splitlines() if TOKEN in line]
+    assert len(leaks) == 1 and leaks[0].startswith("teletherm: console"), leaks
+
+
+def _assert_consecutive(ticks: np.ndarray, step: int) -> None:
+    assert ticks.size > 10
+    assert np.all(np.diff(ticks) == step), np.unique(np.diff(ticks))
+
+
+def test_samples_arrive_at_the_loop_rate(server: Server) -> None:
+    tel = run(collect(url(server.ws, history=0), 1.0))
+    assert tel.hello["rate_hz"] == RATE_HZ and tel.hello["decimation"] == 1
+    assert set(tel.hello["columns"]) >= INTERFACE_COLUMNS
+    ticks = tel.column("tick")
+    _assert_consecutive(ticks, 1)  # every tick, none lost, none repeated
+    # Absolute deadlines: the mean sample spacing is the period (jitter averages out).
+    t = tel.column("t_s")
+    assert np.mean(np.diff(t)) == pytest.approx(1.0 / RATE_HZ, rel=0.02)
+    assert np.all(np.isfinite(tel.column("T_display_c")))
+    # batched: many samples per frame (default every 20 ms = 10 samples at 500 Hz)
+    assert ticks.size / len(tel.frames) > 3
+
+
+def test_decimation_keeps_every_nth_tick(server: Server) -> None:
+    tel = run(collect(url(server.ws, rate=50, history=0), 1.0))
+    assert tel.hello["rate_hz"] == 50.0 and tel.hello["decimation"] == 10
+    ticks = tel.column("tick")
+    assert np.all(ticks % 10 == 0)
+    _assert_consecutive(ticks, 10)
+
+
+def test_binary_format_decodes_to_the_same_columns(server: Server) -> None:
+    tel = run(collect(url(server.ws, format="binary", history=0), 0.6))
+    assert tel.hello["format"] == "binary"
+    _assert_consecutive(tel.column("tick"), 1)
+    assert np.all(np.isfinite(tel.column("T_robot_c")))
+
+
+def test_history_on_connect_joins_the_live_stream_without_gap(server: Server) -> None:
+    time.sleep(max(0.0, 1.2 - server.get("/api/health")["loop"]["uptime_s"]))
+    tel = run(collect(url(server.ws, history=1), 0.5))
+    assert tel.hello["history_samples"] == int(RATE_HZ * 1.0)
+    _assert_consecutive(tel.column("tick"), 1)  # history then live: no gap, no overlap
+
+
+def test_bad_query_is_refused(server: Server) -> None:
+    for query in ({"rate": 0}, {"rate": 5000}, {"format": "xml"}, {"history": 1e6}):
+        with pytest.raises(InvalidStatus):
+            run(collect(url(server.ws, **query), 0.5))
+
+
+def test_estop_makes_the_drive_safe_at_the_next_tick(server: Server) -> None:
+    async def scenario() -> tuple[dict, Telemetry]:
+        tel = Telemetry()
+        async with connect(url(server.ws, history=0), max_size=None) as ws:
+            while not (tel.frames and tel.column("drive_on").size > 20):
+                tel.add(await ws.recv())
+            assert tel.column("drive_on")[-1] == 1.0  # flux-temperature holds the display
+            status, reply = await asyncio.to_thread(
+                server.request, "POST", "/api/control/estop", {"reason": "test"}, False
+            )
+            assert status == 200, reply
+            while tel.column("tick").size == 0 or tel.column("tick")[-1] < reply["tick"] + 3:
+                tel.add(await asyncio.wait_for(ws.recv(), 5))
+        return reply, tel
+
+    reply, tel = run(scenario())
+    ticks = tel.column("tick")
+    at = int(np.flatnonzero(ticks == reply["tick"])[0])
+    before, after = slice(at - 5, at), slice(at, None)
+    assert np.all(tel.column("drive_on")[before] == 1.0)  # on until the e-stop...
+    assert np.all(tel.column("drive_on")[after] == 0.0)  # ...off from its tick on
+    assert np.all(tel.column("cmd_master_a")[after] == 0.0)
+    assert np.all(tel.column("cmd_slave_a")[after] == 0.0)
+    assert any(e.get("event") == "estop" for e in tel.events)
+    health = server.get("/api/health", auth=False)
+    assert health["safety"]["estop"] is True and health["status"] == "degraded"
+    status, _ = server.request("POST", "/api/control/reset", auth=False)
+    assert status == 401  # anyone may stop; only the experimenter may reset
+    status, body = server.request("POST", "/api/control/reset")
+    assert status == 200 and body["reset"] is True
+
+
+def test_limits_are_validated_against_the_supervisor(server: Server) -> None:
+    cases = {
+        "display_max_c": 60.0,  # beyond the absolute 48 C
+        "absolute_max_c": 47.0,  # start-up only
+        "max_current_a": -1.0,
+        "frobnicate": 1.0,
+    }
+    for field, value in cases.items():
+        status, body = server.request("PUT", "/api/control/limits", {field: value})
+        assert status == 422, (field, body)
+        assert body["detail"][0]["loc"] == ["body", field]
+    status, body = server.request("PUT", "/api/control/limits", {"display_max_c": 42.0})
+    assert status == 200, body
+    assert server.get("/api/control/limits")["display_max_c"]["value"] == 42.0
+    assert server.request("PUT", "/api/control/limits", {"display_max_c": 43.0})[0] == 200
+    status, body = server.request("PUT", "/api/control/neutral", {"neutral_c": 40.0})
+    assert status == 422 and body["detail"][0]["loc"] == ["body", "neutral_c"]
+    status, body = server.request("PUT", "/api/control/coupling", {"coupling": "telepathy"})
+    assert status == 422 and body["detail"][0]["loc"] == ["body", "coupling"]
+    status, body = server.request(
+        "PUT", "/api/control/gains", {"gains": {"no_such_loop": {"kp": 1.0}}}
+    )
+    assert status == 422 and body["detail"][0]["loc"] == ["body", "gains"]
+
+
+def test_touch_and_release_are_events_and_contact_samples(server: Server) -> None:
+    async def scenario() -> Telemetry:
+        tel = Telemetry()
+        async with connect(url(server.ws, history=0, rate=100), max_size=None) as ws:
+            tel.add(await ws.recv())
+            status, body = await asyncio.to_thread(
+                server.request,
+                "POST",
+                "/api/sim/touch",
+                {"material": "aluminum", "object_temp_c": 23},
+            )
+            assert status == 200, body
+            while not any(e["event"] == "contact" and e["contact"] for e in tel.events):
+                tel.add(await asyncio.wait_for(ws.recv(), 5))
+            status, _ = await asyncio.to_thread(server.request, "POST", "/api/sim/release")
+            assert status == 200
+            while not any(e["event"] == "contact" and not e["contact"] for e in tel.events):
+                tel.add(await asyncio.wait_for(ws.recv(), 5))
+        return tel
+
+    tel = run(scenario())
+    assert np.any(tel.column("contact") == 1.0)
+    status, body = server.request("POST", "/api/sim/touch", {"material": "unobtainium"})
+    assert status == 422 and body["detail"][0]["loc"] == ["body", "material"]
+
+
+def test_a_client_that_stops_reading_does_not_disturb_the_others(server: Server) -> None:
+    async def scenario() -> tuple[Telemetry, Telemetry]:
+        # The stalled client: a tiny receive window (set before connecting), never reads.
+        raw = socket.socket()
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)
+        raw.connect(("127.0.0.1", server.port))
+        stalled = await connect(
+            url(server.ws, history=0), sock=raw, max_size=None, max_queue=1, compression=None
+        )
+        good = await collect(url(server.ws, history=0), 3.0)
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # now read quickly
+        late = Telemetry()
+        try:
+            end = time.monotonic() + 5
+            while not late.dropped and time.monotonic() < end:
+                late.add(await asyncio.wait_for(stalled.recv(), 5))
+        finally:
+            await stalled.close()
+        return good, late
+
+    good, late = run(scenario())
+    _assert_consecutive(good.column("tick"), 1)  # the reading client lost nothing
+    assert not good.dropped
+    assert late.dropped and late.dropped[0]["frames"] > 0  # the stalled one was told
+    health = server.get("/api/health", auth=False)
+    assert health["loop"]["dropped_samples"] == 0  # the loop itself lost nothing
+
+
+def test_a_free_recording_stores_every_sample(server: Server) -> None:
+    status, body = server.request("POST", "/api/recording/start", {})
+    assert status == 200, body
+    rec_id = body["recording_id"]
+    time.sleep(1.5)
+    status, summary = server.request("POST", "/api/recording/stop")
+    assert status == 200 and summary["recording_id"] == rec_id
+    assert summary["state"] == "complete" and summary["n_samples"] > 0
+    db = sqlite3.connect(Path(server.data_dir) / "teletherm.db")
+    try:
+        rows = db.execute(
+            "SELECT chunk_index, n_samples, columns, data, t_start_s, t_end_s FROM sample_chunks "
+            "WHERE recording_id = ? ORDER BY chunk_index",
+            (rec_id,),
+        ).fetchall()
+        (n_rec, state) = db.execute(
+            "SELECT n_samples, state FROM recordings WHERE id = ?", (rec_id,)
+        ).fetchone()
+    finally:
+        db.close()
+    assert [r[0] for r in rows] == list(range(len(rows)))
+    assert sum(r[1] for r in rows) == n_rec == summary["n_samples"]
+    assert state == "complete"
+    columns = rows[0][2].split(",")
+    ticks = []
+    for _, n, _, blob, t0, t1 in rows:
+        data = np.frombuffer(blob, dtype="<f8").reshape(len(columns), n)
+        ticks.append(data[columns.index("tick")])
+        assert data[columns.index("t_s")][0] == t0 and data[columns.index("t_s")][-1] == t1
+    _assert_consecutive(np.concatenate(ticks), 1)  # every sample, in order
+    assert status == 200
+    status, _ = server.request("POST", "/api/recording/stop")
+    assert status == 409
