@@ -162,6 +162,9 @@ def _fault_changes(args: tuple[str, ...]) -> tuple[dict[str, float], str | None]
             changes[FAULT_KEYS[key]] = float(value)
         except ValueError:
             raise ValueError(f"fault {key} needs a number, got {value!r}") from None
+    from drivers.emulator import FaultConfig
+
+    FaultConfig(**changes)  # raises ValueError naming a value out of range
     return changes, board
 
 

@@ -244,3 +244,113 @@ def test_bad_parameters_are_refused(backend: StandInBoard) -> None:
         Emulator(backend, watchdog_s=0.001)
     with pytest.raises(ValueError, match="probability"):
         FaultConfig(drop_p=1.5)
+
+
+# -- with the simulator behind it, and through the command line ------------------------
+
+
+def test_simboard_backend_serves_contact_events() -> None:
+    from drivers.sim.board import SimBoard
+
+    with Emulator(SimBoard(watchdog_s=None), layout="two", rate_hz=200.0) as emu:
+        host = RawHost(emu.path("slave"))
+        try:
+            host.send(Hello())
+            tel = host.wait(is_(Telemetry)).message
+            assert isinstance(tel, Telemetry) and not tel.channels[0].contact
+            emu.touch("aluminum", 15.0)
+            host.wait(lambda f: isinstance(f.message, Telemetry) and f.message.channels[0].contact)
+            emu.release()
+            host.wait(
+                lambda f: isinstance(f.message, Telemetry) and not f.message.channels[0].contact
+            )
+        finally:
+            host.close()
+
+
+def _start_cli(*args: str) -> tuple[object, dict[str, str]]:
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server", "board-emulator", *args],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    lines: dict[str, str] = {}
+    expected = 1 if "one" in args else 2
+    assert proc.stdout is not None
+    while len(lines) < expected:
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read() if proc.stderr else "emulator exited"
+        name, path = line.split()
+        lines[name] = path
+    return proc, lines
+
+
+def test_cli_prints_one_line_per_board_and_serves_a_scenario(tmp_path: object) -> None:
+    import subprocess
+    import time
+
+    from drivers.rig import Rig
+    from drivers.serial_board import SerialBoard
+
+    scenario = os.path.join(str(tmp_path), "touch.txt")
+    with open(scenario, "w") as fh:
+        fh.write("# time event args\n0.0 touch nylon 20   # at once\n")
+    proc, lines = _start_cli("--scenario", scenario, "--drop", "0.05", "--duration", "30")
+    assert isinstance(proc, subprocess.Popen)
+    try:
+        assert set(lines) == {"master", "slave"}
+        assert all(p.startswith("/dev/pts/") for p in lines.values())
+        rig = Rig.from_ports(lines["master"], lines["slave"])
+        rig.connect()
+        try:
+            board = rig.boards["slave"]
+            deadline = time.monotonic() + 10
+            while not rig.read(time.monotonic())[Side.SLAVE].contact:
+                assert time.monotonic() < deadline, "the scripted touch never showed"
+                time.sleep(0.01)
+            proc.stdin.write("release\n")  # type: ignore[union-attr]
+            proc.stdin.flush()  # type: ignore[union-attr]
+            while rig.read(time.monotonic())[Side.SLAVE].contact:
+                assert time.monotonic() < deadline, "the stdin release never showed"
+                time.sleep(0.01)
+            assert isinstance(board, SerialBoard)
+            assert board.wait_for(lambda: board.stats().lost_frames > 0, 10.0)  # --drop works
+        finally:
+            rig.close()
+        proc.stdin.write("quit\n")  # type: ignore[union-attr]
+        proc.stdin.flush()  # type: ignore[union-attr]
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for stream in (proc.stdin, proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("0.5 touch unobtainium 20\n", "touch.txt:1: unknown material"),
+        ("# ok\nsoon release\n", "touch.txt:2: expected 'TIME_S EVENT"),
+        ("1 fly\n", "unknown event 'fly'"),
+        ("1 faults drop=2\n", "probability"),
+    ],
+)
+def test_cli_refuses_a_bad_scenario_before_opening_anything(
+    tmp_path: object, content: str, message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from server.cli import main
+
+    scenario = os.path.join(str(tmp_path), "touch.txt")
+    with open(scenario, "w") as fh:
+        fh.write(content)
+    assert main(["board-emulator", "--scenario", scenario, "--no-stdin"]) == 2
+    out, err = capsys.readouterr()
+    assert message in err and out == ""
