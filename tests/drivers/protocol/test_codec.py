@@ -185,3 +185,15 @@ def test_unrepresentable_messages_raise_message_error() -> None:
 )
 def test_seq_gap_wraps(prev: int, cur: int, gap: int) -> None:
     assert seq_gap(prev, cur) == gap
+
+
+def test_frame_sizes_of_the_byte_budget() -> None:
+    """docs/protocol.md's budget, from the layout by hand: 3 header + body + 4 CRC, +1 COBS
+    code byte (payload < 254), +1 delimiter. Telemetry body 6 + 23 per channel."""
+    ch = TelemetryChannel(1.0, 2.0, 3.0, 4.0, 5.0, 6, True)
+    sp = Setpoint(DriveMode.CURRENT, 1.0)
+    assert len(encode_frame(Telemetry(1, 2, (ch, ch)), 0)) == 3 + 6 + 2 * 23 + 4 + 2 == 61
+    assert len(encode_frame(Telemetry(1, 2, (ch,)), 0)) == 3 + 6 + 23 + 4 + 2 == 38
+    assert len(encode_frame(Command((sp, sp)), 0)) == 3 + 2 * 5 + 4 + 2 == 19
+    assert len(encode_frame(Command((sp,)), 0)) == 3 + 5 + 4 + 2 == 14
+    assert len(encode_frame(Heartbeat(1), 0)) == 13
