@@ -1,0 +1,176 @@
+"""Ranked material candidates, with probabilities, from an effusivity posterior.
+
+Each catalogue material is a hypothesis "the object's 1/e is w_m, give or take the catalogue's own
+spread" (handbook values of one named material scatter by ~10 %: Callister vs Incropera in
+REFERENCES sec. 1). A contact's estimator posterior is Gaussian in w = 1/e, so the evidence for
+material m is the Gaussian N(w_m; w_hat, s_w^2 + (rel_sd w_m)^2). One more hypothesis, "unknown",
+spreads its prior log-uniformly over 10..1e5 W s^0.5 m^-2 K^-1: it wins when the data pin e down
+far from every catalogue entry. Bayes' rule with a uniform prior over materials does the rest.
+
+This is honest about what thermal cues cannot separate: copper and aluminum differ by ~1.5x in e,
+marble and granite by 5 %, oak/PVC and pine/rubber by 3-5 %; their probabilities split rather
+than a confident wrong answer.
+
+A library is a plain tuple of `Candidate`s: the catalogue (`catalogue_library`) or a lab's own
+calibrated objects (`library_from_json`). Imports: numpy, the material catalogue, the estimator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.sim.materials import MATERIALS, Material
+from server.identification.estimator import EffusivityEstimate
+
+UNKNOWN = "unknown"
+
+#: Groups reported in accuracies (`Material.group`); "tissue" (the operator's skin) is no object.
+OBJECT_GROUPS = ("metal", "stone_glass", "polymer", "wood", "foam")
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    """One object class the classifier can name: effusivity (W s^0.5 m^-2 K^-1) and its spread."""
+
+    name: str
+    group: str
+    effusivity: float
+    rel_sd: float = 0.08
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.effusivity) and self.effusivity > 0):
+            raise ValueError(f"{self.name}: effusivity must be positive, got {self.effusivity!r}")
+        if not (math.isfinite(self.rel_sd) and 0 < self.rel_sd < 1):
+            raise ValueError(f"{self.name}: rel_sd must be in (0, 1), got {self.rel_sd!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class Ranked:
+    """A candidate with its posterior probability."""
+
+    name: str
+    group: str
+    probability: float
+    effusivity: float | None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "group": self.group,
+            "probability": round(self.probability, 4),
+            "effusivity": None if self.effusivity is None else round(self.effusivity, 1),
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class Classification:
+    """Ranked candidates (best first, "unknown" among them) and the group probabilities."""
+
+    candidates: tuple[Ranked, ...]
+    groups: dict[str, float]
+
+    @property
+    def best(self) -> Ranked:
+        return self.candidates[0]
+
+    @property
+    def best_group(self) -> str:
+        return max(self.groups, key=lambda g: self.groups[g])
+
+    def probability(self, name: str) -> float:
+        return next((c.probability for c in self.candidates if c.name == name), 0.0)
+
+
+def catalogue_library(
+    materials: Iterable[Material] | None = None, rel_sd: float = 0.08
+) -> tuple[Candidate, ...]:
+    """Every object material of the catalogue (skin excluded) as a candidate."""
+    source = MATERIALS.values() if materials is None else materials
+    return tuple(
+        Candidate(m.name, m.group, m.effusivity, rel_sd) for m in source if m.group != "tissue"
+    )
+
+
+def library_from_json(path: Path) -> tuple[Candidate, ...]:
+    """A lab's own objects: `[{"name", "group", "effusivity", "rel_sd"?}, ...]`."""
+    try:
+        rows = json.loads(Path(path).read_text())
+        return tuple(
+            Candidate(
+                str(r["name"]),
+                str(r["group"]),
+                float(r["effusivity"]),
+                float(r.get("rel_sd", 0.08)),
+            )
+            for r in rows
+        )
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not a candidate library ({exc})") from exc
+
+
+class Classifier:
+    """Posterior over a library's candidates plus "unknown", from an `EffusivityEstimate`."""
+
+    def __init__(
+        self,
+        library: Sequence[Candidate] | None = None,
+        unknown_prior: float = 0.05,
+        e_range: tuple[float, float] = (10.0, 1e5),
+        bad_fit_chi2: float = 50.0,
+    ) -> None:
+        self.library = tuple(library) if library is not None else catalogue_library()
+        if not self.library:
+            raise ValueError("empty candidate library")
+        if not 0 < unknown_prior < 1:
+            raise ValueError("unknown_prior must be in (0, 1)")
+        self.unknown_prior = unknown_prior
+        self.bad_fit_chi2 = bad_fit_chi2
+        self._w = np.array([1.0 / c.effusivity for c in self.library])
+        self._w_sd = np.array([c.rel_sd / c.effusivity for c in self.library])
+        # "unknown": log-uniform in e, i.e. density 1/(w ln(wmax/wmin)) on a log grid of w.
+        lo, hi = 1.0 / e_range[1], 1.0 / e_range[0]
+        self._grid = np.geomspace(lo, hi, 600)
+        self._grid_density = 1.0 / (self._grid * math.log(hi / lo))
+
+    def classify_nothing(self) -> Classification:
+        """The answer when a contact could not be fitted at all: "unknown" with certainty."""
+        ranked = [Ranked(UNKNOWN, UNKNOWN, 1.0, None)] + [
+            Ranked(c.name, c.group, 0.0, c.effusivity) for c in self.library
+        ]
+        return Classification(tuple(ranked), {UNKNOWN: 1.0})
+
+    def classify(self, est: EffusivityEstimate) -> Classification:
+        w_hat, s = est.w_mean, max(est.w_sd, 1e-12)
+        var = s**2 + self._w_sd**2
+        like = np.exp(-0.5 * (self._w - w_hat) ** 2 / var) / np.sqrt(2 * math.pi * var)
+        g = np.exp(-0.5 * ((self._grid - w_hat) / s) ** 2) / (math.sqrt(2 * math.pi) * s)
+        like_unknown = float(np.trapezoid(g * self._grid_density, self._grid))
+        prior_m = (1.0 - self.unknown_prior) / len(self.library)
+        joint = np.append(like * prior_m, like_unknown * self.unknown_prior)
+        if est.chi2_per_dof > self.bad_fit_chi2:
+            # The contact does not look like a semi-infinite body at all: do not name anything.
+            joint = np.zeros_like(joint)
+            joint[-1] = 1.0
+        total = float(joint.sum())
+        post = (
+            joint / total
+            if total > 0 and math.isfinite(total)
+            else np.append(np.zeros(len(self.library)), 1.0)
+        )
+        ranked = [
+            Ranked(c.name, c.group, float(p), c.effusivity)
+            for c, p in zip(self.library, post[:-1], strict=True)
+        ]
+        ranked.append(Ranked(UNKNOWN, UNKNOWN, float(post[-1]), None))
+        ranked.sort(key=lambda r: -r.probability)
+        groups: dict[str, float] = {}
+        for r in ranked:
+            groups[r.group] = groups.get(r.group, 0.0) + r.probability
+        return Classification(tuple(ranked), groups)

@@ -1,0 +1,233 @@
+"""Incremental identification: fed the slave's samples as they come, emits one event per contact.
+
+The loop (any rate from 100 Hz) hands each slave sample, or a batch, to `OnlineIdentifier.feed`.
+Before contact it keeps the last second of samples to measure the sensor noise; once the contact
+switch closes it collects the transient and, every `check_every_s`, re-estimates (`estimator`) and
+re-classifies (`classifier`). It decides when the answer is settled (group probability and the best
+candidate stable over two checks, after at least `min_after_s`) or at `deadline_s` (1 s: the
+issue's "within a second of contact"), and returns the event
+
+    {"type": "identification", "candidates": [...], "effusivity": ..., "uncertainty": ...,
+     "after_s": ..., ...}
+
+exactly once per contact. A release before the decision decides with what there is (if at least
+`min_after_s` of contact was seen), else drops the contact silently. Never raises on bad samples:
+non-finite samples are skipped, and a contact whose data cannot be fitted yields an "unknown".
+
+Time is a parameter (the samples' own `t_s`); nothing here sleeps or reads a clock. Imports:
+numpy and the identification package only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from server.identification.classifier import UNKNOWN, Classification, Classifier
+from server.identification.estimator import (
+    EffusivityEstimate,
+    IdentificationError,
+    Noise,
+    SensorModel,
+    Window,
+    estimate,
+)
+
+
+@dataclass(frozen=True, slots=True)
+class DecisionRule:
+    """When the online identifier commits to an answer (times in s after contact)."""
+
+    min_after_s: float = 0.4
+    deadline_s: float = 1.0
+    check_every_s: float = 0.1
+    group_probability: float = 0.97
+    candidate_probability: float = 0.85
+    max_candidates: int = 6
+
+    def __post_init__(self) -> None:
+        if not (0 < self.min_after_s <= self.deadline_s and self.check_every_s > 0):
+            raise ValueError(f"bad decision rule {self!r}")
+
+
+def make_event(
+    est: EffusivityEstimate | None,
+    result: Classification,
+    contact_t_s: float,
+    max_candidates: int = 6,
+) -> dict[str, Any]:
+    """The telemetry event for one decided contact (JSON-safe: no inf or NaN)."""
+
+    def finite(x: float, digits: int) -> float | None:
+        return round(x, digits) if math.isfinite(x) else None
+
+    event: dict[str, Any] = {
+        "type": "identification",
+        "candidates": [c.as_dict() for c in result.candidates[:max_candidates]],
+        "best": result.best.name,
+        "group": result.best_group,
+        "group_probability": round(result.groups[result.best_group], 4),
+        "contact_t_s": round(contact_t_s, 6),
+        "effusivity": None,
+        "effusivity_low": None,
+        "effusivity_high": None,
+        "uncertainty": None,
+        "object_temp_c": None,
+        "after_s": None,
+    }
+    if est is not None:
+        lo, hi = est.effusivity_interval
+        event.update(
+            effusivity=finite(est.effusivity, 1),
+            effusivity_low=finite(lo, 1),
+            effusivity_high=finite(hi, 1),
+            uncertainty=finite(est.relative_uncertainty, 4),
+            object_temp_c=finite(est.temp_c, 3),
+            after_s=round(est.after_s, 4),
+        )
+    return event
+
+
+class OnlineIdentifier:
+    """One per slave channel. Feed samples in time order; collect the events it returns."""
+
+    def __init__(
+        self,
+        model: SensorModel | None = None,
+        classifier: Classifier | None = None,
+        window: Window | None = None,
+        rule: DecisionRule | None = None,
+        precontact_s: float = 1.0,
+    ) -> None:
+        self.model = model or SensorModel()
+        self.classifier = classifier or Classifier()
+        self.window = window or Window()
+        self.rule = rule or DecisionRule()
+        self.precontact_s = precontact_s
+        self._pre: deque[tuple[float, float, float]] = deque()
+        self._post_t: list[float] = []
+        self._post_temp: list[float] = []
+        self._post_flux: list[float] = []
+        self._contact_t: float | None = None
+        self._last_free_t: float | None = None
+        self._noise: Noise | None = None
+        self._decided = False
+        self._next_check = 0.0
+        self._last_best: tuple[str, str] | None = None
+
+    @property
+    def in_contact(self) -> bool:
+        return self._contact_t is not None
+
+    def feed(
+        self, t_s: float, face_temp_c: float, flux_w: float, contact: bool
+    ) -> dict[str, Any] | None:
+        """One slave sample. Returns the identification event when this sample decides it."""
+        if not (math.isfinite(t_s) and math.isfinite(face_temp_c) and math.isfinite(flux_w)):
+            return None
+        if not contact:
+            event = self._release(t_s) if self._contact_t is not None else None
+            self._pre.append((t_s, face_temp_c, flux_w))
+            while self._pre and self._pre[0][0] < t_s - self.precontact_s:
+                self._pre.popleft()
+            self._last_free_t = t_s
+            return event
+        if self._contact_t is None:
+            self._start(t_s)
+        if self._decided:
+            return None
+        self._post_t.append(t_s)
+        self._post_temp.append(face_temp_c)
+        self._post_flux.append(flux_w)
+        assert self._contact_t is not None
+        after = t_s - self._contact_t
+        if after + 1e-9 < self._next_check:
+            return None
+        self._next_check = after + self.rule.check_every_s
+        return self._check(after, final=after >= self.rule.deadline_s - 1e-9)
+
+    def feed_batch(
+        self,
+        t_s: Iterable[float],
+        face_temp_c: Iterable[float],
+        flux_w: Iterable[float],
+        contact: Iterable[bool],
+    ) -> list[dict[str, Any]]:
+        """Many samples at once (e.g. a telemetry batch); returns the events in order."""
+        events = []
+        for t, temp, flux, c in zip(t_s, face_temp_c, flux_w, contact, strict=True):
+            event = self.feed(float(t), float(temp), float(flux), bool(c))
+            if event is not None:
+                events.append(event)
+        return events
+
+    def _start(self, t_s: float) -> None:
+        last = self._last_free_t
+        # The switch closed somewhere between the last free sample and this one: take the middle.
+        self._contact_t = t_s if last is None or t_s - last > 0.05 else 0.5 * (last + t_s)
+        pre = list(self._pre)
+        self._noise = Noise.from_precontact([p[1] for p in pre], [p[2] for p in pre], self.model)
+        self._post_t, self._post_temp, self._post_flux = [], [], []
+        self._decided = False
+        self._last_best = None
+        self._next_check = self.rule.min_after_s
+
+    def _release(self, t_s: float) -> dict[str, Any] | None:
+        event = None
+        if not self._decided and self._contact_t is not None and self._post_t:
+            after = self._post_t[-1] - self._contact_t
+            if after >= self.rule.min_after_s - 1e-9:
+                event = self._check(after, final=True)
+        self._contact_t = None
+        self._pre.clear()
+        return event
+
+    def _estimate(self, after_s: float) -> EffusivityEstimate | None:
+        assert self._contact_t is not None
+        window = Window(
+            skip_s=self.window.skip_s,
+            end_s=max(after_s, self.window.skip_s + 4 * self.window.bin_s),
+            bin_s=self.window.bin_s,
+        )
+        try:
+            return estimate(
+                np.asarray(self._post_t),
+                np.asarray(self._post_temp),
+                np.asarray(self._post_flux),
+                self._contact_t,
+                self.model,
+                window,
+                self._noise,
+            )
+        except IdentificationError:
+            return None
+
+    def _check(self, after_s: float, final: bool) -> dict[str, Any] | None:
+        assert self._contact_t is not None
+        est = self._estimate(after_s)
+        if est is None:
+            if not final:
+                return None
+            result = self.classifier.classify_nothing()
+        else:
+            result = self.classifier.classify(est)
+        best = (result.best.name, result.best_group)
+        stable = best == self._last_best
+        self._last_best = best
+        confident = (
+            result.groups[result.best_group] >= self.rule.group_probability
+            and (
+                result.best.probability >= self.rule.candidate_probability
+                or result.best.group == "metal"  # metals among themselves: the group is the answer
+            )
+            and result.best.name != UNKNOWN
+        )
+        if not (final or (stable and confident)):
+            return None
+        self._decided = True
+        return make_event(est, result, self._contact_t, self.rule.max_candidates)
