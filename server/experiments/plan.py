@@ -81,6 +81,7 @@ class PlannedTrial:
             "kind": self.kind,
             "intervals": [s.model_dump(mode="json") for s in self.stimuli],
             "labels": [s.name for s in self.stimuli],
+            "effusivities": [s.effusivity_value for s in self.stimuli],
             **self.extra,
         }
         if self.ramp is not None:

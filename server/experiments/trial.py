@@ -239,6 +239,9 @@ class TrialMachine:
     def abort(self, now_ns: int, cause: str = "aborted", outcome: str = "aborted") -> list[Effect]:
         return self._end(TrialState.ABORTED, now_ns, cause, outcome)
 
+    def interrupt(self, now_ns: int, cause: str = "server shutting down") -> list[Effect]:
+        return self._end(TrialState.INTERRUPTED, now_ns, cause, "interrupted")
+
     def _end(self, to: TrialState, now_ns: int, cause: str, outcome: str) -> list[Effect]:
         if self.done:
             return []

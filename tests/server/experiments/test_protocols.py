@@ -258,7 +258,7 @@ def test_bad_definitions_are_clear() -> None:
         load_definition({"kind": "method_of_limits", "name": "m", "cutoff_cold_c": 33})
     with pytest.raises(DefinitionError, match="baseline_c"):
         load_definition({"kind": "method_of_limits", "name": "m", "baseline_c": 45})
-    with pytest.raises(DefinitionError, match="neither JSON nor YAML|mapping"):
+    with pytest.raises(DefinitionError, match=r"neither JSON nor YAML|mapping"):
         load_definition("[: bad")
     yaml_text = "kind: identification\nname: y\nitems:\n" + "".join(
         f"  - answer: {a}\n    stimulus: {{type: physical, label: {a} block}}\n"

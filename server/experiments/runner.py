@@ -1,0 +1,543 @@
+"""The session runner: owns the I/O around the pure protocol and trial state machines.
+
+One `SessionRunner` per running session. It asks the protocol for the next `PlannedTrial`,
+drives a `TrialMachine` with the loop's contact events, the experimenter's actions and its own
+ticker, carries out the machine's effects on the `Station`, pushes prompts to the subject's
+channel, and stores everything *as it happens*, each in one short transaction (REFERENCES §6:
+save every trial as it ends, through one writer; here every transition and every answer):
+
+- each trial row when it is planned, and its state/outcome/timestamps at every transition;
+- each transition as an `events` row (kind "transition", monotonic ns + wall clock);
+- each answer as a `responses` row in the same transaction as the transition it causes;
+- experimenter actions (kind "action") and the protocol's summary at the end (kind "info").
+
+Every path ends in a terminal state (bluesky#1012): an exception in the ticker aborts the
+session (reason logged as an event) and `close()` always runs the station's teardown.
+Experimenter actions: start, pause, resume, confirm, repeat, skip, abort, answer (on the
+subject's behalf). Anything out of order raises `RunnerError` (the API's 409).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import datetime as dt
+import logging
+import secrets
+import time
+from collections.abc import Callable
+from typing import Any
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from server.experiments.hub import SubjectChannel
+from server.experiments.plan import PlannedTrial
+from server.experiments.protocols import ExperimentProtocol, ProtocolStatus
+from server.experiments.station import Station, StationError
+from server.experiments.trial import Effect, TrialError, TrialMachine
+from server.storage.models import (
+    Event,
+    ExperimentSession,
+    Response,
+    SessionState,
+    Trial,
+    TrialState,
+    utcnow,
+)
+
+log = logging.getLogger("teletherm.experiments")
+MetricsFn = Callable[[sessionmaker[Session], int], dict[str, Any]]
+
+
+class RunnerError(Exception):
+    """An action the session cannot take now (HTTP 409), or a bad value (`status` 422)."""
+
+    def __init__(self, message: str, status: int = 409) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+class SessionRunner:
+    def __init__(
+        self,
+        factory: sessionmaker[Session],
+        session_id: int,
+        protocol: ExperimentProtocol,
+        station: Station,
+        *,
+        default_coupling: str,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        tick_s: float = 0.02,
+        metrics_fn: MetricsFn | None = None,
+    ) -> None:
+        self.factory = factory
+        self.session_id = session_id
+        self.protocol = protocol
+        self.station = station
+        self.default_coupling = default_coupling
+        self.clock_ns = clock_ns
+        self.tick_s = tick_s
+        self.metrics_fn = metrics_fn
+        self.channel = SubjectChannel()
+        self.state = SessionState.CREATED
+        self.machine: TrialMachine | None = None
+        self.trial_id: int | None = None
+        self.trial_index = 0
+        self.instruction: str | None = None
+        self.awaiting_confirm = False
+        self.prompt_id: str | None = None
+        self.error: str | None = None
+        self._persisted = 0
+        self._recording = False
+        self._presented = False
+        self._coupling: str | None = None
+        self._repeat: tuple[PlannedTrial, int] | None = None
+        self._lock = asyncio.Lock()
+        self._task: asyncio.Task[None] | None = None
+        self.finished = asyncio.Event()
+
+    # -- clocks ---------------------------------------------------------------------------------
+    def _wall(self, mono_ns: int) -> dt.datetime:
+        return utcnow() - dt.timedelta(microseconds=(self.clock_ns() - mono_ns) / 1000)
+
+    # -- experimenter actions -------------------------------------------------------------------
+    async def start(self) -> None:
+        async with self._lock:
+            if self.state is not SessionState.CREATED:
+                raise RunnerError(f"session is {self.state.value}, not created")
+            self.state = SessionState.RUNNING
+            now = self.clock_ns()
+            with self.factory() as db, db.begin():
+                row = db.get_one(ExperimentSession, self.session_id)
+                row.state = SessionState.RUNNING.value
+                row.started_at = self._wall(now)
+                db.add(self._event("action", "start", now))
+            self._task = asyncio.create_task(self._ticker(), name=f"session-{self.session_id}")
+            await self._guarded(self._next_trial())
+
+    async def pause(self) -> None:
+        await self._set_live(SessionState.PAUSED, "pause", {SessionState.RUNNING})
+
+    async def resume(self) -> None:
+        await self._set_live(SessionState.RUNNING, "resume", {SessionState.PAUSED})
+
+    async def _set_live(self, to: SessionState, action: str, allowed: set[SessionState]) -> None:
+        async with self._lock:
+            if self.state not in allowed:
+                raise RunnerError(f"cannot {action} a session that is {self.state.value}")
+            self.state = to
+            now = self.clock_ns()
+            with self.factory() as db, db.begin():
+                db.get_one(ExperimentSession, self.session_id).state = to.value
+                db.add(self._event("action", action, now))
+
+    async def confirm(self) -> None:
+        """The experimenter placed the physical object the console asked for."""
+        async with self._lock:
+            m = self._live_machine()
+            try:
+                effects = m.confirm(self.clock_ns())
+            except TrialError as exc:
+                raise RunnerError(str(exc)) from exc
+            self._action("confirm")
+            await self._guarded(self._apply(effects))
+
+    async def skip(self) -> None:
+        async with self._lock:
+            m = self._live_machine()
+            self._action("skip")
+            await self._guarded(self._apply(m.skip(self.clock_ns())))
+            await self._guarded(self._after_trial())
+
+    async def repeat(self) -> None:
+        """Abandon the current trial and present the same plan again (before its answer)."""
+        async with self._lock:
+            m = self._live_machine()
+            if m.answer is not None:
+                raise RunnerError("the trial is answered; its answer stays")
+            assert self.trial_id is not None
+            self._repeat = (m.plan, self.trial_id)
+            self._action("repeat")
+            await self._guarded(self._apply(m.abort(self.clock_ns(), "repeat", "repeated")))
+            await self._guarded(self._after_trial())
+
+    async def abort(self, reason: str = "aborted by the experimenter") -> None:
+        async with self._lock:
+            if self.state not in (SessionState.RUNNING, SessionState.PAUSED, SessionState.CREATED):
+                raise RunnerError(f"session is already {self.state.value}")
+            self._action("abort", reason)
+            await self._end_session(SessionState.ABORTED, reason)
+
+    async def on_contact(self, touching: bool) -> None:
+        """The loop's contact event (slave touching an object or not)."""
+        async with self._lock:
+            if self.machine is None or self.machine.done:
+                return
+            now = self.clock_ns()
+            with self.factory() as db, db.begin():
+                db.add(self._event("contact", "contact" if touching else "release", now))
+            await self._guarded(self._apply(self.machine.contact(touching, now)))
+
+    async def answer(
+        self,
+        answer: str,
+        *,
+        prompt_id: str | None = None,
+        reaction_time_s: float | None = None,
+        confidence: float | None = None,
+        value: float | None = None,
+        source: str = "subject",
+    ) -> dict[str, Any]:
+        """Book an answer: stored before anything else happens; never overwritten."""
+        async with self._lock:
+            m = self._live_machine()
+            if source == "subject" and (prompt_id is None or prompt_id != self.prompt_id):
+                raise RunnerError("this prompt is no longer open")
+            scale = m.plan.confidence
+            if confidence is not None and (
+                scale is None or not scale.min <= confidence <= scale.max
+            ):
+                raise RunnerError("confidence outside the protocol's scale", status=422)
+            if reaction_time_s is not None and not 0 <= reaction_time_s < 3600:
+                raise RunnerError("reaction_time_s must be in [0, 3600)", status=422)
+            now = self.clock_ns()
+            try:
+                effects = m.answer_given(answer, now, value)
+            except TrialError as exc:
+                raise RunnerError(str(exc), status=422 if "choices" in str(exc) else 409) from exc
+            given = m.answer
+            assert given is not None and self.trial_id is not None
+            correct = self.protocol.record_response(m.plan.key, answer, given.value)
+            response = Response(
+                trial_id=self.trial_id,
+                answer=answer,
+                value=given.value,
+                correct=correct,
+                reaction_time_s=reaction_time_s
+                if reaction_time_s is not None
+                else given.reaction_time_s,
+                server_reaction_time_s=given.reaction_time_s,
+                confidence=confidence,
+                source=source,
+                mono_ns=now,
+                received_at=self._wall(now),
+            )
+            self.prompt_id = None
+            self._persist(extra=[response])
+            await self._guarded(self._apply(effects))
+            return {"accepted": True, "trial_index": m.plan.key}
+
+    # -- status ---------------------------------------------------------------------------------
+    def snapshot(self) -> dict[str, Any]:
+        """The console's view (experimenter-side: includes the stimulus)."""
+        m = self.machine
+        trial: dict[str, Any] | None = None
+        if m is not None:
+            trial = {
+                "id": self.trial_id,
+                "index": self.trial_index - 1,
+                "state": m.state.value,
+                "interval": m.interval,
+                "n_intervals": len(m.plan.stimuli),
+                "block": m.plan.block_name,
+                "practice": m.plan.practice,
+                "condition": m.plan.condition,
+                "stimulus": m.plan.stimulus_json(),
+                "correct_answer": m.plan.correct_answer,
+                "answered": m.answer is not None,
+                "ramp_setpoint_c": m.ramp_setpoint_c,
+            }
+        return {
+            "session_id": self.session_id,
+            "state": self.state.value,
+            "protocol_status": self.protocol.status.value,
+            "trials_started": self.trial_index,
+            "instruction": self.instruction,
+            "awaiting_confirm": self.awaiting_confirm,
+            "trial": trial,
+            "error": self.error,
+        }
+
+    # -- the ticker -------------------------------------------------------------------------------
+    async def _ticker(self) -> None:
+        try:
+            while self.state in (SessionState.RUNNING, SessionState.PAUSED):
+                await asyncio.sleep(self.tick_s)
+                async with self._lock:
+                    await self._tick()
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # the session must still end in a terminal state
+            log.exception("session %s failed", self.session_id)
+            async with self._lock:
+                self.error = f"{type(exc).__name__}: {exc}"
+                await self._end_session(SessionState.ABORTED, f"error: {self.error}")
+
+    async def tick(self) -> None:
+        """One step of the ticker (tests with a fake clock call this instead of waiting)."""
+        async with self._lock:
+            await self._tick()
+
+    async def _tick(self) -> None:
+        if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
+            return
+        if self.machine is not None and not self.machine.done:
+            await self._apply(self.machine.tick(self.clock_ns()))
+        await self._after_trial()
+
+    async def _guarded(self, coro: Any) -> None:
+        """Run a step; a station failure aborts the session cleanly instead of hanging it."""
+        try:
+            await coro
+        except StationError as exc:
+            self.error = str(exc)
+            await self._end_session(SessionState.ABORTED, f"station: {exc}")
+            raise RunnerError(f"station failed: {exc}", status=503) from exc
+
+    async def _after_trial(self) -> None:
+        m = self.machine
+        if m is not None and m.done:
+            await self._finish_trial(m)
+        if self.machine is None and self.state is SessionState.RUNNING:
+            await self._next_trial()
+
+    # -- trials -------------------------------------------------------------------------------
+    async def _next_trial(self) -> None:
+        if self._repeat is not None:
+            plan, repeat_of = self._repeat
+            self._repeat = None
+        else:
+            next_plan = self.protocol.next_stimulus()
+            if next_plan is None:
+                if self.protocol.status is ProtocolStatus.FINISHED:
+                    await self._end_session(SessionState.COMPLETE, "protocol finished")
+                return
+            plan, repeat_of = next_plan, None
+        coupling = plan.coupling or self.default_coupling
+        if plan.ramp is None and coupling != self._coupling:
+            await self.station.set_coupling(coupling)
+            self._coupling = coupling
+        now = self.clock_ns()
+        with self.factory() as db, db.begin():
+            trial = Trial(
+                session_id=self.session_id,
+                index=self.trial_index,
+                index_in_block=plan.index_in_block,
+                practice=plan.practice,
+                condition=plan.condition,
+                staircase=plan.staircase,
+                intensity=plan.intensity,
+                stimulus={**plan.stimulus_json(), "block": plan.block_name, "key": plan.key},
+                correct_answer=plan.correct_answer,
+                coupling=coupling if plan.ramp is None else "display",
+                stimulus_window_s=plan.stimulus_window_s,
+                iti_s=plan.iti_s,
+                state=TrialState.PLANNED.value,
+                repeat_of_id=repeat_of,
+            )
+            db.add(trial)
+            db.flush()
+            self.trial_id = trial.id
+        self.trial_index += 1
+        self.machine = TrialMachine(plan)
+        self._persisted = 0
+        self._presented = False
+        if self.trial_id is not None:
+            self._recording = (
+                await self.station.start_recording(self.session_id, self.trial_id) is not None
+            )
+        await self._apply(self.machine.start(now))
+
+    async def _finish_trial(self, m: TrialMachine) -> None:
+        outstanding = self.protocol.outstanding
+        if outstanding is not None and outstanding.key == m.plan.key and self._repeat is None:
+            self.protocol.skip(m.plan.key)  # no answer: timeout, no contact, skip
+        await self._stop_recording()
+        if (
+            self.metrics_fn is not None
+            and self.trial_id is not None
+            and m.state is TrialState.COMPLETE
+        ):
+            try:
+                metrics = await asyncio.to_thread(self.metrics_fn, self.factory, self.trial_id)
+            except Exception as exc:
+                log.warning("metrics of trial %s: %s", self.trial_id, exc)
+                metrics = {}
+            if metrics:
+                with self.factory() as db, db.begin():
+                    db.get_one(Trial, self.trial_id).metrics = metrics
+        self.machine = None
+        self.instruction = None
+        self.awaiting_confirm = False
+
+    async def _stop_recording(self) -> None:
+        if self._recording:
+            self._recording = False
+            await self.station.stop_recording()
+
+    async def _apply(self, effects: list[Effect]) -> None:
+        self._persist()
+        m = self.machine
+        for effect in effects:
+            op = effect.op
+            if op == "present":
+                stim = effect.args["stimulus"]
+                if stim.type == "virtual":
+                    await self.station.present(stim)
+                    self._presented = True
+            elif op == "withdraw":
+                if self._presented:
+                    self._presented = False
+                    await self.station.withdraw()
+            elif op == "instruct":
+                self.instruction = str(effect.args["text"])
+                self.awaiting_confirm = bool(effect.args.get("confirm"))
+            elif op == "prompt":
+                assert m is not None
+                self.awaiting_confirm = False
+                self.prompt_id = secrets.token_urlsafe(12)
+                self.channel.publish(
+                    {
+                        "type": "prompt",
+                        "prompt_id": self.prompt_id,
+                        "trial_number": self.trial_index,
+                        **m.plan.subject_prompt(),
+                    }
+                )
+            elif op == "clear_prompt":
+                self.prompt_id = None
+                self.channel.publish({"type": "wait", "message": "please wait"})
+            elif op == "display":
+                await self.station.set_display(float(effect.args["temp_c"]))
+            elif op == "display_release":
+                await self.station.release_display()
+        if m is not None and m.state in (TrialState.INTER_TRIAL, *TERMINAL):
+            await self._stop_recording()
+
+    def _persist(self, extra: list[Any] | None = None) -> None:
+        """Store the machine's new transitions (and `extra` rows) in one transaction."""
+        m = self.machine
+        new = [] if m is None else m.transitions[self._persisted :]
+        if not new and not extra:
+            return
+        with self.factory() as db, db.begin():
+            for row in extra or []:
+                db.add(row)
+            if m is not None and new and self.trial_id is not None:
+                trial = db.get_one(Trial, self.trial_id)
+                for tr in new:
+                    wall = self._wall(tr.mono_ns)
+                    db.add(
+                        Event(
+                            session_id=self.session_id,
+                            trial_id=self.trial_id,
+                            kind="transition",
+                            name=tr.to_state.value,
+                            mono_ns=tr.mono_ns,
+                            wall_time=wall,
+                            source="runner",
+                            message=tr.cause,
+                            data={
+                                "from": tr.from_state.value,
+                                "to": tr.to_state.value,
+                                "interval": tr.interval,
+                            },
+                        )
+                    )
+                    if tr.from_state is TrialState.PLANNED:
+                        trial.started_at = wall
+                    if tr.to_state is TrialState.STIMULUS and trial.contact_at is None:
+                        trial.contact_at = wall
+                    if tr.to_state in TERMINAL:
+                        trial.ended_at = wall
+                trial.state = m.state.value
+                trial.outcome = m.outcome
+                self._persisted = len(m.transitions)
+
+    def _event(self, kind: str, name: str, now: int, message: str = "") -> Event:
+        return Event(
+            session_id=self.session_id,
+            trial_id=self.trial_id if self.machine is not None else None,
+            kind=kind,
+            name=name,
+            mono_ns=now,
+            wall_time=self._wall(now),
+            source="experimenter" if kind == "action" else "runner",
+            message=message,
+        )
+
+    def _action(self, name: str, message: str = "") -> None:
+        with self.factory() as db, db.begin():
+            db.add(self._event("action", name, self.clock_ns(), message))
+
+    def _live_machine(self) -> TrialMachine:
+        if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
+            raise RunnerError(f"session is {self.state.value}")
+        if self.machine is None or self.machine.done:
+            raise RunnerError("no trial is running")
+        return self.machine
+
+    # -- the end --------------------------------------------------------------------------------
+    async def _end_session(self, to: SessionState, reason: str) -> None:
+        if self.state in (SessionState.COMPLETE, SessionState.ABORTED, SessionState.INTERRUPTED):
+            return
+        self.state = to
+        now = self.clock_ns()
+        m = self.machine
+        if m is not None and not m.done:
+            if to is SessionState.INTERRUPTED:
+                m.interrupt(now, reason)
+            else:
+                m.abort(now, reason)
+        self._persist()
+        if to is not SessionState.COMPLETE:
+            self.protocol.abort()
+        await self.station.safe()
+        self._recording = False
+        with self.factory() as db, db.begin():
+            row = db.get_one(ExperimentSession, self.session_id)
+            row.state = to.value
+            row.ended_at = self._wall(now)
+            soon = self._wall(now) + dt.timedelta(minutes=10)
+            expires = row.join_expires_at
+            row.join_expires_at = soon if expires is None or expires > soon else expires
+            db.add(self._event("info", to.value, now, reason))
+            db.add(
+                Event(
+                    session_id=self.session_id,
+                    kind="info",
+                    name="summary",
+                    mono_ns=now,
+                    wall_time=self._wall(now),
+                    data=_jsonable(self.protocol.summary()),
+                )
+            )
+        self.machine = None
+        self.prompt_id = None
+        self.instruction = None
+        self.channel.publish({"type": "done", "message": "thank you"})
+        self.finished.set()
+
+    async def close(self) -> None:
+        """Server shutdown: a live session ends as interrupted; the station goes safe."""
+        task, self._task = self._task, None
+        if task is not None and task is not asyncio.current_task():
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        if self.state in (SessionState.RUNNING, SessionState.PAUSED):
+            await self._end_session(SessionState.INTERRUPTED, "server shutting down")
+
+
+TERMINAL = (TrialState.COMPLETE, TrialState.SKIPPED, TrialState.ABORTED, TrialState.INTERRUPTED)
+
+
+def _jsonable(value: Any) -> Any:
+    """NaN/inf are not JSON: store them as None."""
+    if isinstance(value, float):
+        return value if value == value and abs(value) != float("inf") else None
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    return value

@@ -1,0 +1,142 @@
+"""The station's experiment service: which session runs, and the way in for its subject.
+
+One station has one thermal display, so at most one session runs at a time. `ExperimentService`
+starts a session's runner (building the protocol state machine from the stored, now locked,
+protocol version), routes the loop's contact events to it, finds a session by its subject join
+code, and on shutdown closes every runner (a live session ends as interrupted, the station safe).
+
+Join codes: 8 characters from a 31-letter alphabet without look-alikes (0/O, 1/I/L): ~40 bits,
+from `secrets`; valid while the session is not over and before `join_expires_at`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import logging
+import secrets
+import time
+from collections.abc import Callable
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
+
+from server.experiments.definitions import load_definition
+from server.experiments.hub import SubjectChannel
+from server.experiments.protocols import ExperimentProtocol
+from server.experiments.runner import MetricsFn, RunnerError, SessionRunner
+from server.experiments.station import Station
+from server.storage.models import ExperimentSession, Protocol, SessionState, utcnow
+
+log = logging.getLogger("teletherm.experiments")
+JOIN_ALPHABET = "23456789ABCDEFGHJKMNPQRSTUVWXYZ"
+JOIN_LENGTH = 8
+JOIN_TTL = dt.timedelta(hours=12)
+
+
+def new_join_code() -> str:
+    return "".join(secrets.choice(JOIN_ALPHABET) for _ in range(JOIN_LENGTH))
+
+
+def normalise_code(code: str) -> str:
+    return code.strip().upper().replace("-", "").replace(" ", "")
+
+
+class ExperimentService:
+    def __init__(
+        self,
+        factory: sessionmaker[Session],
+        station_factory: Callable[[], Station],
+        *,
+        clock_ns: Callable[[], int] = time.monotonic_ns,
+        tick_s: float = 0.02,
+        metrics_fn: MetricsFn | None = None,
+        default_coupling: str = "flux-temperature",
+    ) -> None:
+        self.factory = factory
+        self.station_factory = station_factory
+        self.clock_ns = clock_ns
+        self.tick_s = tick_s
+        self.metrics_fn = metrics_fn
+        self.default_coupling = default_coupling
+        self.runners: dict[int, SessionRunner] = {}
+        self._contact_tasks: set[asyncio.Task[None]] = set()
+
+    def active(self) -> SessionRunner | None:
+        for runner in self.runners.values():
+            if runner.state in (SessionState.RUNNING, SessionState.PAUSED):
+                return runner
+        return None
+
+    def runner(self, session_id: int) -> SessionRunner:
+        runner = self.runners.get(session_id)
+        if runner is None:
+            raise RunnerError(f"session {session_id} is not running on this server")
+        return runner
+
+    async def start(self, session_id: int) -> SessionRunner:
+        live = self.active()
+        if live is not None:
+            raise RunnerError(f"session {live.session_id} is running; one at a time per station")
+        with self.factory() as db, db.begin():
+            row = db.get(ExperimentSession, session_id)
+            if row is None:
+                raise RunnerError(f"no session {session_id}", status=404)
+            if row.state != SessionState.CREATED.value:
+                raise RunnerError(f"session {session_id} is {row.state}; create a new session")
+            proto = db.get_one(Protocol, row.protocol_id)
+            proto.locked = True  # immutable from its first use
+            definition = load_definition(proto.definition)
+            seed, cb, coupling = row.seed, row.counterbalance_index, row.coupling
+        protocol = ExperimentProtocol(definition, seed=seed, counterbalance_index=cb)
+        runner = SessionRunner(
+            self.factory,
+            session_id,
+            protocol,
+            self.station_factory(),
+            default_coupling=coupling or self.default_coupling,
+            clock_ns=self.clock_ns,
+            tick_s=self.tick_s,
+            metrics_fn=self.metrics_fn,
+        )
+        self.runners[session_id] = runner
+        await runner.start()
+        return runner
+
+    def channel_for_code(self, code: str) -> tuple[int, SubjectChannel | None]:
+        """(session id, its channel or None when not running); RunnerError 404 when invalid."""
+        code = normalise_code(code)
+        if len(code) != JOIN_LENGTH or any(c not in JOIN_ALPHABET for c in code):
+            raise RunnerError("unknown or expired join code", status=404)
+        with self.factory() as db:
+            row = db.scalars(
+                select(ExperimentSession).where(ExperimentSession.join_code == code)
+            ).one_or_none()
+            if row is None:
+                raise RunnerError("unknown or expired join code", status=404)
+            expires = row.join_expires_at
+            if expires is not None and expires < utcnow():
+                raise RunnerError("unknown or expired join code", status=404)
+            session_id = row.id
+        runner = self.runners.get(session_id)
+        return session_id, None if runner is None else runner.channel
+
+    # -- the loop's events ------------------------------------------------------------------------
+    def on_runtime_event(self, msg: dict[str, Any]) -> None:
+        """Runtime event listener (plain callable on the event loop): contact -> the runner."""
+        if msg.get("event") != "contact":
+            return
+        runner = self.active()
+        if runner is None:
+            return
+        task = asyncio.get_running_loop().create_task(runner.on_contact(bool(msg.get("contact"))))
+        self._contact_tasks.add(task)
+        task.add_done_callback(self._contact_tasks.discard)
+
+    async def close(self) -> None:
+        for runner in list(self.runners.values()):
+            try:
+                await runner.close()
+            except Exception:
+                log.exception("closing session %s", runner.session_id)

@@ -1,0 +1,106 @@
+"""What a session runner needs of the station, and the adapter over the real runtime.
+
+`Station` is the runner's whole view of the hardware side: present/withdraw a virtual object
+(the simulated slave touches it), drive the display for a method-of-limits ramp, switch the
+coupling for a block, record a trial's samples, and go safe. `RuntimeStation` implements it over
+`server.runtime.service.Runtime` (commands to the control process) and
+`server.storage.recorder.Recorder`, both duck-typed here so this package stays below the API.
+
+Runtime commands used (docs/interfaces.md, "Experiment station"):
+    touch {material: name | {name, conductivity, density, specific_heat}, object_temp_c}
+    release {}
+    set_control {coupling}
+    display_setpoint {temp_c: float | null}   (null hands the display back to the coupling)
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Protocol
+
+from drivers.sim.materials import MATERIALS
+from server.experiments.stimuli import VirtualStimulus
+
+log = logging.getLogger("teletherm.experiments")
+
+
+class StationError(Exception):
+    """The station refused or failed an action the trial needs."""
+
+
+class Station(Protocol):
+    async def present(self, stimulus: VirtualStimulus) -> None: ...
+    async def withdraw(self) -> None: ...
+    async def set_display(self, temp_c: float) -> None: ...
+    async def release_display(self) -> None: ...
+    async def set_coupling(self, coupling: str) -> None: ...
+    async def start_recording(self, session_id: int, trial_id: int) -> int | None: ...
+    async def stop_recording(self) -> None: ...
+    async def safe(self) -> None: ...
+
+
+def material_payload(stimulus: VirtualStimulus) -> str | dict[str, Any]:
+    """A catalogue name when the material is in the catalogue, else its properties."""
+    if stimulus.effusivity is None and stimulus.material in MATERIALS:
+        return str(stimulus.material)
+    m = stimulus.to_material()
+    return {
+        "name": m.name,
+        "conductivity": m.conductivity,
+        "density": m.density,
+        "specific_heat": m.specific_heat,
+        "group": m.group,
+    }
+
+
+class RuntimeStation:
+    """`Station` over the runtime's command channel and the recorder."""
+
+    def __init__(self, runtime: Any, recorder: Any | None = None) -> None:
+        self.runtime = runtime
+        self.recorder = recorder
+
+    async def _command(self, op: str, **args: Any) -> dict[str, Any]:
+        try:
+            reply: dict[str, Any] = await self.runtime.command(op, **args)
+            return reply
+        except Exception as exc:  # CommandFailed and friends: one error type for the runner
+            raise StationError(f"{op}: {exc}") from exc
+
+    async def present(self, stimulus: VirtualStimulus) -> None:
+        await self._command(
+            "touch", material=material_payload(stimulus), object_temp_c=stimulus.temp_c
+        )
+
+    async def withdraw(self) -> None:
+        await self._command("release")
+
+    async def set_display(self, temp_c: float) -> None:
+        await self._command("display_setpoint", temp_c=float(temp_c))
+
+    async def release_display(self) -> None:
+        await self._command("display_setpoint", temp_c=None)
+
+    async def set_coupling(self, coupling: str) -> None:
+        await self._command("set_control", coupling=coupling)
+
+    async def start_recording(self, session_id: int, trial_id: int) -> int | None:
+        if self.recorder is None:
+            return None
+        return int(await self.recorder.astart(session_id=session_id, trial_id=trial_id))
+
+    async def stop_recording(self) -> None:
+        if self.recorder is not None:
+            await self.recorder.astop()
+
+    async def safe(self) -> None:
+        """Withdraw any virtual object and hand the display back; never raises."""
+        for op, args in (("release", {}), ("display_setpoint", {"temp_c": None})):
+            try:
+                await self.runtime.command(op, **args)
+            except Exception as exc:
+                log.info("teardown %s: %s", op, exc)
+        try:
+            await self.stop_recording()
+        except Exception as exc:
+            log.info("teardown stop_recording: %s", exc)
