@@ -24,9 +24,13 @@ def server(tmp_path: Path) -> Iterator[ServerProcess]:
 
 @pytest.fixture(scope="module")
 def shared_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    """One server for a module of read-mostly tests (security, bad input): starts once."""
+    """One server for a module of read-mostly tests (security, bad input): starts once.
+
+    Started without `--host`, so it also shows the default bind address."""
     require_serve()
-    proc = ServerProcess(data_dir=tmp_path_factory.mktemp("srv") / "data", port=free_port())
+    proc = ServerProcess(
+        data_dir=tmp_path_factory.mktemp("srv") / "data", port=free_port(), host=None
+    )
     try:
         yield proc.start()
     finally:

@@ -48,6 +48,8 @@ class ServerProcess:
     port: int
     token: str = TOKEN
     args: tuple[str, ...] = ()
+    #: None: pass no --host at all (the server's default bind, which a test checks).
+    host: str | None = "127.0.0.1"
     env: dict[str, str] = field(default_factory=dict)
     proc: subprocess.Popen[bytes] | None = None
     log_path: Path | None = None
@@ -78,8 +80,7 @@ class ServerProcess:
             "-m",
             "server",
             "serve",
-            "--host",
-            "127.0.0.1",
+            *(("--host", self.host) if self.host is not None else ()),
             "--port",
             str(self.port),
             "--data-dir",
