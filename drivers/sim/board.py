@@ -40,6 +40,7 @@ from drivers.sim.plant import Plant, PlantConfig
 #: Catch-up beyond this many internal steps in one read uses coarse steps (a paused host).
 _MAX_FINE_STEPS = 200_000
 _COARSE_STEP_S = 0.05
+_CHECK_PERIOD_S = 0.01
 
 
 def default_limits(plant: Plant) -> ChannelLimits:
@@ -88,6 +89,8 @@ class SimBoard:
         self._commands: dict[Side, DriveCommand] = {s: DriveCommand.off() for s in Side}
         self._last_command_s: float = 0.0
         self._faults: dict[Side, Fault] = {s: Fault.NONE for s in Side}
+        self._overtemp: dict[Side, bool] = {s: False for s in Side}
+        self._next_check_s = 0.0
         self._seq = 0
         self._stats = LinkStats()
         self._last: dict[Side, ChannelReading] = {}
@@ -186,13 +189,16 @@ class SimBoard:
         return max(-lim.max_current_a, min(lim.max_current_a, current))
 
     def _check_faults(self) -> None:
-        truth = self.plant.truth()
-        for side, face_c in ((Side.MASTER, truth.T_display_c), (Side.SLAVE, truth.T_robot_c)):
+        y = self.plant.truth_vector()
+        for side, face_c in ((Side.MASTER, float(y[1])), (Side.SLAVE, float(y[2]))):
             lim = self._limits[side]
-            if not lim.min_temp_c <= face_c <= lim.max_temp_c:
-                self._faults[side] |= Fault.OVERTEMP
-            else:
-                self._faults[side] &= ~Fault.OVERTEMP
+            hot = not lim.min_temp_c <= face_c <= lim.max_temp_c
+            if hot != self._overtemp[side]:
+                self._overtemp[side] = hot
+                if hot:
+                    self._faults[side] |= Fault.OVERTEMP
+                else:
+                    self._faults[side] &= ~Fault.OVERTEMP
         drive_on = any(c.enabled for c in self._commands.values())
         if (
             drive_on
@@ -218,17 +224,17 @@ class SimBoard:
 
     def _run(self, steps: int, dt_s: float) -> None:
         plant = self.plant
-        # Faults and the watchdog are checked every 10 ms of plant time (a board's slow loop).
-        check_every = max(1, round(0.01 / dt_s))
-        i_m = i_s = 0.0
-        for k in range(steps):
-            if k % check_every == 0:
+        voltage = self._voltage_mode
+        i_m, i_s = self._drive(Side.MASTER), self._drive(Side.SLAVE)
+        for _ in range(steps):
+            # Faults and the watchdog every 10 ms of plant time (a board's slow loop).
+            if plant.time_s >= self._next_check_s:
+                self._next_check_s = plant.time_s + _CHECK_PERIOD_S
                 self._check_faults()
-                i_m = self._drive(Side.MASTER)
-                i_s = self._drive(Side.SLAVE)
-            elif self._voltage_mode:
-                i_m = self._drive(Side.MASTER)
-                i_s = self._drive(Side.SLAVE)
+                voltage = self._voltage_mode
+                i_m, i_s = self._drive(Side.MASTER), self._drive(Side.SLAVE)
+            elif voltage:
+                i_m, i_s = self._drive(Side.MASTER), self._drive(Side.SLAVE)
             plant.step(dt_s, i_m, i_s)
 
     @property
@@ -236,6 +242,6 @@ class SimBoard:
         return any(c.mode in (DriveMode.VOLTAGE, DriveMode.PWM) for c in self._commands.values())
 
     def _drive(self, side: Side) -> float:
-        if self._faults[side] & Fault.OVERTEMP:
+        if self._overtemp[side]:
             return 0.0
         return self.current_for(side, self._commands[side])

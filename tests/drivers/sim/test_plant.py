@@ -111,3 +111,24 @@ def test_peltier_table_i_module_parameters() -> None:
     assert pm.delta_t_max(300.0) == pytest.approx(70.5, abs=0.1)
     assert pm.current_max(300.0) == pytest.approx(2.87, abs=0.01)
     assert math.isclose(pm.figure_of_merit_per_k, 2.68e-3, rel_tol=2e-3)
+
+
+def test_closed_form_held_run_agrees_with_stepping() -> None:
+    # Two independent integrations of the same network: Van Loan's ZOH matrix exponential stepped
+    # 2,000 times, and the modal closed form evaluated at once. With no current they are the same
+    # linear system; with a current `step` takes the alpha I T terms explicitly (~1e-4 K apart).
+    cfg = PlantConfig(
+        finger_temp_c=37.0, display_temp_c=25.0, robot_temp_c=17.0, object_temp_c=15.0
+    )
+    for currents, tol in (((0.0, 0.0), 1e-8), ((1.0, -1.0), 2e-3)):
+        stepped, held = Plant(cfg), Plant(cfg)
+        stepped.touch(MATERIALS["nylon"], 15.0)
+        held.touch(MATERIALS["nylon"], 15.0)
+        rows = []
+        for _ in range(2000):
+            rows.append(stepped.truth_vector())
+            stepped.step(1e-3, *currents)
+        closed = held.run_held(1e-3, 2000, *currents)
+        assert abs(closed - rows).max() < tol
+        assert abs(held.state() - stepped.state()).max() < tol
+        assert held.time_s == pytest.approx(stepped.time_s)
