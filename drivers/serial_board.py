@@ -32,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import select
 import statistics
 import threading
 import time
@@ -121,6 +122,7 @@ class SerialBoard:
         self._port: Any = None
         self._fd: int | None = None
         self._decoder = Decoder()
+        self._wake_r = self._wake_w = -1  # a pipe: close() wakes the reader's select with it
 
         self._identity: Identity | None = None
         self._info: BoardInfo | None = None
@@ -175,6 +177,7 @@ class SerialBoard:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BoardError(f"{self.name}: cannot open {self.url}: {exc}") from exc
         self._stop.clear()
+        self._wake_r, self._wake_w = os.pipe()
         self._thread = threading.Thread(target=self._run, name=f"serial-{self.name}", daemon=True)
         self._thread.start()
         with self._lock:
@@ -231,6 +234,9 @@ class SerialBoard:
         """Drive off, stop the reader thread, close the port. Idempotent."""
         self.safe_off()
         self._stop.set()
+        if self._wake_w >= 0:
+            with contextlib.suppress(OSError):
+                os.write(self._wake_w, b"x")
         with contextlib.suppress(Exception):
             if self._port is not None:
                 self._port.cancel_read()
@@ -238,6 +244,11 @@ class SerialBoard:
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=2.0)
         self._close_port()
+        for fd in (self._wake_r, self._wake_w):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._wake_r = self._wake_w = -1
 
     def stats(self) -> LinkStats:
         with self._lock:
@@ -359,8 +370,7 @@ class SerialBoard:
                     backoff = min(backoff * 2.0, self.reconnect_max_s)
                 continue
             try:
-                port = self._port
-                data = port.read(port.in_waiting or 1)
+                data = self._receive()
             except Exception:  # unplugged: EIO, hang-up, closed under us
                 self._close_port()
                 continue
@@ -369,6 +379,22 @@ class SerialBoard:
                 if self._up:
                     backoff = self.reconnect_min_s
             self._housekeeping()
+
+    def _receive(self) -> bytes:
+        """Whatever arrived within ~20 ms. On a port with a descriptor: one select and one
+        read per burst (pyserial's read(1)-then-in_waiting costs a syscall more per frame)."""
+        fd, port = self._fd, self._port
+        if fd is None:
+            return bytes(port.read(port.in_waiting or 1))
+        ready, _, _ = select.select([fd, self._wake_r], [], [], 0.02)
+        if self._wake_r in ready:
+            return b""
+        if not ready:
+            return b""
+        data = os.read(fd, 65536)
+        if not data:  # readable but empty: the other end hung up (an unplugged adapter)
+            raise serial.SerialException(f"{self.url}: device disconnected")
+        return data
 
     def _housekeeping(self) -> None:
         """Retry Hello until the handshake is done (or times out); send periodic Heartbeats."""

@@ -235,3 +235,20 @@ def test_repeated_unplugs_each_recover(board: SerialBoard, emu: Emulator) -> Non
     assert board.wait_for(lambda: board.connected, 5.0)
     assert board.wait_fresh(2.0)
     assert emu.stats("board").disconnects >= 2
+
+
+def test_close_releases_every_descriptor_and_thread(emu: Emulator) -> None:
+    import threading
+
+    def fds() -> int:
+        return len(os.listdir("/proc/self/fd"))
+
+    before_fds, before_threads = fds(), threading.active_count()
+    for _ in range(3):
+        b = SerialBoard(emu.path("board"))
+        b.connect()
+        assert b.wait_fresh(2.0)
+        b.close()
+        b.close()  # idempotent
+    assert fds() == before_fds
+    assert threading.active_count() == before_threads
