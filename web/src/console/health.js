@@ -20,6 +20,16 @@ export function faultText(f) {
   return `${name}${why ? `: ${why}` : ""}${at != null ? ` (t=${fmt(at, 3)} s)` : ""}`;
 }
 
+const SHORT = {
+  connected: "up",
+  frames_rx: "rx",
+  frames_tx: "tx",
+  crc_errors: "crc",
+  decode_errors: "decode",
+  lost_frames: "lost",
+  reconnects: "reconn",
+};
+
 export function renderHealth(h, _plots) {
   if (!h) return;
   badge("#mode-badge", `mode ${h.mode ?? "?"}`, h.mode === "sim" ? "warn" : "ok");
@@ -72,7 +82,7 @@ export function renderHealth(h, _plots) {
   const cols = ["connected", "frames_rx", "frames_tx", "crc_errors", "decode_errors", "lost_frames", "reconnects"];
   const present = cols.filter((c) => entries.some(([, l]) => l && l[c] !== undefined));
   $("#link-health").replaceChildren(
-    el("tr", {}, el("th", {}, "link"), ...present.map((c) => el("th", {}, c.replace("_", " ")))),
+    el("tr", {}, el("th", {}, "link"), ...present.map((c) => el("th", { title: c }, SHORT[c] ?? c))),
     ...entries.map(([name, l]) =>
       el(
         "tr",

@@ -11,6 +11,7 @@
  * to the full window.
  */
 import uPlot from "uplot";
+import { Decimator } from "./decimate.js";
 import { ColumnRing } from "./ring.js";
 
 const TEMP_SERIES = [
@@ -23,6 +24,8 @@ const FLUX_SERIES = [
   { key: "phi_master_w", label: "master flux W", stroke: "#ff8a3d", width: 2 },
   { key: "phi_slave_w", label: "slave flux W", stroke: "#3db5ff", width: 2 },
 ];
+
+const PLOT_HEIGHT = 280;
 
 /** Every column the plots need from the stream. */
 export const PLOT_COLUMNS = ["t_s", "contact", ...TEMP_SERIES.map((s) => s.key), ...FLUX_SERIES.map((s) => s.key)];
@@ -117,31 +120,37 @@ export class LivePlots {
     this.zoom = null; // paused: {min, max} from a drag
     this.onViewChange = onViewChange || (() => {});
     this._contact = null;
-    this.stats = { frames: 0, draws: 0, longFrames: 0, lastFrameMs: 0, maxDrawMs: 0 };
+    this.stats = { frames: 0, draws: 0, longFrames: 0, lastFrameMs: 0, maxDrawMs: 0, drawMsTotal: 0 };
     const w = Math.max(300, tempEl.clientWidth || 800);
     const getContact = () => this._contact;
     const onSelect = (min, max) => this.zoomTo(min, max);
     this.temp = new uPlot(
-      makeOpts("Temperature: display vs robot", "°C", TEMP_SERIES, w, 240, "tt", getContact, onSelect),
+      makeOpts("Temperature: display vs robot", "°C", TEMP_SERIES, w, PLOT_HEIGHT, "tt", getContact, onSelect),
       this._empty(TEMP_SERIES),
       tempEl,
     );
     this.flux = new uPlot(
-      makeOpts("Heat flux: master vs slave", "W", FLUX_SERIES, w, 240, "tt", getContact, onSelect),
+      makeOpts("Heat flux: master vs slave", "W", FLUX_SERIES, w, PLOT_HEIGHT, "tt", getContact, onSelect),
       this._empty(FLUX_SERIES),
       fluxEl,
     );
     for (const u of [this.temp, this.flux]) {
       u.over.addEventListener("dblclick", () => this.resetZoom());
     }
+    // Live frames are drawn from at most ~2 points per pixel column (min/max per bucket).
+    this.decimator = new Decimator(PLOT_COLUMNS, 2 * w);
     this._resize = () => {
       const width = Math.max(300, tempEl.clientWidth);
-      this.temp.setSize({ width, height: 240 });
-      this.flux.setSize({ width, height: 240 });
+      this.temp.setSize({ width, height: PLOT_HEIGHT });
+      this.flux.setSize({ width, height: PLOT_HEIGHT });
+      this.decimator.resize(2 * width);
+      this.lastDrawnTotal = -1;
     };
     window.addEventListener("resize", this._resize);
     this._frame = this._frame.bind(this);
     this._prevFrameAt = 0;
+    this._lastDrawAt = 0;
+    this._lastDrawMs = 0;
     requestAnimationFrame(this._frame);
   }
 
@@ -285,7 +294,10 @@ export class LivePlots {
     }
     this._prevFrameAt = now;
     s.frames += 1;
-    if (this.mode === "live" && this.ring.total !== this.lastDrawnTotal) {
+    // Drawing may take at most about half of the main thread, which also parses the stream:
+    // on a slow or loaded machine the plots refresh less often rather than fall behind.
+    const due = now - this._lastDrawAt >= Math.min(250, 2 * this._lastDrawMs);
+    if (this.mode === "live" && this.ring.total !== this.lastDrawnTotal && due) {
       const t0 = performance.now();
       this.lastDrawnTotal = this.ring.total;
       this._showPresent(this.ring.seen);
@@ -293,14 +305,20 @@ export class LivePlots {
       const t = all.t_s;
       const tEnd = t.length ? t[t.length - 1] : 0;
       const start = ColumnRing.lowerBound(t, tEnd - this.windowS);
-      const cols = {};
-      for (const k of PLOT_COLUMNS) cols[k] = all[k].subarray(start);
+      const raw = {};
+      for (const k of PLOT_COLUMNS) raw[k] = all[k].subarray(start);
+      const cols = this.decimator.run(raw);
       this._contact = cols.contact;
       const d = this._dataFrom(cols);
-      this.temp.setData(d.temp, true);
-      this.flux.setData(d.flux, true);
+      // batch(): draw now, inside this frame, so the measured time is the real cost.
+      this.temp.batch(() => this.temp.setData(d.temp, true));
+      this.flux.batch(() => this.flux.setData(d.flux, true));
+      const ms = performance.now() - t0;
+      this._lastDrawAt = now;
+      this._lastDrawMs = ms;
       s.draws += 1;
-      s.maxDrawMs = Math.max(s.maxDrawMs, performance.now() - t0);
+      s.drawMsTotal += ms;
+      s.maxDrawMs = Math.max(s.maxDrawMs, ms);
     }
     requestAnimationFrame(this._frame);
   }

@@ -1,0 +1,93 @@
+"""Regenerate docs/img/console.png and docs/img/subject.png from the real pages.
+
+    .venv/bin/python -m tests.web.screenshots        (after `make web`)
+
+Starts `teletherm serve` on the simulator (a free port, a throwaway data directory), applies
+the flux-temperature coupling, lets the robot touch aluminium, runs one trial of a 2AFC session
+so the subject page shows its question, and photographs both pages in headless Chromium.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+from playwright.sync_api import sync_playwright
+
+from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, ROOT, TOKEN, Server
+from tests.web.test_session import PROTOCOL
+
+OUT = ROOT / "docs" / "img"
+
+
+def main() -> int:
+    data_dir = Path(tempfile.mkdtemp(prefix="teletherm-shots-"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = (data_dir / "server.log").open("wb")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server", "serve", "--port", str(port), "--data-dir", str(data_dir)],
+        cwd=ROOT,
+        env={**os.environ, "TELETHERM_TOKEN": TOKEN},
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    srv = Server(f"http://127.0.0.1:{port}", TOKEN, data_dir, proc, data_dir / "server.log")
+    try:
+        for _ in range(300):
+            try:
+                urllib.request.urlopen(srv.base_url + "/api/health", timeout=1)
+                break
+            except OSError:
+                time.sleep(0.2)
+        srv.request("PUT", "/api/control/coupling", {"coupling": "flux-temperature"})
+        protocol = srv.request("POST", "/api/protocols", {"definition": PROTOCOL})
+        subject = srv.request("POST", "/api/subjects", {"code": "S07", "consent": True})
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            ctx = browser.new_context(viewport={"width": 1440, "height": 900}, bypass_csp=True)
+            page = ctx.new_page()
+            page.goto(f"{srv.base_url}/login?token={TOKEN}")
+            page.wait_for_selector("#stream-badge.ok")
+            page.wait_for_timeout(4000)
+            srv.request("POST", "/api/sim/touch", {"material": "aluminum", "object_temp_c": 23.0})
+            page.wait_for_timeout(6000)
+            page.click("button[data-tab=session]")
+            page.select_option("#session-subject", str(subject["id"]))
+            page.select_option("#session-protocol", str(protocol["id"]))
+            page.fill("#session-notes", "room 21 C")
+            page.click("[data-testid=create-session]")
+            page.wait_for_function(
+                "/^[A-Z0-9]{8}$/.test(document.querySelector('[data-testid=join-code]').textContent)"
+            )
+            url = page.get_attribute("[data-testid=qr]", "data-text")
+            tablet = browser.new_context(viewport={"width": 1024, "height": 700})
+            sub = tablet.new_page()
+            sub.goto(str(url))
+            sub.wait_for_selector("#wait:not([hidden])")
+            page.click("[data-testid=trial-start]")
+            sub.wait_for_selector("#ask:not([hidden])", timeout=30_000)
+            page.wait_for_timeout(800)
+            OUT.mkdir(parents=True, exist_ok=True)
+            page.screenshot(path=str(OUT / "console.png"))
+            sub.screenshot(path=str(OUT / "subject.png"))
+            browser.close()
+        print(f"wrote {OUT / 'console.png'} and {OUT / 'subject.png'}")
+        return 0
+    finally:
+        proc.terminate()
+        proc.wait(15)
+        log.close()
+        shutil.rmtree(data_dir, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
