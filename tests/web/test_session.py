@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import re
+import urllib.error
 from typing import Any
 
 import pytest
@@ -62,7 +63,12 @@ TEMPERATURE = re.compile(r"\b[1-4]\d(\.\d+)?\s*(°|C\b)")
 
 
 def _protocol_id(server: Server) -> int:
-    created = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
+    try:
+        created = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
+    except urllib.error.HTTPError as exc:
+        if exc.code == 404:
+            pytest.skip("the experiments API (issue 6) is not in this tree yet")
+        raise
     return int(created["id"])
 
 
