@@ -21,6 +21,10 @@ Where the defaults come from (see /work/shared/REFERENCES.md section 3 for the s
 * 40 C for at most 60 s: "warm" dwell guard, well inside ISO 13732-1 (48 C is tolerated 10 min).
 * 2.8 A / 3.7 V: the seed's Table I module (31 couples) gives Imax 2.87 A and Vmax ~3.76 V at
   Th = 300 K (Mechanical Engineers' Handbook vol. 4 p. 422 balance, computed in REFERENCES.md 2).
+* frozen after 20 ms (and at least 8 samples) of bit-identical face temperature and flux: at the
+  display's fastest slew (~25 C/s, REFERENCES.md section 2) that lets it drift < 0.5 C unseen; a
+  converter with noise >= 1 LSB repeats 8 readings of both in a row with probability < 1e-6.
+* stale after 50 ms without a new sample (~1.2 C at full slew, inside the 1.5 C guard).
 * 32 C neutral, return at 2 C/s: QST baseline 32 C, return ramps 1-5 C/s (Rolke et al. 2006).
 
 Pure module: imports only the standard library.
@@ -81,7 +85,7 @@ FIELDS: dict[str, FieldSpec] = {
     "sensor_min_c": FieldSpec("C", -100.0, 0.0, doc="a face reading below this is a sensor fault"),
     "sensor_max_c": FieldSpec("C", 50.0, 300.0, doc="a face reading above this is a sensor fault"),
     "max_flux_w": FieldSpec("W", 1.0, 1000.0, doc="a flux reading beyond +-this is a sensor fault"),
-    "frozen_s": FieldSpec("s", 0.01, 10.0, doc="identical readings this long: frozen sensor"),
+    "frozen_s": FieldSpec("s", 0.005, 10.0, doc="identical readings this long: frozen sensor"),
     "stale_s": FieldSpec("s", 0.001, 10.0, doc="no new sample this long: stale link"),
     "neutral_c": FieldSpec("C", NEUTRAL_MIN_C, NEUTRAL_MAX_C, doc="safe-state target"),
     "return_rate_c_per_s": FieldSpec("C/s", 0.1, 5.0, doc="safe-state ramp to neutral"),
@@ -116,7 +120,7 @@ class SafetyLimits:
     sensor_min_c: float = -50.0
     sensor_max_c: float = 160.0
     max_flux_w: float = 100.0
-    frozen_s: float = 0.25
+    frozen_s: float = 0.02
     stale_s: float = 0.05
     neutral_c: float = NEUTRAL_DEFAULT_C
     return_rate_c_per_s: float = 2.0

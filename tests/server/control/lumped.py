@@ -73,6 +73,7 @@ class LumpedPlant:
         self.noise_c = noise_c
         self._rng = random.Random(seed)
         self.fault: str | None = None  # "nan" | "frozen" | "stale" | "offset" on the master sensor
+        self.offset_c = -5.0
         self._frozen: ChannelReading | None = None
         self._seq = 0
 
@@ -169,7 +170,7 @@ class LumpedPlant:
                 self._frozen = m
             m = self._frozen
         elif self.fault == "offset":
-            m = _replace(m, face_temp_c=m.face_temp_c - 5.0)
+            m = _replace(m, face_temp_c=m.face_temp_c + self.offset_c)
         return m, s
 
 
