@@ -43,14 +43,19 @@ _COARSE_STEP_S = 0.05
 _CHECK_PERIOD_S = 0.01
 
 
-def default_limits(plant: Plant) -> ChannelLimits:
-    """The Table I module's limits at a 300 K hot side, rounded down (peltier.py eq. 5)."""
+def default_limits(plant: Plant) -> dict[Side, ChannelLimits]:
+    """The Table I module's limits at a 300 K hot side, rounded down (peltier.py eq. 5).
+
+    Board-side temperature trip: 0-60 C on the display (above the supervisor's absolute 48 C, a
+    last line of defence), -40-150 C on the robot finger (the range of objects the model covers).
+    """
     mod = plant.config.module
     i_max = math.floor(mod.current_max(300.0) * 10) / 10  # 2.8 A
     v_max = math.floor(mod.voltage_max(300.0) * 10) / 10  # 3.7 V
-    return ChannelLimits(
-        max_current_a=i_max, max_voltage_v=v_max, min_temp_c=-20.0, max_temp_c=90.0
-    )
+    return {
+        Side.MASTER: ChannelLimits(i_max, v_max, min_temp_c=0.0, max_temp_c=60.0),
+        Side.SLAVE: ChannelLimits(i_max, v_max, min_temp_c=-40.0, max_temp_c=150.0),
+    }
 
 
 class SimBoard:
@@ -72,10 +77,7 @@ class SimBoard:
         self.step_s = step_s
         self.watchdog_s = watchdog_s
         self.supply_v = supply_v
-        lim = default_limits(self.plant)
-        self._limits: dict[Side, ChannelLimits] = dict(
-            limits or {Side.MASTER: lim, Side.SLAVE: lim}
-        )
+        self._limits: dict[Side, ChannelLimits] = dict(limits or default_limits(self.plant))
         self._info = BoardInfo(
             board_id=board_id,
             protocol_version=1,
@@ -91,6 +93,11 @@ class SimBoard:
         self._faults: dict[Side, Fault] = {s: Fault.NONE for s in Side}
         self._overtemp: dict[Side, bool] = {s: False for s in Side}
         self._next_check_s = 0.0
+        self._watchdog_tripped = False
+        self._reported: dict[Side, Fault] = {}
+        self._voltage = False
+        self._currents = (0.0, 0.0)
+        self._changed()
         self._seq = 0
         self._stats = LinkStats()
         self._last: dict[Side, ChannelReading] = {}
@@ -117,11 +124,7 @@ class SimBoard:
         i_m, i_s = plant.currents
         self._seq += 1
         t, seq = plant.time_s, self._seq
-        f_m, f_s = self._faults[Side.MASTER], self._faults[Side.SLAVE]
-        if not self._commands[Side.MASTER].enabled:
-            f_m |= Fault.DRIVE_DISABLED
-        if not self._commands[Side.SLAVE].enabled:
-            f_s |= Fault.DRIVE_DISABLED
+        f_m, f_s = self._reported[Side.MASTER], self._reported[Side.SLAVE]
         present = plant.config.finger_present
         out = {
             Side.MASTER: ChannelReading(
@@ -143,13 +146,29 @@ class SimBoard:
             if side not in self._commands:
                 raise ValueError(f"SimBoard has no side {side!r}")
             self._commands[side] = cmd
-            self._faults[side] &= ~Fault.WATCHDOG
+        if self._watchdog_tripped:
+            self._watchdog_tripped = False
+            for side in self._faults:
+                self._faults[side] &= ~Fault.WATCHDOG
         self._last_command_s = self.plant.time_s
         self._stats.frames_tx += 1
+        self._changed()
 
     def safe_off(self) -> None:
         for side in self._commands:
             self._commands[side] = DriveCommand.off()
+        self._changed()
+
+    def _changed(self) -> None:
+        """Commands or faults changed: refresh the faults reported and the drive currents."""
+        self._reported = {
+            side: self._faults[side] | (Fault.NONE if cmd.enabled else Fault.DRIVE_DISABLED)
+            for side, cmd in self._commands.items()
+        }
+        self._voltage = any(
+            c.mode in (DriveMode.VOLTAGE, DriveMode.PWM) for c in self._commands.values()
+        )
+        self._currents = (self._drive(Side.MASTER), self._drive(Side.SLAVE))
 
     def close(self) -> None:
         self.safe_off()
@@ -189,6 +208,7 @@ class SimBoard:
         return max(-lim.max_current_a, min(lim.max_current_a, current))
 
     def _check_faults(self) -> None:
+        changed = False
         y = self.plant.truth_vector()
         for side, face_c in ((Side.MASTER, float(y[1])), (Side.SLAVE, float(y[2]))):
             lim = self._limits[side]
@@ -199,6 +219,7 @@ class SimBoard:
                     self._faults[side] |= Fault.OVERTEMP
                 else:
                     self._faults[side] &= ~Fault.OVERTEMP
+                changed = True
         drive_on = any(c.enabled for c in self._commands.values())
         if (
             drive_on
@@ -209,6 +230,10 @@ class SimBoard:
                 if self._commands[side].enabled:
                     self._faults[side] |= Fault.WATCHDOG
                 self._commands[side] = DriveCommand.off()
+            self._watchdog_tripped = True
+            changed = True
+        if changed:
+            self._changed()
 
     def advance_to(self, plant_time_s: float) -> None:
         """Step the plant in whole `step_s` steps up to `plant_time_s` (plant seconds)."""
@@ -224,22 +249,15 @@ class SimBoard:
 
     def _run(self, steps: int, dt_s: float) -> None:
         plant = self.plant
-        voltage = self._voltage_mode
-        i_m, i_s = self._drive(Side.MASTER), self._drive(Side.SLAVE)
         for _ in range(steps):
             # Faults and the watchdog every 10 ms of plant time (a board's slow loop).
             if plant.time_s >= self._next_check_s:
                 self._next_check_s = plant.time_s + _CHECK_PERIOD_S
                 self._check_faults()
-                voltage = self._voltage_mode
-                i_m, i_s = self._drive(Side.MASTER), self._drive(Side.SLAVE)
-            elif voltage:
-                i_m, i_s = self._drive(Side.MASTER), self._drive(Side.SLAVE)
+            if self._voltage:  # the back-EMF moves with the plates' temperatures
+                self._currents = (self._drive(Side.MASTER), self._drive(Side.SLAVE))
+            i_m, i_s = self._currents
             plant.step(dt_s, i_m, i_s)
-
-    @property
-    def _voltage_mode(self) -> bool:
-        return any(c.mode in (DriveMode.VOLTAGE, DriveMode.PWM) for c in self._commands.values())
 
     def _drive(self, side: Side) -> float:
         if self._overtemp[side]:

@@ -321,11 +321,12 @@ class Plant:
         self._half_r = 0.5 * mod.resistance_ohm
         self._ix = (lay.face_m, lay.hot_m, lay.face_s, lay.hot_s)
 
-    def _matrix(self, dt_s: float) -> FloatArray:
-        key = (id(self._lay), self._contact, dt_s)
+    def _matrix(self, dt_s: float, contact: bool | None = None) -> FloatArray:
+        contact = self._contact if contact is None else contact
+        key = (id(self._lay), contact, dt_s)
         m = self._disc.get(key)
         if m is None:
-            phi, gamma = discretize(self._lay.a[self._contact], self._lay.b[self._contact], dt_s)
+            phi, gamma = discretize(self._lay.a[contact], self._lay.b[contact], dt_s)
             m = np.ascontiguousarray(np.hstack([phi, gamma]))
             # Entries below 1e-30 are physically nothing, but their products with the state can
             # underflow into subnormal numbers, which multiply ~100x slower on x86.
@@ -492,9 +493,27 @@ class Plant:
         """OUTPUTS at the current state, as one array (cheap: one matrix-vector product)."""
         return self._lay.out[self._contact] @ self._v[: self._lay.n]
 
-    def output_matrix(self) -> FloatArray:
-        """The matrix that maps `state()` to OUTPUTS for the current contact state."""
-        return self._lay.out[self._contact]
+    def output_matrix(self, contact: bool | None = None) -> FloatArray:
+        """The matrix that maps `state()` to OUTPUTS (for the current contact state by default)."""
+        return self._lay.out[self._contact if contact is None else contact]
+
+    def step_matrix(self, dt_s: float, contact: bool | None = None) -> FloatArray:
+        """[Phi | Gamma] of one step: next state = Phi @ state + Gamma @ inputs (INPUTS order)."""
+        return self._matrix(dt_s, contact)
+
+    def inputs(self) -> FloatArray:
+        """The current input vector u (INPUTS order: core, ambient, then the Peltier heats, W)."""
+        return self._v[self._lay.n :].copy()
+
+    @property
+    def object_nodes(self) -> tuple[int, ...]:
+        """Node indices of the object's cells, surface first."""
+        return self._lay.obj.nodes
+
+    @property
+    def peltier_nodes(self) -> tuple[int, int, int, int]:
+        """Node indices (display face, display sink plate, robot face, robot sink plate)."""
+        return self._ix
 
     def voltages(self) -> tuple[float, float]:
         """Terminal voltages (master, slave) at the last currents, V (peltier.py eq. 3)."""

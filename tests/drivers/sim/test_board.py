@@ -100,3 +100,20 @@ def test_touch_by_name_and_release_drive_the_contact_switch() -> None:
     assert board.read(0.02)[Side.SLAVE].contact is False
     with pytest.raises(KeyError, match="unknown material"):
         board.touch("unobtainium", 20.0)
+
+
+def test_face_outside_the_board_limits_trips_overtemp_and_cuts_that_side() -> None:
+    # The display's board-side limit is 60 C (the robot's 150 C, the hottest object modelled):
+    # driven hot past it, the display trips the board's own OVERTEMP and its drive goes off.
+    board = _board(watchdog_s=None)
+    board.read(0.0)
+    assert board.info.limits[Side.MASTER].max_temp_c == 60.0
+    assert board.info.limits[Side.SLAVE].max_temp_c == 150.0
+    board.command({Side.MASTER: DriveCommand.current(-2.8)})  # heats the display face
+    t = 0.0
+    tripped = False
+    while t < 30.0 and not tripped:
+        t += 0.05
+        tripped = bool(board.read(t)[Side.MASTER].faults & Fault.OVERTEMP)
+    assert tripped
+    assert board.read(t + 0.02)[Side.MASTER].current_a == 0.0

@@ -1,0 +1,142 @@
+"""How fast the simulator runs: realtime factors of the full two-sided model at 1 kHz.
+
+Prints medians of several repetitions (this machine is shared and noisy; compare figures taken in
+one run). Figures:
+
+- step: `Plant.step` once per 1 ms tick for a 120 s run (the path a closed loop uses), drive off
+  and drive on; and with the sample recorded (`truth_vector`) each tick;
+- simulate none: `run_scenario` of the Fig. 5 scenario for 120 s (`teletherm simulate` without the
+  CLI): the open-loop path, solved in closed form per contact segment, sensors included;
+- board: `SimBoard.read` + `command` per tick (what the runtime's loop calls, no controller);
+- closed loop: `run_scenario` with a coupling (needs server.control.schemes), 10 s;
+- batch: `BatchPlant.step` over S scenarios: scenario-steps per second and the aggregate realtime
+  factor (scenario-seconds simulated per wall second).
+
+Usage: .venv/bin/python bench/sim_speed.py [--quick]
+"""
+
+from __future__ import annotations
+
+import os
+
+# Small matrices: OpenBLAS threads only add overhead and contend for the cores (set before numpy).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from drivers.base import DriveCommand, Side
+from drivers.sim.batch import BatchPlant
+from drivers.sim.board import SimBoard
+from drivers.sim.materials import MATERIALS
+from drivers.sim.plant import Plant, PlantConfig
+from server.simulation import Scenario, run_scenario
+
+FIG5 = PlantConfig(finger_temp_c=37, display_temp_c=25, robot_temp_c=17, object_temp_c=15)
+
+
+def median_wall(fn: Callable[[], None], repeat: int) -> float:
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        walls.append(time.perf_counter() - t0)
+    return statistics.median(walls)
+
+
+def bench_step(seconds: float, current: float, record: bool, repeat: int) -> float:
+    steps = round(seconds * 1000)
+
+    def run() -> None:
+        plant = Plant(FIG5)
+        plant.touch(MATERIALS["aluminum"], 15.0)
+        step, truth = plant.step, plant.truth_vector
+        if record:
+            for _ in range(steps):
+                truth()
+                step(1e-3, current, -current)
+        else:
+            for _ in range(steps):
+                step(1e-3, current, -current)
+
+    return median_wall(run, repeat)
+
+
+def bench_board(seconds: float, repeat: int) -> float:
+    steps = round(seconds * 1000)
+    cmd = {Side.MASTER: DriveCommand.current(0.5), Side.SLAVE: DriveCommand.current(-0.5)}
+
+    def run() -> None:
+        board = SimBoard(Plant(FIG5))
+        board.connect()
+        board.touch("aluminum", 15.0)
+        for k in range(steps):
+            board.read(k * 1e-3)
+            board.command(cmd)
+
+    return median_wall(run, repeat)
+
+
+def bench_batch(size: int, steps: int, repeat: int) -> float:
+    names = ["aluminum", "nylon", "pine", "copper", "glass", "cork"]
+    configs = [PlantConfig(material=MATERIALS[names[k % len(names)]]) for k in range(size)]
+    batch = BatchPlant(configs)
+    batch.touch([True] * size)
+
+    def run() -> None:
+        for _ in range(steps):
+            batch.step(0.5, -0.5)
+
+    return median_wall(run, repeat)
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv
+    repeat = 3 if quick else 5
+    run_s = 20.0 if quick else 120.0
+    print(f"simulator speed, 1 kHz ticks, medians of {repeat} (load: {os.getloadavg()[0]:.1f})")
+    print(f"{'path':<58} {'wall':>9} {'realtime':>10}")
+
+    def line(label: str, wall_s: float, sim_s: float) -> None:
+        print(f"{label:<58} {wall_s:8.3f}s {sim_s / wall_s:9.0f}x")
+
+    for current, label in ((0.0, "drive off"), (0.8, "drive on")):
+        wall = bench_step(run_s, current, record=False, repeat=repeat)
+        line(f"Plant.step, {run_s:g} s, {label}", wall, run_s)
+    wall = bench_step(run_s, 0.8, record=True, repeat=repeat)
+    line(f"Plant.step + truth_vector each tick, {run_s:g} s", wall, run_s)
+    scenario = Scenario(
+        finger_temp_c=37,
+        display_temp_c=25,
+        robot_temp_c=17,
+        object_temp_c=15,
+        contact_at_s=0.0,
+        duration_s=run_s,
+    )
+    wall = median_wall(lambda: run_scenario(scenario), repeat)
+    line(f"simulate --coupling none (Fig. 5), {run_s:g} s, closed form", wall, run_s)
+    board_s = 5.0 if quick else 20.0
+    wall = bench_board(board_s, repeat)
+    line(f"SimBoard.read + command per tick, {board_s:g} s", wall, board_s)
+    try:
+        closed = Scenario(coupling="temperature-temperature", material="nylon", duration_s=5.0)
+        wall = median_wall(lambda: run_scenario(closed), max(1, repeat // 2))
+        line("simulate --coupling temperature-temperature, 5 s", wall, 5.0)
+    except ValueError as exc:
+        print(f"closed loop: not measured ({exc})")
+    print()
+    print(f"{'batch (BatchPlant.step, drive on)':<40} {'scenario-steps/s':>17} {'aggregate':>10}")
+    steps = 500 if quick else 2000
+    for size in (1, 16, 64, 256):
+        wall = median_wall(lambda size=size: bench_batch(size, steps, 1), repeat)  # type: ignore[misc]
+        rate = size * steps / wall
+        print(f"{f'S = {size} scenarios':<40} {rate:17,.0f} {rate / 1000:9.0f}x")
+
+
+if __name__ == "__main__":
+    main()

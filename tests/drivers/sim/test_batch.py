@@ -1,0 +1,34 @@
+"""The batched path reproduces the single plant scenario by scenario."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.sim.batch import BatchPlant
+from drivers.sim.materials import MATERIALS
+from drivers.sim.plant import Plant, PlantConfig
+
+
+def test_batch_matches_individual_plants() -> None:
+    configs = [
+        PlantConfig(material=MATERIALS[name], object_temp_c=temp, robot_temp_c=30.0)
+        for name, temp in (("aluminum", 15.0), ("nylon", 40.0), ("cork", 22.0))
+    ]
+    batch = BatchPlant(configs)
+    singles = [Plant(cfg, seed=None) for cfg in configs]
+    currents_m = np.array([0.5, -0.3, 0.0])
+    currents_s = np.array([0.0, 1.0, -2.0])
+    for k in range(300):
+        if k == 50:
+            batch.touch([True, True, False])
+            for p, cfg in zip(singles[:2], configs[:2], strict=True):
+                p.touch(cfg.material, cfg.object_temp_c)
+        if k == 200:
+            batch.release([True, False, False])
+            singles[0].release()
+        batch.step(currents_m, currents_s)
+        for p, im, i_s in zip(singles, currents_m, currents_s, strict=True):
+            p.step(1e-3, float(im), float(i_s))
+    expected = np.array([p.truth_vector() for p in singles])
+    assert np.max(np.abs(batch.truth() - expected)) < 1e-9
+    assert list(batch.contact) == [False, True, False]
