@@ -8,7 +8,8 @@
 `--layout one` serves one two-channel board instead (one line: `board /dev/pts/N`; give the
 server that path as both ports). Each line is `NAME PATH`, flushed at once, so a script can
 read them; after an unplug/replug (injected, or `unplug` on stdin) a new line for that board
-is printed (with `--link-dir DIR` the path is a stable symlink DIR/NAME that follows it).
+is printed (with `--link-dir DIR` the path is a stable symlink DIR/NAME that follows it; with
+`--disconnect-every` and no `--link-dir`, a temporary link directory is made and removed).
 
 The slave's object is scripted by contact events, from a scenario file (`--scenario FILE`,
 one event per line, `TIME_S EVENT ARGS...`, `#` comments) and/or from commands on stdin
@@ -29,8 +30,10 @@ bad scenario file are reported before any pty is opened (exit status 2).
 from __future__ import annotations
 
 import argparse
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass, fields
@@ -255,6 +258,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if args.link_dir and not Path(args.link_dir).is_dir():
         raise UsageError(f"--link-dir {args.link_dir}: not a directory")
+    link_dir, own_link_dir = args.link_dir, None
+    if link_dir is None and faults.disconnect_every_s:
+        # an unplugged pty never comes back under the same name: give the host a stable path
+        link_dir = own_link_dir = tempfile.mkdtemp(prefix="teletherm-emu-")
     # The emulator runs the firmware watchdog; the simulator's own one is turned off.
     backend = SimBoard(Plant(PlantConfig(), seed=args.seed), watchdog_s=None)
     runner = Runner(None)
@@ -264,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
             layout=args.layout,
             rate_hz=args.rate,
             watchdog_s=args.watchdog_ms / 1000.0,
-            link_dir=args.link_dir,
+            link_dir=link_dir,
             seed=args.seed,
             on_path=runner.announce,
         )
@@ -294,6 +301,8 @@ def run(args: argparse.Namespace) -> int:
         pass
     finally:
         emu.stop()
+        if own_link_dir is not None:
+            shutil.rmtree(own_link_dir, ignore_errors=True)
     if emu.error is not None:
         print(f"board-emulator: stopped by {emu.error!r}", file=sys.stderr)
         return 1
