@@ -1,7 +1,8 @@
 """How fast the simulator runs: realtime factors of the full two-sided model at 1 kHz.
 
-Prints medians of several repetitions (this machine is shared and noisy; compare figures taken in
-one run). Figures:
+Prints medians of several repetitions, as realtime factors on the wall clock and on the process's
+CPU time (this machine is shared and noisy: when other work holds the cores the wall figure drops,
+the CPU figure much less; compare figures taken in one run). Figures:
 
 - step: `Plant.step` once per 1 ms tick for a 120 s run (the path a closed loop uses), drive off
   and drive on; and with the sample recorded (`truth_vector`) each tick;
@@ -40,12 +41,18 @@ from server.simulation import Scenario, run_scenario
 FIG5 = PlantConfig(finger_temp_c=37, display_temp_c=25, robot_temp_c=17, object_temp_c=15)
 
 
+CPU: list[float] = []  # the CPU time of the last median_wall, s (less sensitive to a busy machine)
+
+
 def median_wall(fn: Callable[[], None], repeat: int) -> float:
-    walls = []
+    """Median wall time of `fn` over `repeat` runs; its median CPU time goes to CPU[0]."""
+    walls, cpus = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    CPU[:] = [statistics.median(cpus)]
     return statistics.median(walls)
 
 
@@ -100,10 +107,10 @@ def main() -> None:
     repeat = 3 if quick else 5
     run_s = 20.0 if quick else 120.0
     print(f"simulator speed, 1 kHz ticks, medians of {repeat} (load: {os.getloadavg()[0]:.1f})")
-    print(f"{'path':<58} {'wall':>9} {'realtime':>10}")
+    print(f"{'path':<58} {'wall':>9} {'realtime':>9} {'on CPU':>8}")
 
     def line(label: str, wall_s: float, sim_s: float) -> None:
-        print(f"{label:<58} {wall_s:8.3f}s {sim_s / wall_s:9.0f}x")
+        print(f"{label:<58} {wall_s:8.3f}s {sim_s / wall_s:8.0f}x {sim_s / CPU[0]:7.0f}x")
 
     for current, label in ((0.0, "drive off"), (0.8, "drive on")):
         wall = bench_step(run_s, current, record=False, repeat=repeat)
@@ -130,12 +137,19 @@ def main() -> None:
     except ValueError as exc:
         print(f"closed loop: not measured ({exc})")
     print()
-    print(f"{'batch (BatchPlant.step, drive on)':<40} {'scenario-steps/s':>17} {'aggregate':>10}")
+    print(
+        f"{'batch (BatchPlant.step, drive on)':<40} {'scenario-steps/s':>17} {'aggregate':>10}"
+        f" {'on CPU':>8}"
+    )
     steps = 500 if quick else 2000
     for size in (1, 16, 64, 256):
         wall = median_wall(lambda size=size: bench_batch(size, steps, 1), repeat)  # type: ignore[misc]
         rate = size * steps / wall
-        print(f"{f'S = {size} scenarios':<40} {rate:17,.0f} {rate / 1000:9.0f}x")
+        cpu_rate = size * steps / CPU[0]
+        print(
+            f"{f'S = {size} scenarios':<40} {rate:17,.0f} {rate / 1000:9.0f}x"
+            f" {cpu_rate / 1000:7.0f}x"
+        )
 
 
 if __name__ == "__main__":
