@@ -252,3 +252,12 @@ def test_close_releases_every_descriptor_and_thread(emu: Emulator) -> None:
         b.close()  # idempotent
     assert fds() == before_fds
     assert threading.active_count() == before_threads
+
+
+def test_a_url_without_descriptor_goes_through_pyserial() -> None:
+    """loop:// echoes the host's own frames back: a Hello is no Identity, so the handshake
+    fails cleanly, through the pyserial read/write path (no file descriptor)."""
+    b = SerialBoard("loop://", handshake_timeout_s=0.3)
+    with pytest.raises(BoardError, match="handshake"):
+        b.connect()
+    assert b.stats().frames_rx >= 1  # it did decode its own echoed Hello
