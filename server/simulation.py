@@ -89,7 +89,8 @@ FLAGS: dict[str, str] = {
     "material": "--material",
     "coupling": "--coupling",
 }
-MAX_STEPS = 10_000_000
+MAX_STEPS = 4_000_000  # ~1 GB of samples at most
+_HELD_CHUNK = 100_000
 
 
 class ScenarioError(ValueError):
@@ -292,9 +293,11 @@ def _run_open_loop(
             plant.touch(s.object_material, s.object_temp_c)
         elif k0 == release_k:
             plant.release()
-        truth[k0:k1] = plant.run_held(dt, k1 - k0, 0.0, 0.0)
-        if progress is not None:
-            progress(k1, n_steps)
+        for j0 in range(k0, k1, _HELD_CHUNK):  # in pieces, for the progress bar
+            j1 = min(k1, j0 + _HELD_CHUNK)
+            truth[j0:j1] = plant.run_held(dt, j1 - j0, 0.0, 0.0)
+            if progress is not None:
+                progress(j1, n_steps)
     y = {name: truth[:, i] for i, name in enumerate(OUTPUTS)}
     cfg = plant.config
     tc, fs = cfg.thermocouple, cfg.flux_sensor
