@@ -292,9 +292,8 @@ class Plant:
         x[[lay.sensor_s, lay.face_s]] = cfg.robot_temp_c
         x[[lay.hot_m, lay.sink_m, lay.hot_s, lay.sink_s]] = cfg.ambient_c
         x[list(lay.obj.nodes)] = cfg.object_temp_c
-        self._x = x
-        self._u = np.array([cfg.skin.core_temp_c, cfg.ambient_c, 0.0, 0.0, 0.0, 0.0])
-        self._v = np.concatenate([x, self._u])
+        inputs = np.array([cfg.skin.core_temp_c, cfg.ambient_c, 0.0, 0.0, 0.0, 0.0])
+        self._v = np.concatenate([x, inputs])
         self._w = self._v.copy()
         self._inputs_on = False
         self._m = self._matrix(1e-3)
