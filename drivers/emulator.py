@@ -485,6 +485,12 @@ class Emulator:
                 port.faults = faults
                 port.schedule(now)
 
+    def settings(self, name: str) -> tuple[float, float]:
+        """(telemetry rate Hz, watchdog s) in force on board `name` (a host may Config them)."""
+        with self._lock:
+            port = self._targets(name)[0]
+            return port.rate_hz, port.watchdog_s
+
     def fault_config(self, name: str) -> FaultConfig:
         with self._lock:
             return self._targets(name)[0].faults

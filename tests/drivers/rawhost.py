@@ -44,7 +44,7 @@ class RawHost:
         self.frames += new
         return new
 
-    def wait(self, predicate: Callable[[Frame], bool], timeout_s: float = 5.0) -> Frame:
+    def wait(self, predicate: Callable[[Frame], bool], timeout_s: float = 20.0) -> Frame:
         """First frame (new or already received) satisfying `predicate`; bounded wait."""
         for frame in self.frames:
             if predicate(frame):

@@ -4,6 +4,7 @@ from a raw pty client with the codec only (no SerialBoard), against docs/protoco
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -37,9 +38,13 @@ def backend() -> StandInBoard:
     return StandInBoard()
 
 
+BOUND_S = 20.0  # bound of every wait: generous, since this machine is shared (not a timing)
+
+
 @pytest.fixture
 def emu(backend: StandInBoard) -> Iterator[Emulator]:
-    with Emulator(backend, layout="one", rate_hz=500.0) as emulator:
+    # a 1 s watchdog, so a slow scheduler cannot trip it behind a test's back
+    with Emulator(backend, layout="one", rate_hz=500.0, watchdog_s=1.0) as emulator:
         yield emulator
     assert emulator.error is None
 
@@ -57,7 +62,7 @@ def test_hello_gets_identity_with_declared_limits(emu: Emulator, host: RawHost) 
     assert isinstance(ident, Identity)
     assert ident.board_id == "emu-board" and ident.simulated
     assert [ch.side for ch in ident.channels] == [Side.MASTER, Side.SLAVE]
-    assert ident.watchdog_ms == 100 and ident.telemetry_rate_hz == 500
+    assert ident.watchdog_ms == 1000 and ident.telemetry_rate_hz == 500
     for ch in ident.channels:
         assert (ch.max_current_a, ch.max_voltage_v) == (LIMITS.max_current_a, LIMITS.max_voltage_v)
         assert (ch.min_temp_c, ch.max_temp_c) == (LIMITS.min_temp_c, LIMITS.max_temp_c)
@@ -94,8 +99,19 @@ def test_command_is_clipped_to_the_declared_limit_and_acknowledged(
     assert not tel.message.channels[0].faults & Fault.DRIVE_DISABLED
 
 
-def test_watchdog_turns_the_drive_off_and_says_so(emu: Emulator, host: RawHost) -> None:
+def test_watchdog_turns_the_drive_off_and_says_so(backend: StandInBoard) -> None:
+    with Emulator(backend, rate_hz=500.0) as emu:  # the default watchdog: 100 ms
+        host = RawHost(emu.path("board"))
+        try:
+            _watchdog_scenario(emu, host)
+        finally:
+            host.close()
+
+
+def _watchdog_scenario(emu: Emulator, host: RawHost) -> None:
     host.send(Hello())
+    ident = host.wait(is_(Identity)).message
+    assert isinstance(ident, Identity) and ident.watchdog_ms == 100
     host.send(Command((Setpoint(DriveMode.CURRENT, 1.0), Setpoint(DriveMode.CURRENT, 1.0))))
     report_frame = host.wait(is_(FaultReport))  # no further command: the watchdog trips
     report = report_frame.message
@@ -177,22 +193,28 @@ def test_two_one_channel_boards_share_one_backend(backend: StandInBoard) -> None
 def test_dropped_frames_are_exactly_the_sequence_gaps(emu: Emulator, host: RawHost) -> None:
     emu.set_faults(FaultConfig(drop_p=0.2))
     host.send(Hello())
-    host.wait(is_(Telemetry))
-    host.drain(0.6)
-    emu.set_faults(FaultConfig())
-    host.drain(0.1)
+    _drain_until_sent(host, emu, 300)
     stats = emu.stats("board")
     assert stats.dropped > 10
     assert host.lost == stats.dropped + stats.overflows
     assert host.decoder.stats.errors == 0
 
 
+def _drain_until_sent(host: RawHost, emu: Emulator, frames: int) -> None:
+    """Receive until the board sent `frames` telemetry frames, turn faults off, then receive
+    until a frame sent after that arrives (so every gap before it has been seen)."""
+    deadline = time.monotonic() + BOUND_S
+    while emu.stats("board").telemetry_tx < frames and time.monotonic() < deadline:
+        host.pump(0.02)
+    emu.set_faults(FaultConfig())
+    newest = max(emu.sent_telemetry("board"))
+    host.wait(lambda f: isinstance(f.message, Telemetry) and f.seq > newest, BOUND_S)
+
+
 def test_corruption_is_caught_and_never_accepted(emu: Emulator, host: RawHost) -> None:
     emu.set_faults(FaultConfig(garbage_p=0.1, bitflip_p=0.1))
     host.send(Hello())
-    host.drain(0.8)
-    emu.set_faults(FaultConfig())
-    host.drain(0.1)
+    _drain_until_sent(host, emu, 400)
     stats, sent = emu.stats("board"), emu.sent_telemetry("board")
     assert stats.garbage_bursts > 5 and stats.bitflips > 5
     assert host.decoder.stats.errors >= stats.garbage_bursts  # each burst spoils one chunk

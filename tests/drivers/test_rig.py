@@ -16,12 +16,12 @@ from tests.drivers.test_serial_board import matches_sent
 
 @pytest.fixture
 def two_boards() -> Iterator[Emulator]:
-    with Emulator(StandInBoard(), layout="two", rate_hz=300.0) as emu:
+    with Emulator(StandInBoard(), layout="two", rate_hz=300.0, watchdog_s=1.0) as emu:
         yield emu
     assert emu.error is None
 
 
-def _wait(predicate: object, timeout_s: float = 3.0) -> bool:
+def _wait(predicate: object, timeout_s: float = 20.0) -> bool:  # a bound, not a timing
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():  # type: ignore[operator]
@@ -66,7 +66,7 @@ def test_two_one_channel_boards_route_each_side(two_boards: Emulator) -> None:
 
 
 def test_one_url_is_one_two_channel_board() -> None:
-    with Emulator(StandInBoard(), layout="one", rate_hz=300.0) as emu:
+    with Emulator(StandInBoard(), layout="one", rate_hz=300.0, watchdog_s=1.0) as emu:
         rig = Rig.from_ports(emu.path("board"), emu.path("board"))
         rig.connect()
         try:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import os
-import struct
 import time
 from collections.abc import Iterator
 
@@ -21,14 +20,15 @@ from drivers.protocol.messages import Telemetry
 from drivers.serial_board import SerialBoard
 from tests.drivers.standin import LIMITS, StandInBoard
 
-
-def f32(x: float) -> float:
-    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+BOUND_S = 20.0  # bound of every wait: generous, since this machine is shared (not a timing)
 
 
 @pytest.fixture
 def emu(tmp_path: object) -> Iterator[Emulator]:
-    with Emulator(StandInBoard(), rate_hz=500.0, link_dir=str(tmp_path)) as emulator:
+    # a 1 s watchdog, so a slow scheduler cannot trip it behind a test's back
+    with Emulator(
+        StandInBoard(), rate_hz=500.0, watchdog_s=1.0, link_dir=str(tmp_path)
+    ) as emulator:
         yield emulator
     assert emulator.error is None
 
@@ -72,12 +72,12 @@ def test_handshake_gives_the_boards_identity(board: SerialBoard) -> None:
 
 
 def test_readings_are_exactly_what_the_board_sent(board: SerialBoard, emu: Emulator) -> None:
-    assert board.wait_fresh(2.0)
+    assert board.wait_fresh(BOUND_S)
     r = board.read(time.monotonic())
     assert not r[Side.MASTER].stale and r[Side.MASTER].face_temp_c == 25.0
     matches_sent(emu, "board", r, board.info.sides)
     t0 = r[Side.MASTER].board_time_s
-    assert board.wait_fresh(2.0)
+    assert board.wait_fresh(BOUND_S)
     assert board.read(time.monotonic())[Side.MASTER].board_time_s > t0
 
 
@@ -85,7 +85,7 @@ def test_command_drives_and_is_acknowledged(board: SerialBoard, emu: Emulator) -
     board.command({Side.MASTER: DriveCommand.current(1.5)})
     board.command({Side.SLAVE: DriveCommand.voltage(2.0)})  # master keeps its 1.5 A
     drive = emu.drive("board")
-    assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].enabled, 2.0)
+    assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].enabled, BOUND_S)
     drive = emu.drive("board")
     assert drive[Side.MASTER] == DriveCommand(DriveMode.CURRENT, 1.5)
     assert drive[Side.SLAVE] == DriveCommand(DriveMode.VOLTAGE, 2.0)
@@ -94,15 +94,15 @@ def test_command_drives_and_is_acknowledged(board: SerialBoard, emu: Emulator) -
         r = board.read(time.monotonic())
         return r[Side.MASTER].current_a == 1.5 and r[Side.SLAVE].current_a == 2.0  # V / 1 ohm
 
-    assert board.wait_for(applied, 2.0)
+    assert board.wait_for(applied, BOUND_S)
     r = board.read(time.monotonic())
     assert not r[Side.MASTER].faults & Fault.DRIVE_DISABLED
-    assert board.wait_for(lambda: math.isfinite(board.stats().rtt_p50_s), 2.0)
+    assert board.wait_for(lambda: math.isfinite(board.stats().rtt_p50_s), BOUND_S)
     stats = board.stats()
     assert 0 < stats.rtt_p50_s <= stats.rtt_p99_s
     assert 0 < stats.extra["cmd_ack_p50_s"] <= stats.extra["cmd_ack_p99_s"]
     board.safe_off()
-    assert board.wait_for(lambda: not emu.drive("board")[Side.MASTER].enabled, 2.0)
+    assert board.wait_for(lambda: not emu.drive("board")[Side.MASTER].enabled, BOUND_S)
 
 
 def test_bad_commands_are_refused_before_the_wire(board: SerialBoard, emu: Emulator) -> None:
@@ -140,32 +140,42 @@ def test_a_board_with_other_sides_is_refused(emu: Emulator) -> None:
         b.connect()
 
 
-def test_a_stall_is_flagged_stale_and_the_watchdog_trip_is_seen(
-    board: SerialBoard, emu: Emulator
-) -> None:
-    board.command({Side.MASTER: DriveCommand.current(1.0)})
-    assert board.wait_fresh(2.0)
-    emu.stall(0.4)
-    assert board.wait_for(lambda: board.read(time.monotonic())[Side.MASTER].stale, 2.0)
-    r = board.read(time.monotonic())[Side.MASTER]
-    assert r.faults & Fault.LINK and board.stats().stale_reads > 0
-    # after the stall: fresh again, and the board reports it turned the drive off meanwhile
-    assert board.wait_for(lambda: board.stats().extra["fault_reports"] >= 1, 3.0)
-    assert board.last_fault_report is not None
-    assert board.last_fault_report.raised & Fault.WATCHDOG
-
-    def fresh_with_watchdog() -> bool:
+def test_a_stall_is_flagged_stale_and_the_watchdog_trip_is_seen(emu: Emulator) -> None:
+    board = SerialBoard(emu.path("board"), watchdog_ms=100)  # via Config: back to 100 ms
+    board.connect()
+    try:
+        assert board.wait_for(lambda: board.info is not None and _watchdog_ms(emu) == 100, BOUND_S)
+        board.command({Side.MASTER: DriveCommand.current(1.0)})
+        assert board.wait_fresh(BOUND_S)
+        emu.stall(0.4)
+        assert board.wait_for(lambda: board.read(time.monotonic())[Side.MASTER].stale, BOUND_S)
         r = board.read(time.monotonic())[Side.MASTER]
-        return not r.stale and bool(r.faults & Fault.WATCHDOG) and r.current_a == 0.0
+        assert r.faults & Fault.LINK and board.stats().stale_reads > 0
+        # after the stall: fresh again, and the board reports it turned the drive off meanwhile
+        assert board.wait_for(lambda: board.stats().extra["fault_reports"] >= 1, BOUND_S)
+        assert board.last_fault_report is not None
+        assert board.last_fault_report.raised & Fault.WATCHDOG
 
-    assert board.wait_for(fresh_with_watchdog, 3.0)
+        def fresh_with_watchdog() -> bool:
+            r = board.read(time.monotonic())[Side.MASTER]
+            return not r.stale and bool(r.faults & Fault.WATCHDOG) and r.current_a == 0.0
+
+        assert board.wait_for(fresh_with_watchdog, BOUND_S)
+    finally:
+        board.close()
 
 
-def _watch(board: SerialBoard, emu: Emulator, duration_s: float) -> int:
-    """Read for a while; check every fresh reading against the board's record."""
+def _watchdog_ms(emu: Emulator) -> int:
+    return round(emu.settings("board")[1] * 1000)
+
+
+def _watch(board: SerialBoard, emu: Emulator, frames: int) -> int:
+    """Read until the board sent `frames` more telemetry frames; check every fresh reading
+    against the board's record. Returns how many readings were checked."""
     checked = 0
-    deadline = time.monotonic() + duration_s
-    while time.monotonic() < deadline:
+    target = emu.stats("board").telemetry_tx + frames
+    deadline = time.monotonic() + BOUND_S
+    while emu.stats("board").telemetry_tx < target and time.monotonic() < deadline:
         board.wait_fresh(0.1)
         r = board.read(time.monotonic())
         if not r[Side.MASTER].stale:
@@ -174,11 +184,18 @@ def _watch(board: SerialBoard, emu: Emulator, duration_s: float) -> int:
     return checked
 
 
+def _settle(board: SerialBoard, emu: Emulator) -> None:
+    """Faults off; wait for a frame sent after that (so every gap before it is seen).
+    Sequence numbers start at 0 and a test sends far fewer than 65,536 frames: no wrap."""
+    emu.set_faults(FaultConfig())
+    newest = max(emu.sent_telemetry("board"))
+    assert board.wait_for(lambda: board.read(time.monotonic())[Side.MASTER].seq > newest, BOUND_S)
+
+
 def test_dropped_frames_are_counted_exactly(board: SerialBoard, emu: Emulator) -> None:
     emu.set_faults(FaultConfig(drop_p=0.1))
-    assert _watch(board, emu, 0.6) > 20
-    emu.set_faults(FaultConfig())
-    assert board.wait_fresh(2.0)
+    assert _watch(board, emu, 300) > 20
+    _settle(board, emu)
     s, e = board.stats(), emu.stats("board")
     assert e.dropped > 5
     assert s.lost_frames == e.dropped + e.overflows
@@ -189,9 +206,8 @@ def test_garbage_and_bit_flips_are_counted_never_accepted(
     board: SerialBoard, emu: Emulator
 ) -> None:
     emu.set_faults(FaultConfig(garbage_p=0.05, bitflip_p=0.05))
-    assert _watch(board, emu, 0.8) > 20
-    emu.set_faults(FaultConfig())
-    assert board.wait_fresh(2.0)
+    assert _watch(board, emu, 400) > 20
+    _settle(board, emu)
     s, e = board.stats(), emu.stats("board")
     assert e.garbage_bursts > 3 and e.bitflips > 3
     assert s.crc_errors + s.decode_errors >= e.garbage_bursts
@@ -206,34 +222,34 @@ def test_corrupted_commands_are_dropped_by_the_board(board: SerialBoard, emu: Em
         time.sleep(0.002)
     emu.set_faults(FaultConfig())
     board.command({Side.MASTER: DriveCommand.current(0.5)})
-    assert board.wait_for(lambda: emu.drive("board")[Side.MASTER].value == 0.5, 2.0)
+    assert board.wait_for(lambda: emu.drive("board")[Side.MASTER].value == 0.5, BOUND_S)
     e = emu.stats("board")
     assert e.rx_bitflips > 10 and e.rx_errors >= 1
     assert e.commands_rx < 201  # the corrupted ones never reached the drive
 
 
 def test_unplug_replug_recovers_by_itself(board: SerialBoard, emu: Emulator) -> None:
-    assert board.wait_fresh(2.0)
+    assert board.wait_fresh(BOUND_S)
     emu.unplug(0.3)
-    assert board.wait_for(lambda: not board.connected, 3.0)
+    assert board.wait_for(lambda: not board.connected, BOUND_S)
     r = board.read(time.monotonic())
     assert all(x.stale and x.faults & Fault.LINK for x in r.values())
-    assert board.wait_for(lambda: board.connected, 5.0)
-    assert board.wait_fresh(2.0)
+    assert board.wait_for(lambda: board.connected, BOUND_S)
+    assert board.wait_fresh(BOUND_S)
     r = board.read(time.monotonic())
     assert not r[Side.MASTER].stale
     matches_sent(emu, "board", r, board.info.sides)
     assert board.stats().reconnects == 1
     board.command({Side.SLAVE: DriveCommand.current(0.25)})
-    assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].value == 0.25, 2.0)
+    assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].value == 0.25, BOUND_S)
 
 
 def test_repeated_unplugs_each_recover(board: SerialBoard, emu: Emulator) -> None:
     emu.set_faults(FaultConfig(disconnect_every_s=0.35, disconnect_s=0.1))
-    assert board.wait_for(lambda: board.stats().reconnects >= 2, 5.0)
+    assert board.wait_for(lambda: board.stats().reconnects >= 2, BOUND_S)
     emu.set_faults(FaultConfig())
-    assert board.wait_for(lambda: board.connected, 5.0)
-    assert board.wait_fresh(2.0)
+    assert board.wait_for(lambda: board.connected, BOUND_S)
+    assert board.wait_fresh(BOUND_S)
     assert emu.stats("board").disconnects >= 2
 
 
@@ -247,7 +263,7 @@ def test_close_releases_every_descriptor_and_thread(emu: Emulator) -> None:
     for _ in range(3):
         b = SerialBoard(emu.path("board"))
         b.connect()
-        assert b.wait_fresh(2.0)
+        assert b.wait_fresh(BOUND_S)
         b.close()
         b.close()  # idempotent
     assert fds() == before_fds
