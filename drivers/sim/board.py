@@ -142,17 +142,23 @@ class SimBoard:
     def command(self, commands: Mapping[Side, DriveCommand]) -> None:
         if not self._connected:
             raise BoardNotConnected("SimBoard.command before connect()")
+        changed = False
+        held = self._commands
         for side, cmd in commands.items():
-            if side not in self._commands:
+            if side not in held:
                 raise ValueError(f"SimBoard has no side {side!r}")
-            self._commands[side] = cmd
+            if held[side] != cmd:
+                held[side] = cmd
+                changed = True
         if self._watchdog_tripped:
             self._watchdog_tripped = False
             for side in self._faults:
                 self._faults[side] &= ~Fault.WATCHDOG
+            changed = True
         self._last_command_s = self.plant.time_s
         self._stats.frames_tx += 1
-        self._changed()
+        if changed:
+            self._changed()
 
     def safe_off(self) -> None:
         for side in self._commands:
@@ -162,7 +168,7 @@ class SimBoard:
     def _changed(self) -> None:
         """Commands or faults changed: refresh the faults reported and the drive currents."""
         self._reported = {
-            side: self._faults[side] | (Fault.NONE if cmd.enabled else Fault.DRIVE_DISABLED)
+            side: self._faults[side] if cmd.enabled else self._faults[side] | Fault.DRIVE_DISABLED
             for side, cmd in self._commands.items()
         }
         self._voltage = any(

@@ -567,14 +567,15 @@ class Plant:
         """
         y = self.truth_vector().tolist()
         vm, vs = self.voltages()
-        tc, fsens, nz = self.config.thermocouple, self.config.flux_sensor, self._noise
+        tc, fsens = self.config.thermocouple, self.config.flux_sensor
+        n1, n2, n3, n4, n5, n6 = self._noise.take(6)
         return (
-            tc.measure(y[1], nz.next()),
-            tc.measure(y[6], nz.next()),
-            fsens.measure(y[8], nz.next()),
-            tc.measure(y[2], nz.next()),
-            tc.measure(y[7], nz.next()),
-            fsens.measure(y[9], nz.next()),
+            tc.measure(y[1], n1),
+            tc.measure(y[6], n2),
+            fsens.measure(y[8], n3),
+            tc.measure(y[2], n4),
+            tc.measure(y[7], n5),
+            fsens.measure(y[9], n6),
             vm,
             vs,
             self.contact_switch(),

@@ -143,5 +143,14 @@ class NormalStream:
         self._i += 1
         return v
 
+    def take(self, k: int) -> list[float]:
+        """The next k draws (k at most the block size)."""
+        i = self._i
+        if i + k > len(self._buf):
+            self._buf = self._rng.standard_normal(self._block).tolist()
+            i = 0
+        self._i = i + k
+        return self._buf[i : i + k]
+
     def array(self, n: int) -> NDArray[np.float64]:
         return self._rng.standard_normal(n)

@@ -41,3 +41,10 @@ def test_contact_switch_debounce() -> None:
 def test_normal_stream_is_reproducible() -> None:
     a, b = NormalStream(seed=7, block=16), NormalStream(seed=7, block=16)
     assert [a.next() for _ in range(40)] == [b.next() for _ in range(40)]
+
+
+def test_normal_stream_take_is_standard_normal() -> None:
+    stream = NormalStream(seed=11, block=1000)
+    draws = np.array([v for _ in range(5000) for v in stream.take(6)])
+    assert draws.size == 30000
+    assert abs(draws.mean()) < 0.03 and draws.std() == pytest.approx(1.0, rel=0.03)
