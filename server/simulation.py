@@ -7,9 +7,9 @@ the coupling, the loop rate); `run_scenario` runs it faster than real time and r
 
 Two paths, the same physics (drivers.sim.plant.Plant):
 - `coupling="none"`, the seed's "no control law" (Fig. 5): both drives off, so nothing depends on
-the
-  readings; the plant is stepped alone, its state recorded each tick, and the sensed columns (with
-  the sensors' noise and resolution) computed from the recorded states afterwards, in numpy.
+  the readings; each stretch between contact events is solved in closed form at every tick's time
+  (`Plant.run_held`), and the sensed columns (with the sensors' noise and resolution) are computed
+  from the true ones afterwards, in numpy.
 - any coupling: each tick is exactly the runtime's (docs/interfaces.md): read both sides of a
   `SimBoard` -> `Supervisor.check` -> `controller.update` -> `Supervisor.filter` -> command. The
   controllers and the supervisor come from server.control.schemes / supervisor.
@@ -281,7 +281,7 @@ def _event_ticks(s: Scenario) -> tuple[int | None, int | None]:
 def _run_open_loop(
     s: Scenario, progress: Progress | None
 ) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
-    """Drives off: step the plant alone, record states, derive every column afterwards."""
+    """Drives off: each stretch between contact events in closed form, sensors added after."""
     plant = Plant(s.plant_config(), seed=s.seed)
     n_steps, dt = s.steps, 1.0 / s.rate_hz
     touch_k, release_k = _event_ticks(s)
