@@ -41,6 +41,8 @@ ROUTERS: tuple[str, ...] = (
     "server.api.control",
     "server.api.recording",
     "server.api.telemetry",
+    "server.api.experiments",
+    "server.api.subject",
     "server.api.pages",
 )
 

@@ -530,3 +530,29 @@ def _session_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[by
                 name = f"samples/trial-{index:04d}-id{trial_id}.csv"
                 yield from entry(name, _samples_csv(factory, rec))
     yield sink.take()
+
+
+def bids_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[bytes]:
+    """A minimal BIDS-style dataset: dataset_description.json + the subject's beh.tsv/json."""
+    _check_session(factory, session_id)
+    return _bids_zip(factory, session_id)
+
+
+def _bids_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[bytes]:
+    sub, task = bids_names(factory, session_id)
+    sink = _Sink()
+    description = {
+        "Name": f"teletherm session {session_id}",
+        "BIDSVersion": "1.9.0",
+        "DatasetType": "raw",
+        "GeneratedBy": [{"Name": "teletherm"}],
+    }
+    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as zf:  # type: ignore[arg-type]
+        stem = f"sub-{sub}/beh/sub-{sub}_task-{task}_beh"
+        zf.writestr("dataset_description.json", _dumps(description))
+        with zf.open(f"{stem}.tsv", "w", force_zip64=True) as f:
+            for part in bids_tsv(factory, session_id):
+                f.write(part)
+                yield sink.take()
+        zf.writestr(f"{stem}.json", _dumps(bids_sidecar(factory, session_id)))
+    yield sink.take()

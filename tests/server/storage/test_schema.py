@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime as dt
 import itertools
-import subprocess
 import sys
 from pathlib import Path
 
@@ -171,22 +170,32 @@ def test_startup_marks_open_runs_interrupted(db_url: str) -> None:
     engine.dispose()
 
 
-def test_cli_upgrade_current_downgrade(tmp_path: Path) -> None:
-    def cli(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "server", "db", "--data-dir", str(tmp_path), *args],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+def test_cli_upgrade_current_downgrade(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from server.commands import db as db_command
 
-    assert cli("current").returncode == 1
-    up = cli("upgrade")
-    assert up.returncode == 0, up.stderr
-    cur = cli("current")
-    assert cur.returncode == 0 and "(head)" in cur.stdout
+    def cli(*args: str) -> tuple[int, str, str]:
+        import argparse
+
+        parser = argparse.ArgumentParser()
+        db_command.register(parser.add_subparsers())
+        ns = parser.parse_args(["db", "--data-dir", str(tmp_path), *args])
+        from server.cli import UsageError
+
+        try:
+            rc = ns.func(ns)
+        except UsageError as exc:
+            rc = 2
+            print(exc, file=sys.stderr)
+        out = capsys.readouterr()
+        return rc, out.out, out.err
+
+    assert cli("current")[0] == 1
+    assert cli("upgrade")[0] == 0
+    rc, out, _ = cli("current")
+    assert rc == 0 and "(head)" in out
     assert (tmp_path / "teletherm.db").exists()
-    bad = cli("upgrade", "nope")
-    assert bad.returncode == 2 and "nope" in bad.stderr
-    assert cli("downgrade", "base").returncode == 0
-    assert cli("current").returncode == 1
+    rc, _, err = cli("upgrade", "nope")
+    assert rc == 2 and "nope" in err
+    assert cli("downgrade", "base")[0] == 0
+    assert cli("current")[0] == 1
+    assert "-> 0001" in cli("history")[1]

@@ -1,0 +1,155 @@
+"""The subject's side: joined by the session's short code, it sees prompts and answers them.
+
+Scope: a join code opens exactly one session's prompt channel, nothing else — no experimenter
+route accepts it, and these routes return only `SubjectMessage`s: the question, the answer
+choices, an optional confidence scale, an opaque prompt id and a trial number. Never a material,
+temperature, label, condition, correct answer or telemetry (the channel refuses such keys, and
+`SubjectMessage` drops anything else). An unknown, expired or ended code is a 404 that does not
+say which.
+
+    GET  /api/subject/{code}                     the current message
+    GET  /api/subject/{code}/next?after=V        long poll: the next message after version V
+    POST /api/subject/{code}/answer              {prompt_id, answer, reaction_time_s?, confidence?}
+    WS   /ws/subject/{code}                      messages as they change; send answers as
+                                                 {"type": "answer", ...the POST body}
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
+from pydantic import ValidationError
+
+from server.api.experiment_schemas import SubjectAnswer, SubjectMessage
+from server.api.experiments import Service, get_service
+from server.experiments.hub import SubjectChannel
+from server.experiments.runner import RunnerError
+from server.experiments.service import ExperimentService
+
+router = APIRouter(tags=["subject"])
+WAITING: dict[str, Any] = {"type": "wait", "version": 0, "message": "please wait"}
+DONE: dict[str, Any] = {"type": "done", "version": 0, "message": "the session has ended"}
+
+
+def _channel(service: ExperimentService, code: str) -> tuple[int, SubjectChannel | None]:
+    try:
+        return service.channel_for_code(code)
+    except RunnerError as exc:
+        raise HTTPException(exc.status, str(exc)) from exc
+
+
+def _message(
+    service: ExperimentService, session_id: int, channel: SubjectChannel | None
+) -> dict[str, Any]:
+    if channel is not None:
+        raw = channel.message
+    else:
+        from server.storage.models import ExperimentSession, SessionState
+
+        with service.factory() as db:
+            row = db.get(ExperimentSession, session_id)
+            live = row is not None and row.state == SessionState.CREATED.value
+        raw = WAITING if live else DONE
+    return SubjectMessage.model_validate(raw).model_dump(exclude_none=True)
+
+
+@router.get("/api/subject/{code}", response_model=SubjectMessage, response_model_exclude_none=True)
+def current(code: str, service: Service) -> dict[str, Any]:
+    session_id, channel = _channel(service, code)
+    return _message(service, session_id, channel)
+
+
+@router.get(
+    "/api/subject/{code}/next", response_model=SubjectMessage, response_model_exclude_none=True
+)
+async def next_message(
+    code: str,
+    service: Service,
+    after: int = Query(default=0, ge=0),
+    timeout: float = Query(default=25.0, gt=0, le=60),
+) -> dict[str, Any]:
+    session_id, channel = _channel(service, code)
+    if channel is not None:
+        await channel.wait_change(after, timeout)
+    else:
+        await asyncio.sleep(min(timeout, 1.0))  # not started yet: poll gently
+        session_id, channel = _channel(service, code)
+    return _message(service, session_id, channel)
+
+
+@router.post("/api/subject/{code}/answer")
+async def answer(code: str, body: SubjectAnswer, service: Service) -> dict[str, Any]:
+    return await _answer(service, code, body)
+
+
+async def _answer(service: ExperimentService, code: str, body: SubjectAnswer) -> dict[str, Any]:
+    session_id, channel = _channel(service, code)
+    runner = service.runners.get(session_id)
+    if runner is None or channel is None:
+        raise HTTPException(409, "no prompt is open")
+    try:
+        await runner.answer(
+            body.answer,
+            prompt_id=body.prompt_id,
+            reaction_time_s=body.reaction_time_s,
+            confidence=body.confidence,
+        )
+    except RunnerError as exc:
+        raise HTTPException(exc.status, str(exc)) from exc
+    return {"accepted": True}
+
+
+@router.websocket("/ws/subject/{code}")
+async def subject_ws(websocket: WebSocket, code: str) -> None:
+    service = get_service(websocket)
+    try:
+        session_id, channel = service.channel_for_code(code)
+    except RunnerError:
+        await websocket.close(code=4404, reason="unknown or expired join code")
+        return
+    await websocket.accept()
+    sent = -1
+
+    async def push() -> None:
+        nonlocal sent, session_id, channel
+        while True:
+            if channel is None:
+                with contextlib.suppress(RunnerError):
+                    session_id, channel = service.channel_for_code(code)
+            msg = _message(service, session_id, channel)
+            if msg["version"] != sent or (channel is None and msg["type"] == "done"):
+                await websocket.send_json(msg)
+                sent = msg["version"]
+                if msg["type"] == "done":
+                    return
+            if channel is not None:
+                await channel.wait_change(sent, 20.0)
+            else:
+                await asyncio.sleep(0.5)
+
+    pusher = asyncio.create_task(push())
+    try:
+        while True:
+            data = await websocket.receive_json()
+            if not isinstance(data, dict) or data.get("type") != "answer":
+                await websocket.send_json({"type": "error", "detail": "send {type: answer, ...}"})
+                continue
+            try:
+                body = SubjectAnswer.model_validate({k: v for k, v in data.items() if k != "type"})
+                await _answer(service, code, body)
+                await websocket.send_json({"type": "ack", "prompt_id": body.prompt_id})
+            except ValidationError as exc:
+                await websocket.send_json({"type": "error", "status": 422, "detail": str(exc)})
+            except HTTPException as exc:
+                await websocket.send_json(
+                    {"type": "error", "status": exc.status_code, "detail": exc.detail}
+                )
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        pusher.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await pusher

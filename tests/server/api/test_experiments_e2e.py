@@ -1,0 +1,224 @@
+"""A whole protocol end to end on the real server: virtual objects touched by the simulated
+slave, a scripted subject answering over the real subject websocket, and the exports reloaded
+into pandas/numpy with the right numbers."""
+
+from __future__ import annotations
+
+import asyncio
+import io
+import itertools
+import json
+import time
+import urllib.request
+import zipfile
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from websockets.asyncio.client import connect
+
+from tests.server.api.server_proc import TOKEN, Server
+
+RATE_HZ = 200.0
+FORBIDDEN = (
+    "copper",
+    "oak",
+    "glass",
+    "material",
+    "temp",
+    "effusiv",
+    "condition",
+    "correct",
+    "stimul",
+)
+
+PROTOCOL = {
+    "kind": "nafc",
+    "name": "which-is-metal",
+    "prompt": {"question": "Which felt colder?", "confidence": {"min": 1, "max": 3}},
+    "timing": {"stimulus_window_s": 0.3, "iti_s": 0.1, "interval_gap_s": 0.1},
+    "design": {"practice_trials": 1},
+    "conditions": [
+        {
+            "name": "cu-oak",
+            "target": {"type": "virtual", "material": "copper", "temp_c": 24},
+            "foils": [{"type": "virtual", "material": "oak", "temp_c": 24}],
+            "repetitions": 3,
+        },
+        {
+            "name": "cu-glass",
+            "target": {"type": "virtual", "material": "copper", "temp_c": 24},
+            "foils": [{"type": "virtual", "material": "glass", "temp_c": 24}],
+            "repetitions": 2,
+        },
+    ],
+}
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    srv = Server(tmp_path_factory.mktemp("e2e"), TELETHERM_RATE=str(RATE_HZ))
+    srv.start(timeout_s=90.0)  # this machine is shared: start-up can take a while
+    try:
+        yield srv
+    finally:
+        srv.stop()
+
+
+def raw_get(server: Server, path: str) -> bytes:
+    req = urllib.request.Request(server.base + path)
+    req.add_header("Authorization", f"Bearer {TOKEN}")
+    with urllib.request.urlopen(req, timeout=30) as resp:
+        return resp.read()
+
+
+def post(server: Server, path: str, body: Any = None, want: int = 200) -> Any:
+    status, out = server.request("POST", path, body if body is not None else {})
+    assert status == want, (status, out)
+    return out
+
+
+async def scripted_subject(
+    server: Server,
+    code: str,
+    answers: list[dict[str, Any]],
+    seen: list[str],
+    deadline_s: float = 60.0,
+) -> None:
+    """Answer every prompt: always the first interval, after ~50 ms, confidence 2."""
+    async with connect(f"{server.ws}/ws/subject/{code}") as ws:
+        t_end = time.monotonic() + deadline_s
+        while time.monotonic() < t_end:
+            raw = await asyncio.wait_for(ws.recv(), timeout=max(0.1, t_end - time.monotonic()))
+            seen.append(str(raw))
+            msg = json.loads(raw)
+            if msg["type"] == "done":
+                return
+            if msg["type"] == "prompt":
+                rt = 0.05 + 0.01 * len(answers)
+                await asyncio.sleep(0.05)
+                answer = {
+                    "type": "answer",
+                    "prompt_id": msg["prompt_id"],
+                    "answer": "1",
+                    "reaction_time_s": rt,
+                    "confidence": 2,
+                }
+                await ws.send(json.dumps(answer))
+                answers.append({**answer, "trial_number": msg["trial_number"]})
+        raise AssertionError("the session did not finish in time")
+
+
+def test_nafc_session_end_to_end(server: Server) -> None:
+    subject = post(server, "/api/subjects", {"code": "S-e2e-01", "consent": True}, want=201)
+    proto = post(server, "/api/protocols", {"definition": PROTOCOL}, want=201)
+    assert proto["version"] == 1 and not proto["locked"]
+    session = post(
+        server,
+        "/api/sessions",
+        {
+            "subject_id": subject["id"],
+            "protocol_id": proto["id"],
+            "seed": 12345,
+            "experimenter": "e2e",
+        },
+        want=201,
+    )
+    code = session["join_code"]
+    assert len(code) == 8 and session["device_mode"] == "sim"
+    status, msg = server.request("GET", f"/api/subject/{code}", auth=False)
+    assert status == 200 and msg["type"] == "wait"
+
+    answers: list[dict[str, Any]] = []
+    seen: list[str] = []
+
+    async def scenario() -> None:
+        subject_task = asyncio.create_task(scripted_subject(server, code, answers, seen))
+        await asyncio.sleep(0.3)
+        await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
+        await subject_task
+
+    asyncio.run(scenario())
+    assert len(answers) == 1 + 3 + 2  # practice + repetitions of both conditions
+    done = server.get(f"/api/sessions/{session['id']}")
+    assert done["state"] == "complete"
+
+    # the subject saw nothing about the stimuli
+    for frame in seen:
+        low = frame.lower()
+        assert not any(word in low for word in FORBIDDEN), frame
+
+    # a used protocol is immutable
+    status, _ = server.request("PUT", f"/api/protocols/{proto['id']}", {"definition": PROTOCOL})
+    assert status == 409
+
+    # CSV export reloads with the right numbers
+    csv_bytes = raw_get(server, f"/api/sessions/{session['id']}/export?format=csv")
+    df = pd.read_csv(io.BytesIO(csv_bytes))
+    assert len(df) == len(answers)
+    assert df["practice"].tolist() == [1] + [0] * (len(df) - 1)
+    assert (df["answer"].astype(str) == "1").all()
+    expected_correct = (df["correct_answer"].astype(str) == "1").astype(int)
+    assert df["correct"].tolist() == expected_correct.tolist()
+    np.testing.assert_allclose(df["reaction_time_s"], [a["reaction_time_s"] for a in answers])
+    assert (df["confidence"] == 2).all()
+    assert set(df.loc[df.practice == 0, "condition"]) == {"cu-oak", "cu-glass"}
+    assert df.loc[df.practice == 0, "condition"].value_counts().to_dict() == {
+        "cu-oak": 3,
+        "cu-glass": 2,
+    }
+    target_col = [f"stimulus_{int(c)}_material" for c in df["correct_answer"]]
+    assert all(df.loc[i, col] == "copper" for i, col in enumerate(target_col))
+    assert (df["stimulus_1_effusivity"] > 0).all() and (df["state"] == "complete").all()
+    assert (df["coupling"] == "flux-temperature").all()
+
+    # the report agrees with the CSV
+    report = server.get(f"/api/sessions/{session['id']}/report")
+    scored = df[df.practice == 0]
+    for cond, group in scored.groupby("condition"):
+        assert report["percent_correct"][cond]["n"] == len(group)
+        assert report["percent_correct"][cond]["p"] == pytest.approx(group["correct"].mean())
+
+    # events: every transition of a trial, in order, with monotonic ns
+    trials = server.get(f"/api/sessions/{session['id']}/trials")
+    events = server.get(f"/api/sessions/{session['id']}/events?kind=transition")
+    first = [e for e in events if e["trial_id"] == trials[1]["id"]]
+    assert [e["name"] for e in first] == [
+        "preparing",
+        "waiting_contact",
+        "stimulus",
+        "preparing",
+        "waiting_contact",
+        "stimulus",
+        "response",
+        "inter_trial",
+        "complete",
+    ]
+    assert all(b["mono_ns"] >= a["mono_ns"] for a, b in itertools.pairwise(first))
+
+    # a trial's samples: lossless floats at the loop rate, in contact during the windows
+    samples = raw_get(server, f"/api/trials/{trials[1]['id']}/samples?format=csv")
+    sdf = pd.read_csv(io.BytesIO(samples))
+    t = sdf["t_s"].to_numpy()
+    assert len(t) > 0.8 * RATE_HZ * 0.6 and np.all(np.diff(t) > 0)
+    assert np.median(np.diff(t)) == pytest.approx(1 / RATE_HZ, rel=0.05)
+    assert sdf["contact"].max() == 1.0 and sdf["contact"].min() == 0.0
+    assert trials[1]["metrics"].get("contact_windows", 0) >= 1
+
+    # JSON and zip exports
+    doc = json.loads(raw_get(server, f"/api/sessions/{session['id']}/export?format=json"))
+    assert (
+        len(doc["trials"]) == len(df) and doc["protocol"]["definition"]["name"] == PROTOCOL["name"]
+    )
+    assert doc["trials"][1]["response"]["answer"] == "1"
+    zbytes = raw_get(server, f"/api/sessions/{session['id']}/export?format=zip")
+    with zipfile.ZipFile(io.BytesIO(zbytes)) as zf:
+        names = zf.namelist()
+        assert any(n.endswith("trials.csv") for n in names)
+        assert any(n.endswith("_beh.tsv") for n in names)
+        assert sum("samples/" in n for n in names) == len(df)
+        tsv = next(n for n in names if n.endswith("_beh.tsv"))
+        bids = pd.read_csv(zf.open(tsv), sep="\t", na_values="n/a")
+        assert len(bids) == len(df)
