@@ -67,6 +67,7 @@ from drivers.protocol.messages import (
     Hello,
     Identity,
     Message,
+    MessageError,
     Nack,
     Setpoint,
     Telemetry,
@@ -220,9 +221,13 @@ class SerialBoard:
                 Setpoint(c.mode, c.value)
                 for c in (self._last_cmd.get(s, DriveCommand.off()) for s in info.sides)
             )
-            seq = self._tx_seq
-            self._cmd_sent_s[seq] = self._clock()
-            self._send_locked(Command(setpoints))
+            try:
+                frame = Command(setpoints)
+                encode_frame(frame, 0)  # a value beyond float32's range cannot be sent
+            except MessageError as exc:
+                raise BoardError(f"{self.name}: unsendable command: {exc}") from exc
+            self._cmd_sent_s[self._tx_seq] = self._clock()
+            self._send_locked(frame)
 
     def safe_off(self) -> None:
         """Command every side off. Idempotent, never raises."""

@@ -106,10 +106,25 @@ def test_command_drives_and_is_acknowledged(board: SerialBoard, emu: Emulator) -
 
 
 def test_bad_commands_are_refused_before_the_wire(board: SerialBoard, emu: Emulator) -> None:
-    sent_before = board.stats().frames_tx
     with pytest.raises(BoardError, match="non-finite"):
         board.command({Side.MASTER: DriveCommand.current(math.nan)})
-    assert board.stats().frames_tx == sent_before
+    with pytest.raises(BoardError, match="unsendable"):
+        board.command({Side.MASTER: DriveCommand.voltage(1e39)})
+    board.heartbeat()  # a frame after the refused ones: once it is answered, all have arrived
+    assert board.wait_for(lambda: math.isfinite(board.stats().rtt_p50_s), BOUND_S)
+    assert emu.stats("board").commands_rx == 0  # nothing reached the board
+
+
+def test_a_side_the_board_does_not_carry_is_refused() -> None:
+    with Emulator(StandInBoard(), layout="two", rate_hz=100.0) as emu:
+        master = SerialBoard(emu.path("master"))
+        master.connect()
+        try:
+            with pytest.raises(BoardError, match="carries"):
+                master.command({Side.SLAVE: DriveCommand.current(0.5)})
+            assert master.stats().extra["tx_dropped"] == 0 and emu.stats("master").commands_rx == 0
+        finally:
+            master.close()
 
 
 def test_unconnected_board_says_so() -> None:
