@@ -225,6 +225,7 @@ class ContactData:
     bin_tau_s: FloatArray
     bin_temp_c: FloatArray
     bin_counts: FloatArray
+    bin_offset_c: FloatArray  # the pre-contact trend, for data before the touch (else 0)
     to_bins: FloatArray
     diff_op: FloatArray  # D: divided difference between consecutive nodes (row 0 zero)
     mean_op: FloatArray  # M: two-point mean (row 0 zero)
@@ -238,9 +239,14 @@ def bin_contact(
     contact_time_s: float,
     window: Window,
     model: SensorModel,
+    history_end_s: float | None = None,
 ) -> ContactData:
     """Prepare one contact: samples after `contact_time_s` up to `window.end_s`; the 0.1 s before
     it (if given) fix the face temperature and flux at the contact instant (linear extrapolation).
+
+    `history_end_s` (<= contact_time_s) ends that history earlier: the samples between it and the
+    contact become data predicted by the history's trend, so contacts tried at different instants
+    after `history_end_s` are scored on the same samples (`online` uses it to time the touch).
     """
     t = np.asarray(time_s, dtype=float)
     temp = np.asarray(face_temp_c, dtype=float)
@@ -248,8 +254,10 @@ def bin_contact(
     if not (t.shape == temp.shape == flux.shape) or t.ndim != 1:
         raise IdentificationError("time, temperature and flux must be 1-D arrays of one length")
     q = flux * model.flux_gain / model.area_m2
+    hist_end = contact_time_s if history_end_s is None else min(history_end_s, contact_time_s)
     after = (t > contact_time_s) & (t <= contact_time_s + window.end_s + 1e-12)
-    before = (t <= contact_time_s) & (t > contact_time_s - 0.1)
+    before = (t <= hist_end) & (t > hist_end - 0.1)
+    gap = (t > hist_end) & (t <= contact_time_s)
     if not np.all(np.isfinite(temp[after | before]) & np.isfinite(q[after | before])):
         raise IdentificationError("non-finite samples around contact")
     tau = t[after] - contact_time_s
@@ -257,16 +265,20 @@ def bin_contact(
         raise IdentificationError("fewer than 3 samples after contact")
     if np.any(np.diff(tau) <= 0):
         raise IdentificationError("sample times must increase strictly")
+    gap_tau = t[gap] - contact_time_s
     if int(before.sum()) >= 3:
         tb = t[before] - contact_time_s
-        y0 = float(np.polyval(np.polyfit(tb, temp[before], 1), 0.0))
+        trend_y = np.polyfit(tb, temp[before], 1)
+        y0 = float(np.polyval(trend_y, 0.0))
         m0 = float(np.polyval(np.polyfit(tb, q[before], 1), 0.0))
+        gap_pred = np.polyval(trend_y, gap_tau)
     else:  # no history: take the first sample after contact (less accurate)
         y0, m0 = float(temp[after][0]), float(q[after][0])
+        gap_tau, gap_pred = gap_tau[:0], gap_tau[:0]
     if model.layer_capacity_j_m2k <= 0:
         # Without a layer the measured flux jumps at contact: its right limit is the first sample.
         m0 = float(q[after][0])
-    nodes = model_nodes(float(tau[-1]), max_s=min(window.bin_s, 0.01))
+    nodes = model_nodes(float(tau[-1]))
     flux_nodes = np.interp(nodes, np.concatenate(([0.0], tau)), np.concatenate(([m0], q[after])))
     idx = np.floor(tau / window.bin_s - 1e-9).astype(int)
     _, inverse, counts = np.unique(idx, return_inverse=True, return_counts=True)
@@ -287,15 +299,19 @@ def bin_contact(
     mean_op[k, k] = 0.5
     mean_op[k, k - 1] = 0.5
     duhamel = duhamel_matrix(nodes)
+    ng = gap_tau.size
     return ContactData(
         tau_s=nodes,
         temp0_c=y0,
         flux_w_m2=flux_nodes,
         duhamel=duhamel,
-        bin_tau_s=np.bincount(inverse, weights=tau) / counts,
-        bin_temp_c=np.bincount(inverse, weights=temp[after]) / counts,
-        bin_counts=counts.astype(float),
-        to_bins=to_bins,
+        bin_tau_s=np.concatenate((gap_tau, np.bincount(inverse, weights=tau) / counts)),
+        bin_temp_c=np.concatenate(
+            (temp[gap][:ng] if ng else gap_tau, np.bincount(inverse, weights=temp[after]) / counts)
+        ),
+        bin_counts=np.concatenate((np.ones(ng), counts.astype(float))),
+        bin_offset_c=np.concatenate((gap_pred, np.zeros(counts.size))),
+        to_bins=np.vstack((np.zeros((ng, nodes.size)), to_bins)),
         diff_op=diff_op,
         mean_op=mean_op,
         diff_duhamel=diff_op @ duhamel,
@@ -347,7 +363,8 @@ class FitProblem:
 
     def __init__(self, data: ContactData, model: SensorModel, window: Window, noise: Noise):
         self.data, self.model = data, model
-        self.fit = data.bin_tau_s >= window.skip_s
+        tau = data.bin_tau_s
+        self.fit = (tau >= window.skip_s) | ((tau <= 0) & (window.skip_s <= 0))
         if int(self.fit.sum()) < 4:
             raise IdentificationError("fewer than 4 binned points inside the fit window")
         nk = data.bin_counts[self.fit]
@@ -355,7 +372,7 @@ class FitProblem:
             noise.temp_c**2 + (model.r_series_m2k_w * noise.flux_w_m2) ** 2
         ) / nk + model.noise_floor_c**2
         self.inv_sd = 1.0 / np.sqrt(var)
-        self.y = data.bin_temp_c[self.fit]
+        self.y = data.bin_temp_c[self.fit] - data.bin_offset_c[self.fit]
         self.to_bins = data.to_bins[self.fit]
 
     def predict(self, r: FloatArray, logw: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -450,15 +467,19 @@ def estimate(
     window: Window | None = None,
     noise: Noise | None = None,
     start: tuple[float, float] | None = None,
+    history_end_s: float | None = None,
 ) -> EffusivityEstimate:
     """Posterior of w = 1/e, T0 and R from one contact (samples should start >= 0.1 s before it).
 
     `flux_w` is the slave's reported flux (W, drivers.base sign: into the object); `noise` per
     sample, e.g. `Noise.from_precontact` (default 0.02 C, 5 W/m^2); `start` an optional first
-    guess (R, e), e.g. the previous estimate of the same contact, which skips the grid.
+    guess (R, e), e.g. the previous estimate of the same contact, which skips the grid;
+    `history_end_s` see `bin_contact`.
     """
     with _BLAS.limit(limits=1, user_api="blas"):
-        return _estimate(time_s, face_temp_c, flux_w, contact_time_s, model, window, noise, start)
+        return _estimate(
+            time_s, face_temp_c, flux_w, contact_time_s, model, window, noise, start, history_end_s
+        )
 
 
 def _estimate(
@@ -470,11 +491,12 @@ def _estimate(
     window: Window | None,
     noise: Noise | None,
     start: tuple[float, float] | None,
+    history_end_s: float | None,
 ) -> EffusivityEstimate:
     model = model or SensorModel()
     window = window or Window()
     noise = noise or Noise(0.02, 5.0)
-    data = bin_contact(time_s, face_temp_c, flux_w, contact_time_s, window, model)
+    data = bin_contact(time_s, face_temp_c, flux_w, contact_time_s, window, model, history_end_s)
     prob = FitProblem(data, model, window, noise)
     if start is None:
         rr, ee = np.meshgrid(_GRID_R, _GRID_E)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,8 +44,8 @@ class DecisionRule:
     """When the online identifier commits to an answer (times in s after contact)."""
 
     min_after_s: float = 0.4
-    deadline_s: float = 1.0
-    check_every_s: float = 0.1
+    deadline_s: float = 0.95
+    check_every_s: float = 0.2
     group_probability: float = 0.97
     candidate_probability: float = 0.85
     max_candidates: int = 6
@@ -68,6 +68,7 @@ def make_event(
 
     event: dict[str, Any] = {
         "type": "identification",
+        "event": "identification",  # the runtime's event listeners dispatch on "event"
         "candidates": [c.as_dict() for c in result.candidates[:max_candidates]],
         "best": result.best.name,
         "group": result.best_group,
@@ -119,6 +120,11 @@ class OnlineIdentifier:
         self._decided = False
         self._next_check = 0.0
         self._last_best: tuple[str, str] | None = None
+        self._last_est: EffusivityEstimate | None = None
+        self._contact_range = (0.0, 0.0)
+        self._tc_fixed = True
+        empty = np.zeros(0)
+        self._pre_arrays: tuple[np.ndarray, ...] = (empty, empty, empty)
 
     @property
     def in_contact(self) -> bool:
@@ -148,7 +154,7 @@ class OnlineIdentifier:
         after = t_s - self._contact_t
         if after + 1e-9 < self._next_check:
             return None
-        self._next_check = after + self.rule.check_every_s
+        self._next_check = min(after + self.rule.check_every_s, self.rule.deadline_s)
         return self._check(after, final=after >= self.rule.deadline_s - 1e-9)
 
     def feed_batch(
@@ -168,13 +174,23 @@ class OnlineIdentifier:
 
     def _start(self, t_s: float) -> None:
         last = self._last_free_t
-        # The switch closed somewhere between the last free sample and this one: take the middle.
-        self._contact_t = t_s if last is None or t_s - last > 0.05 else 0.5 * (last + t_s)
+        delay = self.model.switch_delay_s
+        # The touch happened between the last free sample and this one, each less the switch's
+        # delay; the first check picks the instant within that interval that fits best.
+        hi = t_s - delay
+        lo = hi if last is None or t_s - last > 0.05 else last - delay
+        self._contact_range = (lo, hi)
+        self._contact_t = 0.5 * (lo + hi)
+        self._tc_fixed = lo == hi
         pre = list(self._pre)
-        self._noise = Noise.from_precontact([p[1] for p in pre], [p[2] for p in pre], self.model)
+        self._pre_arrays = tuple(np.array([p[i] for p in pre], dtype=float) for i in range(3))
+        self._noise = Noise.from_precontact(
+            [p[1] for p in pre if p[0] < lo], [p[2] for p in pre if p[0] < lo], self.model
+        )
         self._post_t, self._post_temp, self._post_flux = [], [], []
         self._decided = False
         self._last_best = None
+        self._last_est = None
         self._next_check = self.rule.min_after_s
 
     def _release(self, t_s: float) -> dict[str, Any] | None:
@@ -189,20 +205,114 @@ class OnlineIdentifier:
 
     def _estimate(self, after_s: float) -> EffusivityEstimate | None:
         assert self._contact_t is not None
-        window = Window(
-            skip_s=self.window.skip_s,
-            end_s=max(after_s, self.window.skip_s + 4 * self.window.bin_s),
-            bin_s=self.window.bin_s,
+        pre_t, pre_temp, pre_flux = self._pre_arrays
+        t = np.concatenate((pre_t, self._post_t))
+        temp = np.concatenate((pre_temp, self._post_temp))
+        flux = np.concatenate((pre_flux, self._post_flux))
+        if not self._tc_fixed:
+            self._contact_t = self._choose_contact_instant(t, temp, flux, after_s)
+            self._tc_fixed = True
+        last = self._last_est
+        start = None if last is None else (last.r_series_m2k_w, last.effusivity)
+        if self._contact_range[0] == self._contact_range[1]:
+            est = self._fit(t, temp, flux, self._contact_t, after_s, start)
+        else:
+            est = self._marginal_over_timing(t, temp, flux, after_s, start)
+        self._last_est = est
+        return est
+
+    def _marginal_over_timing(
+        self,
+        t: np.ndarray,
+        temp: np.ndarray,
+        flux: np.ndarray,
+        after_s: float,
+        start: tuple[float, float] | None,
+    ) -> EffusivityEstimate | None:
+        """Mix the fits at touch instants around the best one, weighted by their likelihood.
+
+        The touch instant is known only to within the switch's interval, and the fit trades it
+        against (T0, R, e): 1 ms can move e by tens of per cent at 100-250 Hz. So e's posterior is
+        the mixture over instants (weights exp(-chi^2/2) on the same samples), not one fit's.
+        """
+        assert self._contact_t is not None
+        lo = self._contact_range[0]
+        fits: list[tuple[float, EffusivityEstimate]] = []
+        for off in (-1e-3, -5e-4, 0.0, 5e-4, 1e-3):
+            tc = self._contact_t + off
+            est = self._fit(t, temp, flux, tc, after_s, start, skip_s=0.0, history_end=lo)
+            if est is not None:
+                fits.append((tc, est))
+                start = (est.r_series_m2k_w, est.effusivity)
+        if not fits:
+            return None
+        chi = np.array([e.chi2_per_dof * max(e.n_points - 3, 1) for _, e in fits])
+        wts = np.exp(-0.5 * (chi - chi.min()))
+        wts /= wts.sum()
+        w = np.array([e.w_mean for _, e in fits])
+        w_mean = float(wts @ w)
+        w_var = float(wts @ (np.array([e.w_sd for _, e in fits]) ** 2 + (w - w_mean) ** 2))
+        t0 = np.array([e.temp_c for _, e in fits])
+        t0_mean = float(wts @ t0)
+        t0_var = float(wts @ (np.array([e.temp_sd_c for _, e in fits]) ** 2 + (t0 - t0_mean) ** 2))
+        best = fits[int(np.argmax(wts))][1]
+        self._contact_t = float(wts @ np.array([tc for tc, _ in fits]))
+        return replace(
+            best, w_mean=w_mean, w_sd=math.sqrt(w_var), temp_c=t0_mean, temp_sd_c=math.sqrt(t0_var)
         )
+
+    def _choose_contact_instant(
+        self, t: np.ndarray, temp: np.ndarray, flux: np.ndarray, after_s: float
+    ) -> float:
+        """The touch instant within the switch's interval that best explains the whole transient,
+        its first samples included (they carry the timing: a few ms off biases e by 2x)."""
+        lo, hi = self._contact_range
+        n = int(np.clip(round((hi - lo) / 5e-4) + 1, 3, 21))
+        candidates = np.linspace(lo, hi, n)
+        costs = []
+        # Continuation: each candidate starts from its neighbour's solution, so the cost curve
+        # is that of one optimum followed along tc, not of whichever local optimum a grid finds.
+        start: tuple[float, float] | None = None
+        for tc in candidates:
+            est = self._fit(t, temp, flux, float(tc), after_s, start, skip_s=0.0, history_end=lo)
+            costs.append(est.chi2_per_dof if est is not None else math.inf)
+            if est is not None and start is None:
+                start = (est.r_series_m2k_w, est.effusivity)
+            elif est is not None:
+                start = (est.r_series_m2k_w, est.effusivity)
+        k = int(np.argmin(costs))
+        if not math.isfinite(costs[k]):
+            return 0.5 * (lo + hi)
+        if 0 < k < n - 1:  # parabola through the best and its neighbours
+            c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
+            curv = c0 - 2 * c1 + c2
+            if curv > 0:
+                step = candidates[1] - candidates[0]
+                return float(candidates[k] + 0.5 * step * (c0 - c2) / curv)
+        return float(candidates[k])
+
+    def _fit(
+        self,
+        t: np.ndarray,
+        temp: np.ndarray,
+        flux: np.ndarray,
+        contact_t: float,
+        after_s: float,
+        start: tuple[float, float] | None,
+        skip_s: float | None = None,
+        history_end: float | None = None,
+    ) -> EffusivityEstimate | None:
+        window = Window(
+            skip_s=self.window.skip_s if skip_s is None else skip_s,
+            end_s=max(after_s, self.window.skip_s + 4 * self.window.bin_s),
+            # Timing the touch: every sample its own bin, so all candidates see the same data.
+            bin_s=self.window.bin_s if history_end is None else 1e-6,
+        )
+        if start is not None and not all(math.isfinite(x) and x > 0 for x in start):
+            start = None
         try:
             return estimate(
-                np.asarray(self._post_t),
-                np.asarray(self._post_temp),
-                np.asarray(self._post_flux),
-                self._contact_t,
-                self.model,
-                window,
-                self._noise,
+                t, temp, flux, contact_t, self.model, window, self._noise, start, history_end
             )
         except IdentificationError:
             return None

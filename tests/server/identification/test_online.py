@@ -74,7 +74,7 @@ def test_a_second_contact_gets_its_own_event() -> None:
         ),
     )
     assert len(first) == len(second) == 1
-    assert second[0][1]["contact_t_s"] == pytest.approx(5.0, abs=1e-3)
+    assert second[0][1]["contact_t_s"] == pytest.approx(5.0, abs=3e-3)
 
 
 def test_release_before_the_minimum_emits_nothing_and_after_it_decides() -> None:
