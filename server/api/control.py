@@ -61,7 +61,7 @@ class TouchIn(BaseModel):
 
 
 def _unprocessable(field: str | None, message: str) -> HTTPException:
-    loc = ["body", field] if field else ["body"]
+    loc = ["body", field] if field is not None else ["body"]  # "" is a (bad) field name too
     return HTTPException(422, detail=[{"loc": loc, "msg": message, "type": "value_error"}])
 
 
