@@ -1,0 +1,253 @@
+"""The session runner on a real SQLite file, with a fake clock and a recording station double.
+
+The station is the boundary to the control process (tested end to end in
+tests/server/api/test_experiments_e2e.py); here it records what it is asked and can fail.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import select
+
+from server.experiments.definitions import load_definition
+from server.experiments.protocols import ExperimentProtocol
+from server.experiments.runner import RunnerError, SessionRunner
+from server.experiments.station import StationError
+from server.experiments.trial import NS
+from server.storage import db
+from server.storage.models import Event, ExperimentSession, Protocol, Response, Subject, Trial
+
+PHYS = {
+    "kind": "nafc",
+    "name": "phys",
+    "timing": {"stimulus_window_s": 1.0, "iti_s": 1.0, "interval_gap_s": 0.0},
+    "conditions": [
+        {
+            "name": "c",
+            "target": {"type": "physical", "label": "copper block"},
+            "foils": [{"type": "physical", "label": "oak block"}],
+            "repetitions": 2,
+        }
+    ],
+}
+VIRT = {
+    "kind": "identification",
+    "name": "virt",
+    "timing": {"stimulus_window_s": 1.0, "iti_s": 0.5},
+    "prompt": {"question": "Which?", "confidence": {"min": 1, "max": 3}},
+    "items": [
+        {
+            "answer": "metal",
+            "stimulus": {"type": "virtual", "material": "copper"},
+            "repetitions": 2,
+        },
+        {"answer": "wood", "stimulus": {"type": "virtual", "effusivity": 500.0}, "repetitions": 2},
+    ],
+}
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.ns = 10 * NS
+
+    def __call__(self) -> int:
+        return self.ns
+
+    def advance(self, s: float) -> None:
+        self.ns += round(s * NS)
+
+
+class StubStation:
+    def __init__(self, fail_on: str | None = None) -> None:
+        self.calls: list[tuple[str, Any]] = []
+        self.fail_on = fail_on
+
+    async def _do(self, op: str, arg: Any = None) -> None:
+        self.calls.append((op, arg))
+        if op == self.fail_on:
+            raise StationError(f"{op} refused")
+
+    async def present(self, stimulus: Any) -> None:
+        await self._do("present", stimulus.name)
+
+    async def withdraw(self) -> None:
+        await self._do("withdraw")
+
+    async def set_display(self, temp_c: float) -> None:
+        await self._do("display", temp_c)
+
+    async def release_display(self) -> None:
+        await self._do("release_display")
+
+    async def set_coupling(self, coupling: str) -> None:
+        await self._do("coupling", coupling)
+
+    async def start_recording(self, session_id: int, trial_id: int) -> int | None:
+        await self._do("record", trial_id)
+        return None
+
+    async def stop_recording(self) -> None:
+        await self._do("stop_recording")
+
+    async def safe(self) -> None:
+        self.calls.append(("safe", None))
+
+
+def setup(tmp_path: Path, definition: dict[str, Any], station: StubStation, clock: Clock):  # type: ignore[no-untyped-def]
+    _engine, factory = db.open_database(f"sqlite:///{tmp_path / 't.db'}")
+    with db.transaction(factory) as s:
+        subj = Subject(code="S1")
+        proto = Protocol(
+            name=definition["name"], version=1, kind=definition["kind"], definition=definition
+        )
+        s.add_all([subj, proto])
+        s.flush()
+        row = ExperimentSession(subject_id=subj.id, protocol_id=proto.id, seed=3)
+        s.add(row)
+        s.flush()
+        sid = row.id
+    protocol = ExperimentProtocol(load_definition(definition), seed=3)
+    runner = SessionRunner(
+        factory, sid, protocol, station, default_coupling="flux-flux", clock_ns=clock, tick_s=3600.0
+    )
+    return factory, runner
+
+
+async def through_intervals(runner: SessionRunner, clock: Clock, physical: bool) -> None:
+    for _ in range(len(runner.machine.plan.stimuli)):  # type: ignore[union-attr]
+        if physical:
+            assert runner.awaiting_confirm
+            await runner.confirm()
+        await runner.on_contact(True)
+        clock.advance(1.0)
+        await runner.tick()
+
+
+def test_physical_trials_answers_stored_at_once(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        factory, runner = setup(tmp_path, PHYS, station, clock)
+        await runner.start()
+        assert "block" in (runner.instruction or "") and runner.awaiting_confirm
+        with pytest.raises(RunnerError):
+            await runner.answer("1", prompt_id="nope")  # no prompt yet
+        await through_intervals(runner, clock, physical=True)
+        msg = runner.channel.message
+        assert msg["type"] == "prompt" and set(msg) <= {
+            "type",
+            "prompt_id",
+            "question",
+            "choices",
+            "confidence",
+            "trial_number",
+            "version",
+        }
+        with pytest.raises(RunnerError):
+            await runner.answer("1", prompt_id="stale")
+        clock.advance(0.4)
+        await runner.answer("2", prompt_id=msg["prompt_id"], reaction_time_s=0.35)
+        with factory() as s:  # stored before any further tick
+            resp = s.scalars(select(Response)).one()
+            assert resp.answer == "2" and resp.reaction_time_s == 0.35
+            assert resp.server_reaction_time_s == pytest.approx(0.4)
+        with pytest.raises(RunnerError):
+            await runner.answer("1", prompt_id=msg["prompt_id"])  # never overwritten
+        clock.advance(1.0)
+        await runner.tick()  # ITI over -> trial 2
+        assert runner.trial_index == 2
+        await through_intervals(runner, clock, physical=True)
+        await runner.answer("1", source="experimenter")
+        clock.advance(1.0)
+        await runner.tick()
+        assert runner.state.value == "complete" and runner.channel.message["type"] == "done"
+        with factory() as s:
+            trials = s.scalars(select(Trial).order_by(Trial.index)).all()
+            assert [t.state for t in trials] == ["complete", "complete"]
+            assert all(t.started_at and t.contact_at and t.ended_at for t in trials)
+            assert s.get_one(ExperimentSession, runner.session_id).state == "complete"
+            names = [e.name for e in s.scalars(select(Event).where(Event.kind == "action"))]
+            assert names[0] == "start" and names.count("confirm") == 4
+        assert ("coupling", "flux-flux") in station.calls and ("safe", None) in station.calls
+        assert not any(op == "present" for op, _ in station.calls)  # physical: nothing to present
+        await runner.close()
+
+    asyncio.run(scenario())
+
+
+def test_virtual_skip_repeat_pause_abort(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        factory, runner = setup(tmp_path, VIRT, station, clock)
+        await runner.start()
+        assert station.calls[-1][0] == "present"
+        first_plan = runner.machine.plan  # type: ignore[union-attr]
+        await runner.repeat()
+        assert runner.machine.plan == first_plan and runner.trial_index == 2  # type: ignore[union-attr]
+        await runner.on_contact(True)
+        clock.advance(1.0)
+        await runner.tick()
+        with pytest.raises(RunnerError, match="scale"):
+            await runner.answer("metal", prompt_id=runner.prompt_id, confidence=9)
+        with pytest.raises(RunnerError, match="choices"):
+            await runner.answer("plastic", prompt_id=runner.prompt_id)
+        await runner.answer(
+            first_plan.correct_answer or "", prompt_id=runner.prompt_id, confidence=3
+        )
+        with pytest.raises(RunnerError):
+            await runner.repeat()  # answered: the answer stays
+        await runner.pause()
+        clock.advance(1.0)
+        await runner.tick()
+        assert runner.machine is None  # paused: the next trial waits
+        await runner.resume()
+        await runner.tick()
+        assert runner.machine is not None
+        await runner.skip()  # skips trial 3, trial 4 starts
+        await runner.abort("enough")
+        assert runner.state.value == "aborted" and runner.channel.message["type"] == "done"
+        with factory() as s:
+            trials = s.scalars(select(Trial).order_by(Trial.index)).all()
+            assert [(t.state, t.outcome) for t in trials] == [
+                ("aborted", "repeated"),
+                ("complete", "answered"),
+                ("skipped", "skipped"),
+                ("aborted", "aborted"),
+            ]
+            assert trials[1].repeat_of_id == trials[0].id
+            assert s.scalars(select(Response)).one().confidence == 3
+        assert ("safe", None) in station.calls
+        with pytest.raises(RunnerError):
+            await runner.abort()
+
+    asyncio.run(scenario())
+
+
+def test_station_failure_aborts_cleanly(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation(fail_on="present")
+        factory, runner = setup(tmp_path, VIRT, station, clock)
+        with pytest.raises(RunnerError, match="station"):
+            await runner.start()
+        assert runner.state.value == "aborted" and "present refused" in (runner.error or "")
+        with factory() as s:
+            assert s.get_one(ExperimentSession, runner.session_id).state == "aborted"
+            assert s.scalars(select(Trial)).one().state == "aborted"
+
+    asyncio.run(scenario())
+
+
+def test_close_marks_live_session_interrupted(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        factory, runner = setup(tmp_path, VIRT, station, clock)
+        await runner.start()
+        await runner.close()
+        with factory() as s:
+            assert s.get_one(ExperimentSession, runner.session_id).state == "interrupted"
+            assert s.scalars(select(Trial)).one().state == "interrupted"
+
+    asyncio.run(scenario())
