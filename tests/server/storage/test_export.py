@@ -104,7 +104,7 @@ def populate(url: str, n_chunks: int = 3, chunk_n: int = 5):  # type: ignore[no-
 
 
 def test_csv_is_tidy_and_reloads(db_url: str) -> None:
-    engine, factory, (sid, t0, _t1), _ = populate(db_url)
+    engine, factory, (sid, _t0, _t1), _ = populate(db_url)
     df = pd.read_csv(io.BytesIO(b"".join(export.session_csv(factory, sid))))
     assert list(df["trial_index"]) == [0, 1]
     assert df.loc[0, "subject"] == "S 07" and df.loc[0, "protocol_version"] == 2
@@ -148,7 +148,7 @@ def test_samples_are_lossless_and_columnar(db_url: str) -> None:
 
 
 def test_json_and_zip_reload(tmp_path: object) -> None:
-    engine, factory, (sid, t0, _t1), data = populate("sqlite://")
+    engine, factory, (sid, _t0, _t1), data = populate("sqlite://")
     doc = json.loads(b"".join(export.session_json(factory, sid)))
     assert doc["format"] == "teletherm-session" and len(doc["trials"]) == 2
     assert doc["trials"][0]["response"]["answer"] == "1"
