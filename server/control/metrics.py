@@ -69,7 +69,7 @@ def transparency(
     phi_master_w: Sequence[float] | ArrayLike,
     phi_slave_w: Sequence[float] | ArrayLike,
     contact: Sequence[bool] | ArrayLike,
-) -> dict[str, float | bool | int]:
+) -> dict[str, float | bool | int | str]:
     """RMS and max temperature and flux errors over the contact windows (module docstring).
 
     Keys: rms_temperature_error_c, max_temperature_error_c, rms_flux_error_w, max_flux_error_w,
