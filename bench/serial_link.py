@@ -24,6 +24,7 @@ import os
 import subprocess
 import sys
 import time
+from typing import Any
 
 from drivers.base import DriveCommand, Side
 from drivers.rig import Rig
@@ -59,7 +60,7 @@ def start_emulator(layout: str, rate_hz: float) -> tuple[subprocess.Popen[str], 
 
 def run(layout: str, seconds: float, rate_hz: float, spin: bool) -> dict[str, float]:
     proc, paths = start_emulator(layout, rate_hz)
-    kw = {"heartbeat_period_s": 0.01}
+    kw: dict[str, Any] = {"heartbeat_period_s": 0.01}
     if layout == "one":
         rig = Rig.from_ports(paths["board"], **kw)
     else:

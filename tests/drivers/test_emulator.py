@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
 from drivers.base import DriveMode, Fault, Side
 from drivers.emulator import Emulator, FaultConfig
+from drivers.protocol.codec import Frame
 from drivers.protocol.messages import (
     Command,
     Config,
@@ -29,7 +30,7 @@ from tests.drivers.rawhost import RawHost
 from tests.drivers.standin import LIMITS, StandInBoard
 
 
-def is_(kind: type) -> object:
+def is_(kind: type) -> Callable[[Frame], bool]:
     return lambda f: isinstance(f.message, kind)
 
 
