@@ -142,8 +142,8 @@ def main() -> None:
         f" {'on CPU':>8}"
     )
     steps = 500 if quick else 2000
-    for size in (1, 16, 64, 256):
-        wall = median_wall(lambda size=size: bench_batch(size, steps, 1), repeat)  # type: ignore[misc]
+    for size in (1, 16, 64, 256, 1024):
+        wall = bench_batch(size, steps, repeat)  # construction not timed
         rate = size * steps / wall
         cpu_rate = size * steps / CPU[0]
         print(
