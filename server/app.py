@@ -3,7 +3,7 @@
 Only here are the concrete parts chosen and wired (STYLE: dependency rule): the database
 (migrated to head at start, runs left open by a crash marked interrupted), the control runtime
 (the loop in its own process on the simulator or the boards, docs/architecture.md), the
-recorder (subscribed to every sample batch) and the routers.
+recorder (subscribed to every sample batch), the material identifier and the routers.
 
 Lifespan, in order: open and migrate the database; start the loop (it connects the boards and
 says hello, or start-up fails with the loop's error); start the recorder. On ANY exit —
@@ -88,6 +88,19 @@ def _fallback_safe_off(spec: LoopSpec) -> None:
                 board.close()
 
 
+def _attach_identifier(runtime: Runtime, settings: Settings) -> Any:
+    """The material identifier (server.identification), subscribed to the loop's samples; its
+    events go out on the experimenter's telemetry. Optional: a failure here never stops the
+    server."""
+    try:
+        from server.identification.subscriber import attach
+
+        return attach(runtime, settings.data_dir)
+    except Exception:
+        log.exception("material identification is off")
+        return None
+
+
 def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastAPI:
     settings = settings or Settings()
     install_log_redaction()
@@ -100,6 +113,7 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         engine: Any = None
         recorder: Any = None
+        identifier: Any = None
         runtime = Runtime(
             spec,
             runner=settings.loop_runner,
@@ -120,6 +134,7 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             recorder = Recorder(engine, runtime.columns, spec.rate_hz)
             runtime.sample_listeners.append(recorder.offer)
             app.state.recorder = recorder
+            identifier = _attach_identifier(runtime, settings)
             yield
         finally:
             app.state.runtime = None
@@ -128,6 +143,8 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             finally:
                 if runtime.hello and runtime.bye is None:
                     await asyncio.to_thread(_fallback_safe_off, spec)
+                if identifier is not None:
+                    await asyncio.to_thread(identifier.close)
                 if recorder is not None:
                     app.state.recorder = None
                     await asyncio.to_thread(recorder.close)

@@ -276,9 +276,7 @@ class OnlineIdentifier:
         for tc in candidates:
             est = self._fit(t, temp, flux, float(tc), after_s, start, skip_s=0.0, history_end=lo)
             costs.append(est.chi2_per_dof if est is not None else math.inf)
-            if est is not None and start is None:
-                start = (est.r_series_m2k_w, est.effusivity)
-            elif est is not None:
+            if (est is not None and start is None) or est is not None:
                 start = (est.r_series_m2k_w, est.effusivity)
         k = int(np.argmin(costs))
         if not math.isfinite(costs[k]):

@@ -19,6 +19,7 @@ library, numpy and this package.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import queue
 import threading
@@ -103,10 +104,8 @@ class TelemetryIdentifier:
         """Stop the worker (pending batches are still processed first, within the timeout)."""
         if not self._thread.is_alive():
             return
-        try:
+        with contextlib.suppress(queue.Full):
             self._queue.put(None, timeout=timeout_s)
-        except queue.Full:
-            pass
         self._thread.join(timeout_s)
 
     def _run(self) -> None:
@@ -146,12 +145,12 @@ def attach(
     `runtime.publish_event` on the caller's event loop. Call from the event loop; `close()` the
     result at shutdown."""
     aloop = asyncio.get_running_loop()
+    target = runtime.publish_event
 
     def publish(event: dict[str, Any]) -> None:
-        try:
-            aloop.call_soon_threadsafe(runtime.publish_event, event)
-        except RuntimeError:  # the event loop is closing: nobody left to tell
-            pass
+        # RuntimeError: the event loop is closing, nobody is left to tell.
+        with contextlib.suppress(RuntimeError):
+            aloop.call_soon_threadsafe(target, event)
 
     ident = TelemetryIdentifier(
         runtime.columns, publish, OnlineIdentifier(station_model(data_dir, station))

@@ -213,6 +213,12 @@ class Runtime:
             except Exception:
                 log.exception("event listener failed")
 
+    def publish_event(self, msg: dict[str, Any]) -> None:
+        """Publish an event made in the server, not the loop (e.g. a material identification):
+        kept in `events`, sent to the websocket clients and to every event listener, exactly as
+        the loop's own events. Call on the event loop."""
+        self._on_event(msg)
+
     def _ended(self, why: str) -> None:
         if self.ended:
             return

@@ -1,0 +1,80 @@
+"""End to end: the real `teletherm serve` (simulator), a touch through the REST API, and the
+identification event on the experimenter's /ws/telemetry (a real websockets client)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from websockets.asyncio.client import connect
+
+from server.identification.calibration import StationCalibration, save_calibration
+from server.identification.estimator import SensorModel
+from tests.server.api.server_proc import Server
+from tests.server.api.wsclient import url
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    data: Path = tmp_path_factory.mktemp("serve-ident")
+    # A stored station calibration is what the server must use (a wrong one would show).
+    save_calibration(data, StationCalibration("default", SensorModel(r_series_m2k_w=5e-4)))
+    with Server(data, TELETHERM_RATE="250", TELETHERM_COUPLING="temperature-temperature") as srv:
+        yield srv
+
+
+async def touch_and_listen(
+    server: Server, material: str, temp_c: float, timeout_s: float = 30.0
+) -> list[dict[str, Any]]:
+    """Touch, then read frames until the identification event; the event frames seen."""
+    seen: list[dict[str, Any]] = []
+    async with connect(url(server.ws, history=0, rate=10), max_size=None) as ws:
+        await ws.recv()  # hello
+        status, body = await asyncio.to_thread(
+            server.request,
+            "POST",
+            "/api/sim/touch",
+            {"material": material, "object_temp_c": temp_c},
+        )
+        assert status == 200, body
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), timeout_s))
+            if msg.get("type") in ("event", "identification"):
+                seen.append(msg)
+            if msg.get("type") == "identification":
+                break
+    status, _ = await asyncio.to_thread(server.request, "POST", "/api/sim/release")
+    assert status == 200
+    return seen
+
+
+def test_a_touch_yields_one_identification_event_on_the_telemetry(server: Server) -> None:
+    seen = asyncio.run(touch_and_listen(server, "glass", 12.0))
+    idents = [m for m in seen if m["type"] == "identification"]
+    assert len(idents) == 1, seen
+    ev = idents[0]
+    contact = [m for m in seen if m.get("event") == "contact" and m.get("contact")]
+    assert contact, "the contact event precedes the identification"
+    assert ev["event"] == "identification"
+    assert 0 < ev["after_s"] <= 1.0  # decided from at most 1 s of contact data
+    names = [c["name"] for c in ev["candidates"]]
+    assert "glass" in names[:3], ev
+    probs = [c["probability"] for c in ev["candidates"]]
+    assert probs == sorted(probs, reverse=True) and 0 < sum(probs) <= 1.0 + 1e-6
+    assert ev["effusivity"] is not None and ev["uncertainty"] is not None
+    assert ev["object_temp_c"] == pytest.approx(12.0, abs=2.0)
+
+
+def test_the_event_needs_the_experimenters_token(server: Server) -> None:
+    async def without_token() -> None:
+        async with connect(url(server.ws, token=None), max_size=None) as ws:
+            await asyncio.wait_for(ws.recv(), 5)
+
+    with pytest.raises(Exception, match=r"403|1008"):
+        asyncio.run(without_token())
