@@ -114,6 +114,10 @@ def test_session_console_to_subject_and_back(
 ) -> None:
     protocol_id = _protocol_id(server)
     page = console
+    # The experimenter's plots on a 100 Hz stream: this test is about the session, and the
+    # shared test machine is slow enough without drawing 1 kHz (test_console covers that).
+    page.goto(f"{server.base_url}/?stream=100")
+    page.wait_for_selector("#stream-badge.ok")
     page.click("button[data-tab=session]")
     page.fill("#subject-code", "SBROWSER1")
     page.click("#subject-form button[type=submit]")

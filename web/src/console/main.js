@@ -118,6 +118,13 @@ function renderView(v) {
   if (v.mode === "replay") $("#replay-label").textContent = `Replaying ${v.label ?? "a stored trial"}`;
 }
 
+// URL options: ?stream=100 (decimated stream, e.g. on a tablet), ?window=60 (seconds).
+const urlOpts = new URLSearchParams(location.search);
+if (urlOpts.has("stream")) $("#stream-rate").value = urlOpts.get("stream");
+if (urlOpts.has("window")) $("#window-s").value = urlOpts.get("window");
+telemetry.rateHz = $("#stream-rate").value ? Number($("#stream-rate").value) : null;
+plots.setWindow(Number($("#window-s").value));
+
 $("#window-s").addEventListener("change", (e) => plots.setWindow(Number(e.target.value)));
 $("#stream-rate").addEventListener("change", (e) => telemetry.setRate(e.target.value ? Number(e.target.value) : null));
 $("#pause-btn").addEventListener("click", () => (plots.mode === "live" ? plots.pause() : plots.resume()));

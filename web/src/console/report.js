@@ -102,18 +102,39 @@ function chartWidth(el_) {
   return Math.max(280, el_.clientWidth || 380);
 }
 
+/** Standard normal CDF (Abramowitz & Stegun 7.1.26 erf, |error| < 1.5e-7). */
+function ndtr(z) {
+  const x = Math.abs(z) / Math.SQRT2;
+  const t = 1 / (1 + 0.3275911 * x);
+  const y = 1 - ((((1.061405429 * t - 1.453152027) * t + 1.421413741) * t - 0.284496736) * t + 0.254829592) * t * Math.exp(-x * x);
+  return z >= 0 ? 0.5 * (1 + y) : 0.5 * (1 - y);
+}
+
+/**
+ * The fitted psychometric function the server reports (server/experiments/analysis.py `psi`):
+ * psi(x) = guess + (1 - guess - lapse) F(x; alpha, beta), F logistic, normal or Weibull.
+ * Evaluated here only to draw it.
+ */
+export function psi(fit, x) {
+  const { family, alpha, beta } = fit;
+  let f;
+  if (family === "logistic") f = 1 / (1 + Math.exp(-(x - alpha) / beta));
+  else if (family === "normal") f = ndtr((x - alpha) / beta);
+  else f = 1 - Math.exp(-((Math.max(0, x) / alpha) ** beta));
+  return fit.guess + (1 - fit.guess - fit.lapse) * f;
+}
+
 function drawPsychometric(container, points, fit) {
-  const curve = fit?.curve ?? null; // {x: [...], p|y: [...]}
-  const xs = [...new Set([...points.x, ...(curve?.x ?? [])])].sort((a, b) => a - b);
+  const hasFit = fit && Number.isFinite(fit.alpha) && Number.isFinite(fit.beta);
+  const lo = points.x.length ? Math.min(...points.x) : 0;
+  const hi = points.x.length ? Math.max(...points.x) : 1;
+  const curveX = hasFit ? Array.from({ length: 61 }, (_, i) => lo + ((hi - lo) * i) / 60) : [];
+  const xs = [...new Set([...points.x, ...curveX])].sort((a, b) => a - b);
   const px = xs.map((x) => {
     const i = points.x.indexOf(x);
     return i >= 0 ? points.p[i] : null;
   });
-  const cy = curve ? xs.map((x) => {
-    const i = curve.x.indexOf(x);
-    return i >= 0 ? (curve.p ?? curve.y)[i] : null;
-  }) : xs.map(() => null);
-  const data = [xs, px, cy];
+  const cy = xs.map((x) => (hasFit && curveX.includes(x) ? psi(fit, x) : null));
   if (charts.psy) charts.psy.destroy();
   charts.psy = new uPlot(
     {
@@ -127,18 +148,37 @@ function drawPsychometric(container, points, fit) {
         { label: "fit", stroke: "#3db5ff", width: 2, spanGaps: true, points: { show: false } },
       ],
     },
-    data,
+    [xs, px, cy],
     container,
   );
 }
 
-/** Each staircase's intensity, trial by trial. */
-export function staircaseTracks(trials) {
-  const names = [...new Set(trials.filter((t) => t.staircase && t.intensity != null).map((t) => t.staircase))];
+/**
+ * Each staircase's intensity, trial by trial: from the server's adaptive summary
+ * (report.adaptive[].handlers[name].intensities) when there is one, else from the trials.
+ */
+export function staircaseTracks(trials, adaptive) {
+  const handlers = [];
+  for (const block of adaptive ?? []) {
+    for (const [name, h] of Object.entries(block.handlers ?? {})) {
+      handlers.push({ name: adaptive.length > 1 ? `${block.block}/${name}` : name, values: h.intensities ?? [], threshold: h.threshold });
+    }
+  }
+  if (handlers.length) {
+    const len = Math.max(...handlers.map((h) => h.values.length));
+    const x = Array.from({ length: len }, (_, i) => i + 1);
+    return {
+      names: handlers.map((h) => h.name),
+      x,
+      series: handlers.map((h) => x.map((_, i) => h.values[i] ?? null)),
+      thresholds: handlers.map((h) => h.threshold),
+    };
+  }
   const ordered = trials.filter((t) => t.staircase && t.intensity != null).sort((a, b) => a.index - b.index);
+  const names = [...new Set(ordered.map((t) => t.staircase))];
   const x = ordered.map((t) => t.index + 1);
   const series = names.map((n) => ordered.map((t) => (t.staircase === n ? t.intensity : null)));
-  return { names, x, series };
+  return { names, x, series, thresholds: [] };
 }
 
 const STAIR_COLOURS = ["#ff8a3d", "#3db5ff", "#7bd88f", "#c98cff"];
@@ -193,33 +233,69 @@ function renderTrialTable(trials, plots) {
   );
 }
 
-/** Fetch a trial's stored samples and show them on the live plots. */
+/** Parse the samples CSV (header of column names, then numbers) into columns. */
+export function parseSamplesCsv(text) {
+  const lines = text.split(/\r?\n/).filter((l) => l.length);
+  if (!lines.length) return {};
+  const names = lines[0].split(",");
+  const cols = Object.fromEntries(names.map((n) => [n, new Float64Array(lines.length - 1)]));
+  for (let r = 1; r < lines.length; r++) {
+    const parts = lines[r].split(",");
+    for (let c = 0; c < names.length; c++) {
+      const v = parts[c];
+      cols[names[c]][r - 1] = v === "True" || v === "true" ? 1 : v === "False" || v === "false" ? 0 : v === "" ? NaN : Number(v);
+    }
+  }
+  return cols;
+}
+
+/** Fetch a trial's stored samples and show them on the plots. */
 async function replay(trial, plots) {
   try {
-    const cols = await get(EP.trialSamples(trial.id, "json"));
-    const data = cols.data ?? cols.columns ?? cols;
-    plots.replay(data, `trial ${trial.index + 1} (${stimulusText(trial.stimulus)})`);
+    const res = await fetch(EP.trialSamples(trial.id), { credentials: "same-origin" });
+    if (!res.ok) throw new Error(`${res.status} ${(await res.text()).slice(0, 200)}`);
+    const cols = parseSamplesCsv(await res.text());
+    if (!cols.t_s || !cols.t_s.length) throw new Error("this trial has no recorded samples");
+    plots.replay(cols, `trial ${trial.index + 1} (${stimulusText(trial.stimulus)})`);
     window.scrollTo({ top: 0 });
   } catch (err) {
-    showAnswer($("#report-summary"), err);
+    showAnswer($("#report-answer"), err);
   }
 }
 
-function renderSummary(trials, analysis) {
+function firstNumber(obj) {
+  if (obj == null) return undefined;
+  if (typeof obj === "number") return obj;
+  const v = Object.values(obj).find((x) => typeof x === "number");
+  return v;
+}
+
+function renderSummary(trials, a) {
   const ans = answered(trials);
-  const scored = ans.filter((t) => t.response.correct != null);
+  const scored = ans.filter((t) => t.response.correct != null && !t.practice);
   const pc = scored.length ? (100 * scored.filter((t) => t.response.correct).length) / scored.length : NaN;
-  const a = analysis ?? {};
+  a = a ?? {};
+  const threshold = a.psychometric_fit?.threshold ?? (a.adaptive ?? []).flatMap((b) => Object.values(b.handlers ?? {}).map((h) => h.threshold)).find((v) => v != null);
   const items = [
     ["percent correct", Number.isFinite(pc) ? `${pc.toFixed(1)} %` : "–"],
     ["answered", `${ans.length} / ${trials.length}`],
-    ["d′", fmt(a.d_prime ?? a.dprime, 2)],
-    ["threshold", fmt(a.threshold ?? a.staircase_threshold ?? a.psychometric?.threshold, 3)],
-    ["median RT", fmt(median(ans.map((t) => t.response.reaction_time_s).filter((v) => v != null)), 2) + " s"],
-    ["state", a.state ?? ""],
+    ["d′", fmt(firstNumber(a.dprime), 2)],
+    ["threshold", fmt(threshold, 3)],
+    ["median RT", `${fmt(median(ans.map((t) => t.response.reaction_time_s).filter((v) => v != null)), 2)} s`],
+    ["session", a.state ?? ""],
   ];
-  $("#report-summary").className = "summary";
-  $("#report-summary").replaceChildren(...items.map(([k, v]) => el("div", {}, el("span", { class: "muted" }, k), el("b", {}, v))));
+  const box = $("#report-summary");
+  box.replaceChildren(...items.map(([k, v]) => el("div", {}, el("span", { class: "muted" }, k), el("b", {}, v))));
+  const byCond = Object.entries(a.percent_correct ?? {});
+  const byCoupling = Object.entries(a.transparency_by_coupling ?? {});
+  $("#report-detail").replaceChildren(
+    ...byCond.map(([c, v]) =>
+      el("div", {}, `${c}: ${(100 * v.p).toFixed(1)} % of ${v.n} (95 % CI ${(100 * v.ci95[0]).toFixed(0)}–${(100 * v.ci95[1]).toFixed(0)} %)`),
+    ),
+    ...byCoupling.map(([c, m]) =>
+      el("div", {}, `${c}: rms ΔT ${fmt(m.rms_temperature_error_c, 3)} °C, rms Δφ ${fmt(m.rms_flux_error_w, 3)} W, lag ${fmt(m.lag_s, 3)} s`),
+    ),
+  );
 }
 
 function median(xs) {
@@ -242,19 +318,28 @@ function renderExports(id) {
 export async function showReport(id, plots) {
   const [trialsRes, analysis] = await Promise.all([
     get(EP.sessionTrials(id)),
-    get(EP.sessionReport(id)).catch(() => null),
+    get(EP.sessionReport(id)).catch((err) => {
+      showAnswer($("#report-answer"), err);
+      return null;
+    }),
   ]);
   const trials = trialsRes.items ?? trialsRes;
   renderSummary(trials, analysis);
   drawConfusion($("#confusion"), analysis?.confusion?.matrix ? analysis.confusion : confusion(trials));
-  const fit = analysis?.psychometric ?? analysis?.fit ?? null;
-  drawPsychometric($("#psychometric"), psychometricPoints(trials), fit);
-  $("#psy-fit").textContent = fit?.params
-    ? Object.entries(fit.params).map(([k, v]) => `${k}=${fmt(v, 3)}`).join("  ")
-    : "fit: none from the server for this session";
-  drawStaircase($("#staircase"), staircaseTracks(trials));
+  const lv = analysis?.levels;
+  const points = lv ? { x: lv.x, p: lv.x.map((_, i) => lv.k[i] / lv.n[i]), n: lv.n } : psychometricPoints(trials);
+  const fit = analysis?.psychometric_fit && !analysis.psychometric_fit.error ? analysis.psychometric_fit : null;
+  drawPsychometric($("#psychometric"), points, fit);
+  $("#psy-fit").textContent = fit
+    ? `${fit.family}: α=${fmt(fit.alpha, 3)} β=${fmt(fit.beta, 3)} guess=${fmt(fit.guess, 2)} lapse=${fmt(fit.lapse, 3)} threshold=${fmt(fit.threshold, 3)}`
+    : analysis?.psychometric_fit?.error
+      ? `fit failed: ${analysis.psychometric_fit.error}`
+      : "no psychometric fit for this protocol (constant stimuli with 3+ levels)";
+  const tracks = staircaseTracks(trials, analysis?.adaptive);
+  drawStaircase($("#staircase"), tracks);
   renderTrialTable(trials, plots);
   renderExports(id);
+  document.body.dataset.reportSession = String(id);
 }
 
 export function initReport({ plots }) {

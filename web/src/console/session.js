@@ -14,6 +14,8 @@ import { renderQr } from "../lib/qr.js";
 
 const LIVE = new Set(["running", "paused"]);
 const cur = { id: null, snapshot: null, key: "", answered: new Set(), timer: 0 };
+/** id -> display name, for the session lists (sessions carry only the ids). */
+export const names = { subjects: new Map(), protocols: new Map() };
 
 /** A stimulus as the experimenter should read it (never sent to the subject). */
 export function stimulusText(st) {
@@ -33,19 +35,25 @@ async function loadLists() {
   const [subjects, protocols] = await Promise.all([get(EP.subjects), get(EP.protocols)]);
   const subs = subjects.items ?? subjects;
   const prots = protocols.items ?? protocols;
+  for (const x of subs) names.subjects.set(x.id, x.code);
+  for (const p of prots) names.protocols.set(p.id, `${p.name} v${p.version}`);
+  const keep = [$("#session-subject").value, $("#session-protocol").value];
   $("#session-subject").replaceChildren(...subs.map((s) => el("option", { value: s.id }, s.code)));
   $("#session-protocol").replaceChildren(
     ...prots.map((p) => el("option", { value: p.id }, `${p.name} v${p.version} (${p.kind})`)),
   );
+  if (keep[0]) $("#session-subject").value = keep[0];
+  if (keep[1]) $("#session-protocol").value = keep[1];
   return { subs, prots };
 }
 
 async function loadSessionsInto(select, selectedId) {
+  await loadLists().catch(() => null);
   const r = await get(EP.sessions);
   const items = r.items ?? r;
   select.replaceChildren(
     ...items.map((s) =>
-      el("option", { value: s.id, selected: String(s.id) === String(selectedId) }, `#${s.id} ${s.subject_code ?? s.subject?.code ?? ""} ${s.protocol_name ?? ""} (${s.state})`),
+      el("option", { value: s.id, selected: String(s.id) === String(selectedId) }, `#${s.id} ${names.subjects.get(s.subject_id) ?? ""} · ${names.protocols.get(s.protocol_id) ?? ""} (${s.state})`),
     ),
   );
   return items;
@@ -58,6 +66,7 @@ function joinUrl(code) {
 function showJoin(session) {
   const code = session.join_code;
   $("#join-code").textContent = code ?? "—";
+  $("#join-code").dataset.code = code ?? "";
   $("#join-url").textContent = code ? joinUrl(code) : "";
   if (code) renderQr($("#qr"), joinUrl(code));
   else $("#qr").replaceChildren();
@@ -68,7 +77,9 @@ export async function selectSession(id) {
   cur.key = "";
   cur.answered = new Set();
   const s = await get(EP.session(id));
-  $("#run-session").textContent = `#${id} · ${s.subject_code ?? ""} · ${s.protocol_name ?? ""}`;
+  const subj = names.subjects.get(s.subject_id) ?? `subject ${s.subject_id}`;
+  const prot = names.protocols.get(s.protocol_id) ?? `protocol ${s.protocol_id}`;
+  $("#run-session").textContent = `#${id} · ${subj} · ${prot}`;
   showJoin(s);
   await refresh();
 }
@@ -125,7 +136,10 @@ async function refresh() {
   if (cur.id == null) return;
   let snap;
   try {
-    snap = await get(EP.sessionStatus(cur.id));
+    // GET /api/sessions/{id}: the stored row, with `live` (the runner's snapshot) while it runs.
+    const detail = await get(EP.session(cur.id));
+    snap = detail.live ?? { session_id: detail.id, state: detail.state, trial: null, trials_started: null };
+    if (detail.join_code !== undefined && detail.join_code !== $("#join-code").dataset.code) showJoin(detail);
   } catch (err) {
     showAnswer($("#run-answer"), err);
     return;

@@ -12,7 +12,6 @@ export const EP = {
   reset: "/api/control/reset",
   touch: "/api/sim/touch",
   release: "/api/sim/release",
-  materials: "/api/sim/materials",
   telemetry: "/ws/telemetry",
   // experiments (issue 6)
   subjects: "/api/subjects",
@@ -20,10 +19,9 @@ export const EP = {
   sessions: "/api/sessions",
   session: (id) => `/api/sessions/${id}`,
   sessionTrials: (id) => `/api/sessions/${id}/trials`,
-  sessionStatus: (id) => `/api/sessions/${id}/status`,
+  sessionLive: (id) => `/api/sessions/${id}/live`,
   sessionReport: (id) => `/api/sessions/${id}/report`,
   sessionExport: (id, fmt) => `/api/sessions/${id}/export?format=${fmt}`,
   sessionAction: (id, action) => `/api/sessions/${id}/${action}`,
-  trialSamples: (id, fmt = "json") => `/api/trials/${id}/samples?format=${fmt}`,
-  sessionEvents: (id) => `/ws/sessions/${id}`,
+  trialSamples: (id) => `/api/trials/${id}/samples?format=csv`,
 };

@@ -26,6 +26,7 @@ const FLUX_SERIES = [
 ];
 
 const PLOT_HEIGHT = 280;
+const MIN_FRAME_MS = 1000 / 30 - 2; // ~30 frames/s at most (a little slack for rAF jitter)
 
 /** Every column the plots need from the stream. */
 export const PLOT_COLUMNS = ["t_s", "contact", ...TEMP_SERIES.map((s) => s.key), ...FLUX_SERIES.map((s) => s.key)];
@@ -219,7 +220,7 @@ export class LivePlots {
       if (src) for (let i = 0; i < n; i++) a[i] = src[i] === true ? 1 : src[i] === false ? 0 : src[i] == null ? NaN : src[i];
       norm[k] = a;
     }
-    this._showPresent(new Set(Object.keys(cols).filter((k) => cols[k] && cols[k].some((v) => v != null))));
+    this._showPresent(new Set(Object.keys(cols).filter((k) => cols[k] && Array.prototype.some.call(cols[k], (v) => v != null && !Number.isNaN(v)))));
     this.snapshot = { cols: norm, label };
     this.mode = "replay";
     this.zoom = null;
@@ -294,9 +295,10 @@ export class LivePlots {
     }
     this._prevFrameAt = now;
     s.frames += 1;
-    // Drawing may take at most about half of the main thread, which also parses the stream:
-    // on a slow or loaded machine the plots refresh less often rather than fall behind.
-    const due = now - this._lastDrawAt >= Math.min(250, 2 * this._lastDrawMs);
+    // Drawing may take at most about a quarter of the main thread, which also parses the
+    // stream and answers the experimenter: at most 30 frames/s (thermal signals change over
+    // 0.1-10 s), and on a slow or loaded machine less often rather than fall behind.
+    const due = now - this._lastDrawAt >= Math.min(500, Math.max(MIN_FRAME_MS, 3 * this._lastDrawMs));
     if (this.mode === "live" && this.ring.total !== this.lastDrawnTotal && due) {
       const t0 = performance.now();
       this.lastDrawnTotal = this.ring.total;

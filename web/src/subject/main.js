@@ -16,12 +16,11 @@ function show(name) {
   for (const s of screens) $(s).hidden = s !== name;
 }
 
-const state = { code: null, token: null, prompt: null, answer: null, shownAt: 0, busy: false, version: -1, epoch: 0 };
+const state = { code: null, prompt: null, answer: null, shownAt: 0, busy: false, version: -1, epoch: 0 };
 
 async function call(method, path, body) {
   const headers = { Accept: "application/json" };
   if (body !== undefined) headers["Content-Type"] = "application/json";
-  if (state.token) headers.Authorization = `Bearer ${state.token}`;
   const res = await fetch(path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body), credentials: "same-origin" });
   const text = await res.text();
   let parsed = null;
@@ -46,13 +45,14 @@ function codeFromUrl() {
 }
 
 async function join(code) {
-  code = String(code).trim().toUpperCase();
+  code = String(code).trim().toUpperCase().replace(/[\s-]/g, "");
   try {
-    const r = await call("POST", SUBJECT.join, { code });
+    const first = await call("GET", SUBJECT.current(code));
     state.code = code;
-    state.token = r?.token ?? r?.subject_token ?? null;
-    sessionStorage.setItem("teletherm-subject", JSON.stringify({ code, token: state.token }));
-    show("wait");
+    sessionStorage.setItem("teletherm-subject", JSON.stringify({ code }));
+    if (location.pathname !== `/s/${code}`) history.replaceState(null, "", `/s/${code}`);
+    render(first);
+    if (state.prompt == null && first?.type !== "done") show("wait");
     listen();
   } catch (err) {
     show("join");
@@ -180,7 +180,9 @@ async function listen() {
   while (epoch === state.epoch) {
     const t0 = performance.now();
     try {
-      render(await call("GET", SUBJECT.prompt(state.code, state.version ?? -1)));
+      const msg = await call("GET", SUBJECT.next(state.code, Math.max(0, state.version ?? 0)));
+      render(msg);
+      if (msg?.type === "done") return;
     } catch (err) {
       if (err.status === 404 || err.status === 401 || err.status === 403) {
         sessionStorage.removeItem("teletherm-subject");
