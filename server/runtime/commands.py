@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from drivers.sim.materials import Material
 from server.control.limits import LimitsError, check_neutral
 from server.runtime.parts import build_controller
 
@@ -111,14 +112,27 @@ def _touch(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
     board = _sim_board(rt)
     material = args.get("material")
     temp_c = args.get("object_temp_c", 23.0)
+    if isinstance(material, dict):  # a virtual object of any effusivity (docs/interfaces.md)
+        try:
+            material = Material(
+                name=str(material["name"]),
+                conductivity=float(material["conductivity"]),
+                density=float(material["density"]),
+                specific_heat=float(material["specific_heat"]),
+                group=str(material.get("group", "virtual")),
+                source="set by an experiment protocol",
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CommandError(f"bad material properties: {exc}", field="material") from exc
     try:
         board.touch(material, float(temp_c))
     except KeyError as exc:
         raise CommandError(f"unknown material {material!r}", field="material") from exc
     except (ValueError, TypeError) as exc:
         raise CommandError(str(exc), field="object_temp_c") from exc
-    rt.event("touch", material=str(material), object_temp_c=float(temp_c))
-    return {"material": material, "object_temp_c": float(temp_c)}
+    name = material.name if isinstance(material, Material) else str(material)
+    rt.event("touch", material=name, object_temp_c=float(temp_c))
+    return {"material": name, "object_temp_c": float(temp_c)}
 
 
 def _release(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:

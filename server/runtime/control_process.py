@@ -174,6 +174,8 @@ class ControlRuntime:
                 "pid": os.getpid(),
                 "boards": [_board_info(b) for b in self.boards],
                 "control": self.control_state(),
+                "safety": self.safety(),
+                "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
             },
         )
 
@@ -246,7 +248,10 @@ class ControlRuntime:
 
     def after_tick(self, slack_s: float) -> None:
         now = time.monotonic()
-        if now >= self._next_stats and slack_s > 0.6 / self.spec.rate_hz:
+        # In a tick's slack; but never more than 1 s overdue, even when every tick is tight.
+        if now >= self._next_stats and (
+            slack_s > 0.6 / self.spec.rate_hz or now >= self._next_stats + 1.0
+        ):
             self._next_stats = now + self.spec.stats_period_s
             self.send_json("stats", self.status())
 
@@ -294,13 +299,15 @@ class ControlRuntime:
         """Build, run until stopped, go safe. Returns a process exit status."""
         self.t0 = time.monotonic()
         try:
+            # Real-time first: threads the boards start (a serial reader) inherit the policy,
+            # so the loop's own I/O is not starved by the machine's other work.
+            if not self.spec_thread:
+                self.policy = _set_realtime(self.spec)
             try:
                 self.build()
             except (BoardError, OSError, ImportError, ValueError, TypeError) as exc:
                 self.send_json("hello", {"error": f"{type(exc).__name__}: {exc}"})
                 return 1
-            if not self.spec_thread:
-                self.policy = _set_realtime(self.spec)
             gc.collect()
             gc.freeze()  # the start-up heap is never scanned again (REFERENCES.md section 7)
             self.t0 = time.monotonic()

@@ -266,7 +266,8 @@ class Runtime:
 
     def status(self) -> dict[str, Any]:
         stats = self.stats or {}
-        loop = dict(stats.get("loop") or {"rate_hz": self.spec.rate_hz, "ticks": 0})
+        loop = dict(stats.get("loop") or {"rate_hz": self.spec.rate_hz})
+        loop.setdefault("ticks", self.samples_received)  # before the loop's first stats
         loop["samples_received"] = self.samples_received
         loop["runner"] = self.runner
         loop["running"] = self.running
@@ -274,8 +275,8 @@ class Runtime:
         return {
             "mode": self.hello.get("mode", "sim" if self.spec.simulated else "hardware"),
             "loop": loop,
-            "links": stats.get("links", {}),
-            "safety": stats.get("safety", {"state": "unknown", "estop": False, "faults": []}),
+            "links": stats.get("links", self.hello.get("links", {})),
+            "safety": stats.get("safety", self.hello.get("safety", {"state": "unknown"})),
             "control": stats.get("control", self.hello.get("control", {})),
             "telemetry": {
                 "clients": len(bc.subscribers) if bc else 0,

@@ -1,0 +1,97 @@
+"""The control process through its socket: start, command, stop, and the server's death."""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import time
+
+import numpy as np
+import orjson
+import pytest
+
+from server.runtime import wire
+from server.runtime.parts import LoopSpec
+from server.runtime.service import CommandFailed, Runtime, RuntimeError_
+from tests.server.runtime.standins import FACTORIES
+
+
+def spec(**kw: object) -> LoopSpec:
+    return LoopSpec(rate_hz=500.0, realtime=False, **{**FACTORIES, **kw})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("runner", ["process", "thread"])
+def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
+    async def scenario() -> None:
+        rt = Runtime(spec(coupling="flux-flux"), runner=runner, history_s=5.0)
+        seen: list[np.ndarray] = []
+        rt.sample_listeners.append(seen.append)
+        await rt.start()
+        try:
+            while rt.samples_received < 50:
+                await asyncio.sleep(0.01)
+            reply = await rt.command("estop", reason="test")
+            assert reply["ok"] and reply["safety"]["state"] == "estop"
+            while rt.samples_received == 0 or np.concatenate(seen)[-1, -1] < reply["tick"] + 2:
+                await asyncio.sleep(0.01)
+            data = np.concatenate(seen)
+            cols = rt.columns
+            tick, drive = data[:, cols.index("tick")], data[:, cols.index("drive_on")]
+            assert np.all(np.diff(tick) == 1)
+            assert np.all(drive[tick < reply["tick"]] == 1.0)
+            assert np.all(drive[tick >= reply["tick"]] == 0.0)
+            with pytest.raises(CommandFailed) as err:
+                await rt.command("set_control", coupling="telepathy")
+            assert err.value.status == 422 and err.value.field == "coupling"
+            with pytest.raises(CommandFailed) as err:
+                await rt.command("no_such_op")
+            assert err.value.status == 400
+            assert (await rt.command("reset"))["reset"] is True
+        finally:
+            await rt.stop()
+        assert rt.bye is not None and rt.bye["safe"] is True
+        assert not rt.running
+
+    asyncio.run(scenario())
+
+
+def test_the_loop_ends_by_itself_when_the_server_is_gone() -> None:
+    ours, theirs = wire.socketpair()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "server.runtime.control_process",
+            str(theirs.fileno()),
+            orjson.dumps(spec().to_dict()).decode(),
+        ],
+        pass_fds=(theirs.fileno(),),
+    )
+    theirs.close()
+    try:
+        kind, hello = wire.decode(ours.recv(1 << 16), 0)
+        assert kind == "hello" and "columns" in hello
+        ours.close()  # the server dies: EOF on the loop's socket
+        assert proc.wait(10) == 0  # the loop went safe and exited cleanly
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_board_that_cannot_connect_fails_the_start_with_its_error() -> None:
+    async def scenario() -> None:
+        rt = Runtime(
+            spec(
+                master_port="/dev/does-not-exist",
+                boards_factory="server.runtime.parts:build_boards",
+            )
+        )
+        with pytest.raises(RuntimeError_, match="could not start"):
+            await rt.start()
+        await rt.stop()
+
+    t0 = time.monotonic()
+    asyncio.run(scenario())
+    assert time.monotonic() - t0 < 30
