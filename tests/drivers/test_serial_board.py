@@ -292,3 +292,45 @@ def test_a_url_without_descriptor_goes_through_pyserial() -> None:
     with pytest.raises(BoardError, match="handshake"):
         b.connect()
     assert b.stats().frames_rx >= 1  # it did decode its own echoed Hello
+
+
+def test_soak_every_fault_at_once(emu: Emulator) -> None:
+    """A control-loop-like host (read, check, command) while every fault is injected: the link
+    survives by itself and no wrong value is ever handed out."""
+    board = SerialBoard(emu.path("board"), reconnect_min_s=0.02, stale_after_s=0.1)
+    board.connect()
+    try:
+        emu.set_faults(
+            FaultConfig(
+                garbage_p=0.02,
+                bitflip_p=0.02,
+                drop_p=0.02,
+                rx_bitflip_p=0.05,
+                stall_every_s=0.7,
+                stall_s=0.15,
+                disconnect_every_s=1.2,
+                disconnect_s=0.2,
+            )
+        )
+        checked = stale = 0
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            readings = board.read(time.monotonic())
+            if readings[Side.MASTER].stale:
+                stale += 1
+            elif board.connected:
+                matches_sent(emu, "board", readings, board.info.sides)
+                checked += 1
+            board.command({Side.MASTER: DriveCommand.current(0.25)})
+            time.sleep(0.005)
+        emu.set_faults(FaultConfig())
+        assert board.wait_for(lambda: board.connected, BOUND_S)
+        assert board.wait_fresh(BOUND_S)
+        s, e = board.stats(), emu.stats("board")
+        assert checked > 50 and stale > 0
+        assert e.disconnects >= 1 and s.reconnects >= 1 and e.stalls >= 1
+        assert s.crc_errors + s.decode_errors >= 1 and e.rx_errors >= 1
+        board.command({Side.SLAVE: DriveCommand.current(0.5)})
+        assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].value == 0.5, BOUND_S)
+    finally:
+        board.close()
