@@ -21,7 +21,6 @@ Imports drivers, numpy and server.control only (no web, database or serial).
 
 from __future__ import annotations
 
-import csv
 import itertools
 import math
 import time
@@ -212,22 +211,16 @@ class SimulationResult:
         return _json_safe(out)
 
     def write_csv(self, path: str | Path) -> None:
-        """CSV with a header and `COLUMNS`; ~9 significant digits; `contact` as 0/1."""
+        """CSV with a header and `COLUMNS`; 9 significant digits; `contact` as 0/1."""
         cols = [self.columns[name] for name in COLUMNS]
+        fmt = ",".join("%d" if name == "contact" else "%.9g" for name in COLUMNS) + "\n"
         n = len(cols[0])
         with open(path, "w", newline="") as fh:
-            writer = csv.writer(fh)
-            writer.writerow(COLUMNS)
+            fh.write(",".join(COLUMNS) + "\n")
             chunk = 20_000
             for start in range(0, n, chunk):
                 block = np.column_stack([c[start : start + chunk] for c in cols])
-                rows = [
-                    [f"{v:.9g}" for v in row[:9]]
-                    + [str(int(row[9]))]
-                    + [f"{v:.9g}" for v in row[10:]]
-                    for row in block.tolist()
-                ]
-                writer.writerows(rows)
+                fh.write("".join([fmt % tuple(row) for row in block.tolist()]))
 
 
 def _json_safe(value: Any) -> Any:
