@@ -55,7 +55,9 @@ def test_one_event_per_contact_within_a_second(rate_hz: float) -> None:
 
 
 def test_a_second_contact_gets_its_own_event() -> None:
-    c = analytic_contact(2500.0, 20.0, 32.0, 1e-3, extra_flux_w_m2=-8000.0, noise_c=0.01, seed=2)
+    c = analytic_contact(
+        2500.0, 20.0, 32.0, 1e-3, extra_flux_w_m2=-8000.0, noise_c=0.01, seed=2, rate_hz=200.0
+    )
     ident = OnlineIdentifier(
         SensorModel(layer_capacity_j_m2k=0.0, r_series_m2k_w=1e-3, r_series_sd_m2k_w=3e-4)
     )
@@ -71,6 +73,7 @@ def test_a_second_contact_gets_its_own_event() -> None:
             noise_c=0.01,
             seed=3,
             contact_time_s=5.0,
+            rate_hz=200.0,
         ),
     )
     assert len(first) == len(second) == 1
@@ -94,7 +97,9 @@ def test_non_finite_samples_are_skipped() -> None:
 
 
 def test_feed_batch_equals_feeding_one_by_one() -> None:
-    c = analytic_contact(570.0, 18.0, 31.0, 2e-3, extra_flux_w_m2=-6000.0, noise_c=0.01, seed=9)
+    c = analytic_contact(
+        570.0, 18.0, 31.0, 2e-3, extra_flux_w_m2=-6000.0, noise_c=0.01, seed=9, rate_hz=200.0
+    )
     one = [e for _, e in run(OnlineIdentifier(BARE), c)]
     batch = OnlineIdentifier(BARE).feed_batch(c.time_s, c.face_temp_c, c.flux_w, c.contact)
     assert batch == one
