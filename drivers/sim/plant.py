@@ -396,7 +396,7 @@ class Plant:
             x(t) = x_ss + C^-1/2 Q exp(lambda t) Q^T C^1/2 (x(0) - x_ss),
 
         evaluated at all sample times at once in numpy: the open-loop path of the simulator
-        (coupling "none", sweeps), hundreds of times faster than stepping. The plant is left at
+        (coupling "none", sweeps), 3-4x faster than stepping per tick. The plant is left at
         the end, as after `steps` calls of `step`. Returns an array (steps, len(OUTPUTS)).
         """
         lay, contact = self._lay, self._contact
