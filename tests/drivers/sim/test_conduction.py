@@ -19,6 +19,7 @@ from drivers.sim.conduction import (
     widths_for,
 )
 from drivers.sim.contact import (
+    constant_flux_surface_rise,
     contact_temperature,
     effective_effusivity,
     step_flux_density,
@@ -67,6 +68,23 @@ def test_surface_flux_after_a_surface_step_matches_e_dt_over_sqrt_pi_t(name: str
     window = t >= 0.05 - 1e-9
     expected = step_flux_density(mat.effusivity, d_t, t[window])  # Carslaw & Jaeger 2.5
     assert np.max(np.abs(flux[window] / expected - 1.0)) < 0.03
+
+
+@pytest.mark.parametrize("name", ["aluminum", "nylon", "skin"])
+def test_surface_rise_under_constant_flux_matches_2_q_sqrt_t_over_pi_e(name: str) -> None:
+    # Carslaw & Jaeger 2.9: a constant flux density q0 into a semi-infinite body raises its surface
+    # by 2 q0 sqrt(t / pi) / e. The surface is extrapolated from the first cell through its half.
+    mat = MATERIALS[name]
+    net = ThermalNetwork()
+    body = add_body(net, "b", mat, widths_for(mat, _deep(name)), 1.0)
+    net.heat_input(body.surface_node, "u0")
+    q0 = 1000.0
+    states = _run(net, np.zeros(net.size), np.array([q0]), 1e-3, 5000)
+    t = np.arange(1, 5001) * 1e-3
+    surface = states[:, body.surface_node] + q0 * body.surface_resistance_k_per_w
+    window = t >= 0.05 - 1e-9
+    expected = constant_flux_surface_rise(mat.effusivity, q0, t[window])
+    assert np.max(np.abs(surface[window] / expected - 1.0)) < 0.03
 
 
 def _two_bodies(name1: str, name2: str, rc: float) -> tuple[ThermalNetwork, Body, Body, float]:
