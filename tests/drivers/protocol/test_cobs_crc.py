@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.protocol import cobs
@@ -34,6 +34,7 @@ def test_cobs_reference_vectors(raw: bytes, encoded: bytes) -> None:
     assert cobs.decode(encoded) == raw
 
 
+@settings(deadline=None)  # a shared machine: no per-example time limit
 @given(st.binary(max_size=700))
 def test_cobs_roundtrip_and_no_zero(raw: bytes) -> None:
     encoded = cobs.encode(raw)
@@ -42,6 +43,7 @@ def test_cobs_roundtrip_and_no_zero(raw: bytes) -> None:
     assert cobs.decode(encoded) == raw
 
 
+@settings(deadline=None)  # a shared machine: no per-example time limit
 @given(st.binary(max_size=300))
 def test_cobs_decode_rejects_only_with_cobs_error(junk: bytes) -> None:
     with contextlib.suppress(cobs.CobsError):
@@ -69,6 +71,7 @@ def test_crc_check_value() -> None:
     assert crc32(b"123456789") == CHECK_VALUE
 
 
+@settings(deadline=None)  # a shared machine: no per-example time limit
 @given(st.binary(max_size=200))
 def test_crc_matches_bitwise_definition(data: bytes) -> None:
     assert crc32(data) == _crc32_bitwise(data)

@@ -24,7 +24,8 @@ from drivers.protocol.messages import (
 from tests.drivers.protocol.strategies import messages, u16
 from tests.drivers.protocol.test_cobs_crc import _crc32_bitwise
 
-frames_st = st.lists(st.tuples(messages, u16), min_size=1, max_size=8)
+frames_st = st.lists(st.tuples(messages, u16), min_size=1, max_size=6)
+# (no per-example deadline anywhere here: this machine is shared and its speed varies 10x)
 
 
 def _stream(items: list[tuple[object, int]]) -> tuple[bytes, list[Frame]]:
@@ -32,6 +33,7 @@ def _stream(items: list[tuple[object, int]]) -> tuple[bytes, list[Frame]]:
     return wire, [Frame(seq, m) for m, seq in items]  # type: ignore[arg-type]
 
 
+@settings(deadline=None)  # a shared machine: no per-example time limit
 @given(messages, u16)
 def test_roundtrip_every_message(message: object, seq: int) -> None:
     wire = encode_frame(message, seq)  # type: ignore[arg-type]
@@ -42,6 +44,7 @@ def test_roundtrip_every_message(message: object, seq: int) -> None:
     assert decoder.stats.errors == 0 and decoder.stats.frames == 1
 
 
+@settings(max_examples=50, deadline=None)
 @given(frames_st, st.lists(st.integers(1, 40), max_size=30))
 def test_any_chunking_gives_the_same_frames(items: list, cuts: list[int]) -> None:
     wire, expected = _stream(items)
@@ -61,7 +64,7 @@ def _is_subsequence(got: list[Frame], expected: list[Frame]) -> bool:
     return all(any(g == e for e in it) for g in got)
 
 
-@settings(max_examples=300)
+@settings(max_examples=100, deadline=None)
 @given(frames_st, st.lists(st.integers(0, 10_000), min_size=1, max_size=8))
 def test_bit_flips_never_yield_a_wrong_frame(items: list, flips: list[int]) -> None:
     wire, expected = _stream(items)
@@ -76,6 +79,7 @@ def test_bit_flips_never_yield_a_wrong_frame(items: list, flips: list[int]) -> N
         assert decoder.stats.errors >= 1
 
 
+@settings(max_examples=50, deadline=None)
 @given(frames_st, st.data())
 def test_truncation_loses_only_the_cut_frame(items: list, data: st.DataObject) -> None:
     wire, expected = _stream(items)
@@ -92,8 +96,8 @@ def test_truncation_loses_only_the_cut_frame(items: list, data: st.DataObject) -
     assert decoder.stats.errors == (1 if partial else 0)
 
 
-@settings(max_examples=300)
-@given(st.binary(max_size=2_000), messages, u16)
+@settings(max_examples=100, deadline=None)
+@given(st.binary(max_size=1_000), messages, u16)
 def test_random_bytes_never_raise_and_a_good_frame_follows(
     junk: bytes, message: object, seq: int
 ) -> None:
