@@ -12,6 +12,7 @@ host loop at `--rate` Hz that, every tick, reads both sides and commands both si
 
     .venv/bin/python bench/serial_link.py                 # both layouts, 10 s each
     .venv/bin/python bench/serial_link.py --layout one --seconds 20
+    .venv/bin/python bench/serial_link.py --ping-pong     # round trips/s, one at a time
 
 Figures are medians/percentiles of one run; this machine is shared, so compare in one run.
 """
@@ -125,6 +126,41 @@ def run(layout: str, seconds: float, rate_hz: float, spin: bool) -> dict[str, fl
     }
 
 
+def ping_pong(seconds: float) -> dict[str, float]:
+    """Heartbeat -> HeartbeatAck flat out, one at a time: the link's round-trip capacity."""
+    proc, paths = start_emulator("one", 1000.0)
+    board = SerialBoard(paths["board"], heartbeat_period_s=0.0)
+    board.connect()
+    try:
+        extra = board.stats().extra
+        start_acks = extra["heartbeat_acks"]
+        cpu0, emu0, t0 = time.process_time(), proc_cpu_s(proc.pid), time.monotonic()
+
+        def acked(before: float) -> bool:
+            return board.stats().extra["heartbeat_acks"] > before
+
+        while time.monotonic() - t0 < seconds:
+            acks = board.stats().extra["heartbeat_acks"]
+            board.heartbeat()
+            board.wait_for(lambda: acked(acks), 1.0)
+        wall = time.monotonic() - t0
+        cpu, emu_cpu = time.process_time() - cpu0, proc_cpu_s(proc.pid) - emu0
+        stats = board.stats()
+    finally:
+        board.close()
+        proc.terminate()
+        proc.wait(timeout=10)
+        if proc.stdout is not None:
+            proc.stdout.close()
+    return {
+        "round_trips_per_s": (stats.extra["heartbeat_acks"] - start_acks) / wall,
+        "rtt_p50_ms": stats.rtt_p50_s * 1e3,
+        "rtt_p99_ms": stats.rtt_p99_s * 1e3,
+        "host_cpu_pct": 100.0 * cpu / wall,
+        "emulator_cpu_pct": 100.0 * emu_cpu / wall,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--layout", choices=("one", "two", "both"), default="both")
@@ -138,9 +174,20 @@ def main() -> None:
     )
     parser.add_argument("--switch-interval-us", type=float, default=None,
                         help="sys.setswitchinterval for the host process")  # fmt: skip
+    parser.add_argument("--ping-pong", action="store_true",
+                        help="measure Heartbeat round trips flat out instead")  # fmt: skip
     args = parser.parse_args()
     if args.switch_interval_us is not None:
         sys.setswitchinterval(args.switch_interval_us * 1e-6)
+    if args.ping_pong:
+        r = ping_pong(args.seconds)
+        print(
+            f"ping-pong flat out (board streaming 1 kHz meanwhile), {args.seconds:.0f} s: "
+            f"{r['round_trips_per_s']:.0f} round trips/s; RTT p50 {r['rtt_p50_ms']:.3f} ms "
+            f"p99 {r['rtt_p99_ms']:.3f} ms (last 2,000); CPU host {r['host_cpu_pct']:.0f} %, "
+            f"emulator {r['emulator_cpu_pct']:.0f} %"
+        )
+        return
     layouts = ("one", "two") if args.layout == "both" else (args.layout,)
     for layout in layouts:
         r = run(layout, args.seconds, args.rate, args.spin)

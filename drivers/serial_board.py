@@ -154,6 +154,7 @@ class SerialBoard:
             "identity_mismatches": 0.0,
             "config_rejected": 0.0,
             "channel_mismatches": 0.0,
+            "heartbeat_acks": 0.0,
         }
         self.last_fault_report: FaultReport | None = None
         self.last_nack: Nack | None = None
@@ -451,6 +452,7 @@ class SerialBoard:
             sent = self._hb_sent.pop(msg.token, None)
             if sent is not None:
                 self._rtt.append(now - sent)
+                self._extra["heartbeat_acks"] += 1
         elif isinstance(msg, FaultReport):
             self._extra["fault_reports"] += 1
             self.last_fault_report = msg
