@@ -25,6 +25,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 from drivers.base import DriveCommand, Side
@@ -136,13 +137,13 @@ def ping_pong(seconds: float) -> dict[str, float]:
         start_acks = extra["heartbeat_acks"]
         cpu0, emu0, t0 = time.process_time(), proc_cpu_s(proc.pid), time.monotonic()
 
-        def acked(before: float) -> bool:
-            return board.stats().extra["heartbeat_acks"] > before
+        def acked_beyond(before: float) -> Callable[[], bool]:
+            return lambda: board.stats().extra["heartbeat_acks"] > before
 
         while time.monotonic() - t0 < seconds:
             acks = board.stats().extra["heartbeat_acks"]
             board.heartbeat()
-            board.wait_for(lambda: acked(acks), 1.0)
+            board.wait_for(acked_beyond(acks), 1.0)
         wall = time.monotonic() - t0
         cpu, emu_cpu = time.process_time() - cpu0, proc_cpu_s(proc.pid) - emu0
         stats = board.stats()
