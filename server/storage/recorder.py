@@ -1,8 +1,8 @@
 """The recorder: every sample of an active recording into `sample_chunks`, in one writer thread.
 
 The loop must never wait for the disk. Sample batches arrive on the server's event loop
-(`offer`, called by the runtime for every batch); `offer` only puts them into a bounded queue
-and returns. A single writer thread — the one writer SQLite wants (REFERENCES.md section 6,
+(`offer`, called by the runtime for every batch); `offer` only appends them to a bounded deque
+and returns (no lock, no thread wake-up: the writer polls every 50 ms). A single writer thread — the one writer SQLite wants (REFERENCES.md section 6,
 Qcodes#1194) — turns them into chunks of `chunk_samples` consecutive samples, stored as one
 float64 little-endian, column-major blob per chunk (docs/interfaces.md), several chunks per
 short transaction when it has a backlog. When the queue is full the batch is dropped and
@@ -27,6 +27,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
@@ -63,14 +64,18 @@ class Recorder:
         chunk_samples: int = 1000,
         max_queue_batches: int = 4000,
         flush_after_s: float = 0.5,
+        poll_s: float = 0.05,
     ) -> None:
         self.engine = engine
         self.columns = tuple(columns)
         self.rate_hz = float(rate_hz)
         self.chunk_samples = int(chunk_samples)
         self.flush_after_s = flush_after_s
+        self.poll_s = poll_s
         self._t_col = self.columns.index("t_s")
-        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=max_queue_batches)
+        self.max_queue_batches = int(max_queue_batches)
+        self._rows: deque[np.ndarray] = deque()  # sample batches, appended by offer()
+        self._queue: queue.Queue[tuple[str, Any]] = queue.Queue()  # control messages
         self._active: _Active | None = None
         self._active_id: int | None = None  # read by offer() on the event loop thread
         self._pending: list[np.ndarray] = []
@@ -89,10 +94,10 @@ class Recorder:
         """Queue a batch of sample rows for the active recording; drop (counted) when full."""
         if self._active_id is None:
             return
-        try:
-            self._queue.put_nowait(("rows", rows))
-        except queue.Full:
+        if len(self._rows) >= self.max_queue_batches:
             self.dropped_samples += rows.shape[0]
+            return
+        self._rows.append(rows)  # deque.append is atomic: no lock, no wake-up of the writer
 
     @property
     def recording_id(self) -> int | None:
@@ -105,7 +110,7 @@ class Recorder:
             "written_samples": self.written_samples,
             "written_chunks": self.written_chunks,
             "dropped_samples": self.dropped_samples,
-            "queued_batches": self._queue.qsize(),
+            "queued_batches": len(self._rows),
             "errors": self.errors,
             "last_error": self.last_error,
         }
@@ -154,21 +159,19 @@ class Recorder:
 
     # -- the writer thread -----------------------------------------------------------------------
     def _run(self) -> None:
+        """Every `poll_s`, or at once for a control message: take the queued batches, write
+        whole chunks; a partial chunk waits at most `flush_after_s`."""
         while True:
             try:
-                op, payload = self._queue.get(timeout=self.flush_after_s / 2)
+                op, payload = self._queue.get(timeout=self.poll_s)
             except queue.Empty:
-                if self._pending_n and time.monotonic() - self._last_write >= self.flush_after_s:
-                    self._write(final=True)
-                continue
-            if op == "rows":
-                if self._active is not None:
-                    self._pending.append(payload)
-                    self._pending_n += payload.shape[0]
-                    if self._pending_n >= self.chunk_samples and self._queue.empty():
-                        self._write(final=False)
-                    elif self._pending_n >= 20 * self.chunk_samples:
-                        self._write(final=False)  # backlog: write many chunks in one go
+                op, payload = "", None
+            self._drain()
+            if self._pending_n >= self.chunk_samples:
+                self._write(final=False)
+            elif self._pending_n and time.monotonic() - self._last_write >= self.flush_after_s:
+                self._write(final=True)
+            if not op:
                 continue
             if op == "quit":
                 return
@@ -180,6 +183,14 @@ class Recorder:
                 self.last_error = f"{type(exc).__name__}: {exc}"
                 log.exception("recorder %s failed", op)
                 fut.set_exception(RecorderError(self.last_error))
+
+    def _drain(self) -> None:
+        rows = self._rows
+        while rows:
+            batch = rows.popleft()
+            if self._active is not None:
+                self._pending.append(batch)
+                self._pending_n += batch.shape[0]
 
     def _op_start(self, session_id: int | None, trial_id: int | None) -> int:
         if self._active is not None:
@@ -206,8 +217,9 @@ class Recorder:
         active = self._active
         if active is None:
             return None
-        # offer() stopped queueing when stop was asked (the caller cleared _active_id): each batch
-        # is ahead of this message in the FIFO and has been appended already.
+        # offer() stopped queueing when stop was asked (the caller cleared _active_id): every
+        # batch offered before is in the deque, drained just before this message was handled.
+        self._drain()
         self._active_id = None
         self._write(final=True, state=state)
         self._active = None
