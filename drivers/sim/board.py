@@ -100,7 +100,6 @@ class SimBoard:
         self._changed()
         self._seq = 0
         self._stats = LinkStats()
-        self._last: dict[Side, ChannelReading] = {}
 
     # -- Board interface --------------------------------------------------------------------
     @property
@@ -136,7 +135,6 @@ class SimBoard:
         }
         self._stats.frames_rx += 1
         self._stats.last_seen_age_s = 0.0
-        self._last = out
         return out
 
     def command(self, commands: Mapping[Side, DriveCommand]) -> None:
