@@ -49,15 +49,38 @@ CHANNELS: dict[str, Channels] = {
 }
 
 # Gains: temperature loops A/K, A/(K s), A s/K; flux loops A/W, A/(W s), A s/W.
-_NEUTRAL = PIDGains(kp=1.0, ki=1.0, kd=0.0)
-_TEMP = PIDGains(kp=1.0, ki=1.0, kd=0.0)
-_FLUX = PIDGains(kp=0.1, ki=0.5, kd=0.0)
+# The loops a scheme does not use in contact keep these; master_temp is also the neutral
+# regulation before contact, slave_temp the slave's pre-contact loop.
+_TEMP = PIDGains(kp=1.0, ki=1.0)
+_FLUX = PIDGains(kp=0.1, ki=0.5)
 
 DEFAULT_GAINS: dict[str, CouplingGains] = {
-    "flux-flux": CouplingGains(_NEUTRAL, _FLUX, _TEMP, _FLUX),
-    "flux-temperature": CouplingGains(_NEUTRAL, _FLUX, _TEMP, _FLUX),
-    "temperature-temperature": CouplingGains(_TEMP, _FLUX, _TEMP, _FLUX),
-    "temperature-flux": CouplingGains(_TEMP, _FLUX, _TEMP, _FLUX),
+    # bench/gain_sweep.py, Dec 2026 (docs/couplings.md, "Default gains"): each pair stable for all
+    # 15 catalogue materials; flux-flux, temperature-* also with both gains doubled.
+    "flux-flux": CouplingGains(
+        master_temp=_TEMP,
+        master_flux=PIDGains(kp=0.025, ki=0.125),
+        slave_temp=_TEMP,
+        slave_flux=PIDGains(kp=0.0125, ki=0.0625),
+    ),
+    "flux-temperature": CouplingGains(
+        master_temp=_TEMP,
+        master_flux=PIDGains(kp=0.025, ki=0.125),
+        slave_temp=PIDGains(kp=1.0, ki=1.0),
+        slave_flux=_FLUX,
+    ),
+    "temperature-temperature": CouplingGains(
+        master_temp=PIDGains(kp=0.5, ki=0.5),
+        master_flux=_FLUX,
+        slave_temp=PIDGains(kp=0.125, ki=0.125),
+        slave_flux=_FLUX,
+    ),
+    "temperature-flux": CouplingGains(
+        master_temp=PIDGains(kp=1.0, ki=1.0),
+        master_flux=_FLUX,
+        slave_temp=_TEMP,
+        slave_flux=PIDGains(kp=0.1, ki=0.5),
+    ),
 }
 """Default local-controller gains per scheme (see bench/gain_sweep.py and docs/couplings.md)."""
 

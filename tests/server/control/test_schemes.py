@@ -12,7 +12,7 @@ from drivers.base import ChannelReading, DriveMode, Side
 from server.control.fourchannel import CouplingGains
 from server.control.limits import LimitsError
 from server.control.pid import PIDGains
-from server.control.schemes import CHANNELS, COUPLINGS, make_controller
+from server.control.schemes import CHANNELS, COUPLINGS, DEFAULT_GAINS, make_controller
 from tests.server.control.lumped import LumpedPlant
 
 RATE_HZ = 1000.0
@@ -156,7 +156,9 @@ def test_set_gains_accepts_partial_mappings() -> None:
     ctl = make_controller("temperature-temperature", rate_hz=RATE_HZ)
     ctl.set_gains(master_temp={"kp": 0.7})
     assert ctl.gains.master_temp.kp == 0.7  # type: ignore[union-attr]
-    assert ctl.gains.master_temp.ki == ctl.gains.slave_temp.ki  # type: ignore[union-attr]
+    # the gains not named keep their defaults
+    default = DEFAULT_GAINS["temperature-temperature"].master_temp
+    assert ctl.gains.master_temp.ki == default.ki  # type: ignore[union-attr]
 
 
 def test_nan_reading_gives_drive_off() -> None:
