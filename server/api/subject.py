@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
@@ -133,7 +134,18 @@ async def subject_ws(websocket: WebSocket, code: str) -> None:
     pusher = asyncio.create_task(push())
     try:
         while True:
-            data = await websocket.receive_json()
+            # Not receive_json(): a malformed or binary frame must get an error frame, not end
+            # the endpoint with a traceback and a dropped connection (issue 8, bad input).
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            try:
+                data = json.loads(message.get("text") or "")
+            except (ValueError, RecursionError):
+                await websocket.send_json(
+                    {"type": "error", "status": 400, "detail": "send a JSON text frame"}
+                )
+                continue
             if not isinstance(data, dict) or data.get("type") != "answer":
                 await websocket.send_json({"type": "error", "detail": "send {type: answer, ...}"})
                 continue
