@@ -54,6 +54,18 @@ FAULT_KEYS = {
 }
 
 
+FAULT_HELP = {
+    "garbage": "probability per telemetry frame of a random garbage burst before it",
+    "bitflip": "probability per telemetry frame of one flipped bit",
+    "drop": "probability per telemetry frame that it is not sent",
+    "rx-bitflip": "probability per received chunk of one flipped bit (host -> board)",
+    "stall-every": "freeze the link both ways every S seconds",
+    "stall-for": "... for S seconds (default 0.3)",
+    "disconnect-every": "unplug every S seconds",
+    "disconnect-for": "... for S seconds (default 1.0)",
+}
+
+
 def register(sub: Any) -> None:
     parser = sub.add_parser(
         "board-emulator",
@@ -89,8 +101,9 @@ def register(sub: Any) -> None:
     add("--seed", type=int, default=0, help="seed of the injected faults and sensor noise")
     group = parser.add_argument_group("fault injection (all boards)")
     for flag, attr in FAULT_KEYS.items():
-        unit = "probability per frame" if attr.endswith("_p") else "seconds"
-        group.add_argument(f"--{flag}", type=float, default=None, metavar="X", help=unit)
+        metavar = "P" if attr.endswith("_p") else "S"
+        group.add_argument(f"--{flag}", type=float, default=None, metavar=metavar,
+                           help=FAULT_HELP[flag])  # fmt: skip
     parser.set_defaults(func=run)
 
 
@@ -240,11 +253,17 @@ class Runner:
 def _faults_from_args(args: argparse.Namespace) -> Any:
     from drivers.emulator import FaultConfig
 
-    values = {attr: getattr(args, flag.replace("-", "_")) for flag, attr in FAULT_KEYS.items()}
-    try:
-        return FaultConfig(**{k: v for k, v in values.items() if v is not None})
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    values = {}
+    for flag, attr in FAULT_KEYS.items():
+        value = getattr(args, flag.replace("-", "_"))
+        if value is None:
+            continue
+        if attr.endswith("_p") and not 0.0 <= value <= 1.0:
+            raise UsageError(f"--{flag} must be a probability in [0, 1], got {value}")
+        if not attr.endswith("_p") and not value >= 0.0:
+            raise UsageError(f"--{flag} must be >= 0 s, got {value}")
+        values[attr] = value
+    return FaultConfig(**values)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -254,6 +273,10 @@ def run(args: argparse.Namespace) -> int:
 
     faults = _faults_from_args(args)
     events = load_scenario(args.scenario) if args.scenario else []
+    if not 0 < args.rate <= 2000:
+        raise UsageError(f"--rate must be in (0, 2000] Hz, got {args.rate}")
+    if not 10 <= args.watchdog_ms <= 1000:
+        raise UsageError(f"--watchdog-ms must be 10-1000 ms, got {args.watchdog_ms}")
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     if args.link_dir and not Path(args.link_dir).is_dir():

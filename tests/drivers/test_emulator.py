@@ -377,3 +377,23 @@ def test_cli_refuses_a_bad_scenario_before_opening_anything(
     assert main(["board-emulator", "--scenario", scenario, "--no-stdin"]) == 2
     out, err = capsys.readouterr()
     assert message in err and out == ""
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--rate", "5000"], "--rate must be in (0, 2000] Hz"),
+        (["--drop", "3"], "--drop must be a probability"),
+        (["--watchdog-ms", "0"], "--watchdog-ms must be 10-1000 ms"),
+        (["--stall-every", "-1"], "--stall-every must be >= 0 s"),
+        (["--duration", "0"], "--duration must be > 0 s"),
+    ],
+)
+def test_cli_names_the_bad_flag(
+    flags: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from server.cli import main
+
+    assert main(["board-emulator", "--no-stdin", *flags]) == 2
+    out, err = capsys.readouterr()
+    assert message in err and out == ""
