@@ -96,6 +96,7 @@ async def scripted_subject(
             msg = json.loads(raw)
             if msg["type"] == "done":
                 return
+            assert msg["type"] != "error", msg
             if msg["type"] == "prompt":
                 rt = 0.05 + 0.01 * len(answers)
                 await asyncio.sleep(0.05)
@@ -104,8 +105,9 @@ async def scripted_subject(
                     "prompt_id": msg["prompt_id"],
                     "answer": "1",
                     "reaction_time_s": rt,
-                    "confidence": 2,
                 }
+                if msg.get("confidence"):  # rate only when the protocol asks
+                    answer["confidence"] = 2
                 await ws.send(json.dumps(answer))
                 answers.append({**answer, "trial_number": msg["trial_number"]})
         raise AssertionError("the session did not finish in time")
@@ -222,3 +224,62 @@ def test_nafc_session_end_to_end(server: Server) -> None:
         tsv = next(n for n in names if n.endswith("_beh.tsv"))
         bids = pd.read_csv(zf.open(tsv), sep="\t", na_values="n/a")
         assert len(bids) == len(df)
+
+
+STAIRCASE = {
+    "kind": "staircase",
+    "name": "effusivity-staircase",
+    "parameter": "effusivity",
+    "template": {"type": "virtual", "effusivity": 3000.0, "temp_c": 24.0},
+    "reference": {"type": "virtual", "effusivity": 1000.0, "temp_c": 24.0},
+    "timing": {"stimulus_window_s": 0.2, "iti_s": 0.05, "interval_gap_s": 0.05},
+    "staircases": [
+        {
+            "name": "s",
+            "start_val": 3000.0,
+            "step_sizes": [500.0],
+            "n_up": 1,
+            "n_down": 1,
+            "n_reversals": None,
+            "n_trials": 6,
+            "min_val": 1100.0,
+        }
+    ],
+}
+
+
+def test_staircase_on_continuous_effusivity(server: Server) -> None:
+    """Virtual objects of any effusivity reach the simulated slave; the levels follow the rule."""
+    subject = post(server, "/api/subjects", {"code": "S-e2e-02"}, want=201)
+    proto = post(server, "/api/protocols", {"definition": STAIRCASE}, want=201)
+    session = post(
+        server,
+        "/api/sessions",
+        {"subject_id": subject["id"], "protocol_id": proto["id"], "seed": 7},
+        want=201,
+    )
+    answers: list[dict[str, Any]] = []
+    seen: list[str] = []
+
+    async def scenario() -> None:
+        task = asyncio.create_task(scripted_subject(server, session["join_code"], answers, seen))
+        await asyncio.sleep(0.3)
+        await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
+        await task
+
+    asyncio.run(scenario())
+    df = pd.read_csv(
+        io.BytesIO(raw_get(server, f"/api/sessions/{session['id']}/export?format=csv"))
+    )
+    assert len(df) == 6 and (df["state"] == "complete").all()
+    levels, correct = df["intensity"].tolist(), df["correct"].tolist()
+    assert levels[0] == 3000.0
+    for i in range(5):  # 1-up/1-down, 500 per step, floor 1100 (worked by hand, not replayed)
+        step = -500.0 if correct[i] else 500.0
+        assert levels[i + 1] == max(1100.0, levels[i] + step)
+    for _, row in df.iterrows():  # the test object has the level's effusivity, the other 1000
+        effs = sorted([row["stimulus_1_effusivity"], row["stimulus_2_effusivity"]])
+        assert effs == sorted([row["intensity"], 1000.0])
+    report = server.get(f"/api/sessions/{session['id']}/report")
+    track = report["adaptive"][-1]["handlers"]["s"]["intensities"]
+    assert track == levels
