@@ -1,6 +1,6 @@
-"""Material identification on the real simulator: confusion matrix, accuracy by group, effusivity
-error, time to decision. Prints the figures; `--plots DIR` writes the pictures docs/identification.md
-shows.
+"""Material identification on the real simulator: confusion matrix, accuracy by group,
+effusivity error, time to decision. Prints the figures; `--plots DIR` writes the pictures that
+docs/identification.md shows.
 
 Each contact runs the whole product path: `Plant` behind `SimBoard` (1 ms physics steps), the loop
 at `rate_hz` reading both sides, the coupling controller (`make_controller`, or "none" = open
@@ -41,19 +41,19 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.base import Side  # noqa: E402
-from drivers.sim.board import SimBoard  # noqa: E402
-from drivers.sim.materials import MATERIALS  # noqa: E402
-from drivers.sim.plant import Plant, PlantConfig  # noqa: E402
-from server.control.schemes import COUPLINGS, make_controller  # noqa: E402
-from server.identification.calibration import (  # noqa: E402
+from drivers.base import Side
+from drivers.sim.board import SimBoard
+from drivers.sim.materials import MATERIALS
+from drivers.sim.plant import Plant, PlantConfig
+from server.control.schemes import COUPLINGS, make_controller
+from server.identification.calibration import (
     CalibrationContact,
     StationCalibration,
     fit_calibration,
 )
-from server.identification.classifier import OBJECT_GROUPS, Classifier  # noqa: E402
-from server.identification.estimator import SensorModel  # noqa: E402
-from server.identification.online import OnlineIdentifier  # noqa: E402
+from server.identification.classifier import OBJECT_GROUPS, Classifier
+from server.identification.estimator import SensorModel
+from server.identification.online import OnlineIdentifier
 
 SCHEMES = ("none", *COUPLINGS)
 RATES = (100.0, 250.0, 1000.0)
@@ -170,6 +170,13 @@ def summarise(results: list[dict[str, Any]], min_contrast: float) -> dict[str, A
         by_scheme[r["scheme"]].append(r)
         by_rate[str(int(r["rate_hz"]))].append(r)
     non_metal = [r for r in strong if r["group"] != "metal"]
+    # Thermal look-alikes: materials whose catalogue effusivities are within 12 % (oak/PVC,
+    # pine/rubber, marble/granite) cannot be told apart by any contact transient.
+    for r in results:
+        best = MATERIALS.get(r["best"])
+        r["lookalike_ok"] = bool(
+            best is not None and abs(math.log(best.effusivity / r["true_e"])) <= math.log(1.12)
+        )
     ratios = {
         g: [r["e_ratio"] for r in rows if math.isfinite(r["e_ratio"])]
         for g, rows in by_group.items()
@@ -181,6 +188,18 @@ def summarise(results: list[dict[str, Any]], min_contrast: float) -> dict[str, A
         "group_accuracy": acc(strong, "group_ok"),
         "material_accuracy": acc(strong, "material_ok"),
         "non_metal_material_accuracy": acc(non_metal, "material_ok"),
+        "non_metal_lookalike_accuracy": acc(non_metal, "lookalike_ok"),
+        "non_metal_material_by_rate": {
+            str(int(rate)): acc([r for r in non_metal if r["rate_hz"] == rate], "material_ok")
+            for rate in RATES
+        },
+        "groups_wood_as_polymer": acc(
+            [
+                {**r, "ok": r["group_ok"] or {r["group"], r["best_group"]} == {"wood", "polymer"}}
+                for r in strong
+            ],
+            "ok",
+        ),
         "weak_contrast_group_accuracy": acc(weak, "group_ok"),
         "n_weak": len(weak),
         "group": {g: acc(rows, "group_ok") for g, rows in sorted(by_group.items())},
@@ -314,13 +333,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--min-contrast", type=float, default=5.0, help="K")
     ap.add_argument("--plots", type=Path, default=None, help="directory for the PNGs")
     ap.add_argument("--json", type=Path, default=None, help="write every contact's result here")
+    ap.add_argument("--from-json", type=Path, default=None, help="re-summarise a saved run")
     args = ap.parse_args(argv)
+    if args.from_json:
+        results = json.loads(args.from_json.read_text())["contacts"]
+        report(results, args)
+        return 0
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
     cal = calibrate(rng)
     m = cal.model
     print(
-        f"calibration (station {cal.station}): flux gain {m.flux_gain:.4f}, R {m.r_series_m2k_w:.2e}"
+        f"calibration (station {cal.station}): flux gain {m.flux_gain:.4f},"
+        f" R {m.r_series_m2k_w:.2e}"
         f" +- {m.r_series_sd_m2k_w:.2e} m^2K/W, chi2/point {cal.chi2_per_point:.2f}"
         f" ({time.perf_counter() - t0:.1f} s)"
     )
@@ -332,14 +357,23 @@ def main(argv: list[str] | None = None) -> int:
         results.append(evaluate_case(case, m, classifier))
         if (i + 1) % 50 == 0:
             print(f"  {i + 1}/{len(cases)} contacts, {time.perf_counter() - t1:.0f} s", flush=True)
+    print(f"{len(results)} contacts in {time.perf_counter() - t1:.0f} s")
+    report(results, args)
+    return 0
+
+
+def report(results: list[dict[str, Any]], args: argparse.Namespace) -> None:
     s = summarise(results, args.min_contrast)
-    print(
-        f"{s['n']} contacts in {time.perf_counter() - t1:.0f} s; {s['n_strong']} with |dT| >= "
-        f"{args.min_contrast:g} K"
-    )
+    print(f"{s['n']} contacts; {s['n_strong']} with |dT| >= {args.min_contrast:g} K")
     print(f"group accuracy            {s['group_accuracy']:.3f}")
     print(f"material accuracy (all)   {s['material_accuracy']:.3f}")
     print(f"material acc. non-metals  {s['non_metal_material_accuracy']:.3f}")
+    print(f"  within look-alikes (12 %) {s['non_metal_lookalike_accuracy']:.3f}")
+    print(f"group acc., wood=polymer  {s['groups_wood_as_polymer']:.3f}")
+    print(
+        "non-metal material acc. by rate: "
+        + ", ".join(f"{k} Hz {v:.2f}" for k, v in s["non_metal_material_by_rate"].items())
+    )
     print(f"weak contrast (n={s['n_weak']}) group accuracy {s['weak_contrast_group_accuracy']:.3f}")
     for title, key in (
         ("by group", "group"),
@@ -360,12 +394,11 @@ def main(argv: list[str] | None = None) -> int:
         "most frequent confusions: "
         + ", ".join(f"{a}->{b} x{n}" for (a, b), n in confusions.most_common(8))
     )
-    if args.json:
+    if args.json and not args.from_json:
         args.json.write_text(json.dumps({"summary": s, "contacts": results}, indent=1))
     if args.plots:
         plots(results, args.plots, args.min_contrast)
         print(f"plots in {args.plots}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -2,9 +2,9 @@
 
 Each catalogue material is a hypothesis "the object's 1/e is w_m, give or take the catalogue's own
 spread" (handbook values of one named material scatter by ~10 %: Callister vs Incropera in
-REFERENCES sec. 1). A contact's estimator posterior is Gaussian in w = 1/e, so the evidence for
-material m is the Gaussian N(w_m; w_hat, s_w^2 + (rel_sd w_m)^2). One more hypothesis, "unknown",
-spreads its prior log-uniformly over 10..1e5 W s^0.5 m^-2 K^-1: it wins when the data pin e down
+REFERENCES sec. 1). A contact's estimator posterior is Gaussian in log w (w = 1/e), so the
+evidence for material m is N(log w_m; log w_hat, s^2 + rel_sd^2), s = sd(w)/w. One more
+hypothesis, "unknown", spreads its prior log-uniformly over 10..1e5 W s^0.5 m^-2 K^-1: it wins when the data pin e down
 far from every catalogue entry. Bayes' rule with a uniform prior over materials does the rest.
 
 This is honest about what thermal cues cannot separate: copper and aluminum differ by ~1.5x in e,
@@ -132,12 +132,10 @@ class Classifier:
             raise ValueError("unknown_prior must be in (0, 1)")
         self.unknown_prior = unknown_prior
         self.bad_fit_chi2 = bad_fit_chi2
-        self._w = np.array([1.0 / c.effusivity for c in self.library])
-        self._w_sd = np.array([c.rel_sd / c.effusivity for c in self.library])
-        # "unknown": log-uniform in e, i.e. density 1/(w ln(wmax/wmin)) on a log grid of w.
-        lo, hi = 1.0 / e_range[1], 1.0 / e_range[0]
-        self._grid = np.geomspace(lo, hi, 600)
-        self._grid_density = 1.0 / (self._grid * math.log(hi / lo))
+        self._log_w = np.array([-math.log(c.effusivity) for c in self.library])
+        self._rel_sd = np.array([c.rel_sd for c in self.library])
+        # "unknown": log-uniform in e over e_range, i.e. uniform in log w.
+        self._log_grid = np.linspace(-math.log(e_range[1]), -math.log(e_range[0]), 800)
 
     def classify_nothing(self) -> Classification:
         """The answer when a contact could not be fitted at all: "unknown" with certainty."""
@@ -147,11 +145,17 @@ class Classifier:
         return Classification(tuple(ranked), {UNKNOWN: 1.0})
 
     def classify(self, est: EffusivityEstimate) -> Classification:
-        w_hat, s = est.w_mean, max(est.w_sd, 1e-12)
-        var = s**2 + self._w_sd**2
-        like = np.exp(-0.5 * (self._w - w_hat) ** 2 / var) / np.sqrt(2 * math.pi * var)
-        g = np.exp(-0.5 * ((self._grid - w_hat) / s) ** 2) / (math.sqrt(2 * math.pi) * s)
-        like_unknown = float(np.trapezoid(g * self._grid_density, self._grid))
+        if not (est.w_mean > 0 and math.isfinite(est.w_sd)):
+            return self.classify_nothing()
+        # The estimator's posterior is Gaussian in log w (its Laplace fit is in log w), so the
+        # evidence is computed there; a candidate's catalogue spread adds in quadrature.
+        log_hat, s = math.log(est.w_mean), max(est.relative_uncertainty, 1e-6)
+        var = s**2 + self._rel_sd**2
+        like = np.exp(-0.5 * (self._log_w - log_hat) ** 2 / var) / np.sqrt(2 * math.pi * var)
+        g = np.exp(-0.5 * ((self._log_grid - log_hat) / s) ** 2) / (math.sqrt(2 * math.pi) * s)
+        like_unknown = float(np.trapezoid(g, self._log_grid)) / (
+            self._log_grid[-1] - self._log_grid[0]
+        )
         prior_m = (1.0 - self.unknown_prior) / len(self.library)
         joint = np.append(like * prior_m, like_unknown * self.unknown_prior)
         if est.chi2_per_dof > self.bad_fit_chi2:
