@@ -4,8 +4,9 @@ Each catalogue material is a hypothesis "the object's 1/e is w_m, give or take t
 spread" (handbook values of one named material scatter by ~10 %: Callister vs Incropera in
 REFERENCES sec. 1). A contact's estimator posterior is Gaussian in log w (w = 1/e), so the
 evidence for material m is N(log w_m; log w_hat, s^2 + rel_sd^2), s = sd(w)/w. One more
-hypothesis, "unknown", spreads its prior log-uniformly over 10..1e5 W s^0.5 m^-2 K^-1: it wins when the data pin e down
-far from every catalogue entry. Bayes' rule with a uniform prior over materials does the rest.
+hypothesis, "unknown", spreads its prior log-uniformly over 10..1e5 W s^0.5 m^-2 K^-1: it wins
+when the data pin e down far from every catalogue entry. Bayes' rule with a uniform prior over
+materials does the rest.
 
 This is honest about what thermal cues cannot separate: copper and aluminum differ by ~1.5x in e,
 marble and granite by 5 %, oak/PVC and pine/rubber by 3-5 %; their probabilities split rather
