@@ -73,8 +73,13 @@ def main() -> int:
             sub = tablet.new_page()
             sub.goto(str(url))
             sub.wait_for_selector("#wait:not([hidden])")
+            srv.request("POST", "/api/sim/release", {})  # the session presents its own objects
             page.click("[data-testid=trial-start]")
-            sub.wait_for_selector("#ask:not([hidden])", timeout=30_000)
+            try:
+                sub.wait_for_selector("#ask:not([hidden])", timeout=30_000)
+            except Exception:
+                print(srv.request("GET", f"/api/sessions/{page.evaluate('window.teletherm.currentSession()')}"))
+                raise
             page.wait_for_timeout(800)
             OUT.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(OUT / "console.png"))

@@ -102,6 +102,8 @@ function renderSnapshot(snap) {
   $("#trial-index").textContent = t ? `${t.index + 1}${t.n_intervals > 1 ? ` · interval ${t.interval + 1}/${t.n_intervals}` : ""}${t.practice ? " (practice)" : ""}` : "—";
   $("#trial-state").textContent = `${snap.state}${t ? ` / ${t.state}` : ""}`;
   let place = snap.instruction || "";
+  if (t && t.state === "response") place = `Waiting for the subject's answer — presented: ${stimulusText(t.stimulus)}`;
+  else if (t && t.state === "inter_trial") place = "Inter-trial interval…";
   if (!place && t) place = `stimulus: ${stimulusText(t.stimulus)}`;
   if (!place) place = snap.state === "created" ? "Press Start when the subject has joined." : snap.state;
   if (snap.error) place += `\nerror: ${snap.error}`;
