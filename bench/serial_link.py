@@ -60,9 +60,9 @@ def start_emulator(layout: str, rate_hz: float) -> tuple[subprocess.Popen[str], 
     return proc, paths
 
 
-def run(layout: str, seconds: float, rate_hz: float, spin: bool) -> dict[str, float]:
+def run(layout: str, seconds: float, rate_hz: float, spin: bool, poll: bool) -> dict[str, float]:
     proc, paths = start_emulator(layout, rate_hz)
-    kw: dict[str, Any] = {"heartbeat_period_s": 0.01}
+    kw: dict[str, Any] = {"heartbeat_period_s": 0.01, "thread": not poll}
     if layout == "one":
         rig = Rig.from_ports(paths["board"], **kw)
     else:
@@ -175,6 +175,8 @@ def main() -> None:
     )
     parser.add_argument("--switch-interval-us", type=float, default=None,
                         help="sys.setswitchinterval for the host process")  # fmt: skip
+    parser.add_argument("--poll", action="store_true",
+                        help="SerialBoard(thread=False): read() runs the link")  # fmt: skip
     parser.add_argument("--ping-pong", action="store_true",
                         help="measure Heartbeat round trips flat out instead")  # fmt: skip
     args = parser.parse_args()
@@ -191,9 +193,10 @@ def main() -> None:
         return
     layouts = ("one", "two") if args.layout == "both" else (args.layout,)
     for layout in layouts:
-        r = run(layout, args.seconds, args.rate, args.spin)
+        r = run(layout, args.seconds, args.rate, args.spin, args.poll)
         label = "one 2-channel board" if layout == "one" else "two 1-channel boards"
         label += ", spinning loop" if args.spin else ""
+        label += ", poll mode (no reader thread)" if args.poll else ""
         print(
             f"{label}, {args.rate:.0f} Hz, {args.seconds:.0f} s: "
             f"loop {r['ticks_per_s']:.0f}/s, telemetry {r['telemetry_per_s']:.0f}/s per board; "

@@ -13,6 +13,10 @@ USB adapter, closed pty), closes it and reopens it with exponential backoff
 (`reconnect_min_s` doubling to `reconnect_max_s`), redoing the handshake. A board that comes
 back with another board id or other sides is refused (left disconnected, counted).
 
+With `thread=False` there is no reader thread: `read()` runs the link itself (receives
+whatever has arrived, reconnects when due, sends heartbeats), for a dedicated control
+process whose loop reads every tick anyway: no thread handoff, no GIL contention.
+
 Stale data is never silently reused: `read(now_s)` marks a side's reading `stale=True` and
 adds `Fault.LINK` when its last sample is older than `stale_after_s` or the link is down,
 and counts it in `LinkStats.stale_reads`; before the first sample a side reads NaN, stale.
@@ -97,6 +101,7 @@ class SerialBoard:
         reconnect_min_s: float = 0.05,
         reconnect_max_s: float = 2.0,
         clock: Callable[[], float] = time.monotonic,
+        thread: bool = True,
     ) -> None:
         if not url:
             raise BoardError("a serial URL is required (e.g. /dev/ttyACM0, socket://host:port)")
@@ -124,6 +129,9 @@ class SerialBoard:
         self._fd: int | None = None
         self._decoder = Decoder()
         self._wake_r = self._wake_w = -1  # a pipe: close() wakes the reader's select with it
+        self._threaded = thread
+        self._backoff_s = reconnect_min_s
+        self._retry_at_s = -math.inf
 
         self._identity: Identity | None = None
         self._info: BoardInfo | None = None
@@ -172,20 +180,21 @@ class SerialBoard:
 
     def connect(self) -> None:
         """Open the port, handshake, and start the reader thread. Raises BoardError."""
-        if self._thread is not None:
+        if self._thread is not None or (not self._threaded and self._connecting):
             return
         try:
             self._open()
         except (serial.SerialException, OSError, ValueError) as exc:
             raise BoardError(f"{self.name}: cannot open {self.url}: {exc}") from exc
         self._stop.clear()
-        self._wake_r, self._wake_w = os.pipe()
-        self._thread = threading.Thread(target=self._run, name=f"serial-{self.name}", daemon=True)
-        self._thread.start()
-        with self._lock:
-            ok = self._fresh.wait_for(
-                lambda: self._up or self._stop.is_set(), timeout=self.handshake_timeout_s + 0.5
+        self._connecting = True
+        if self._threaded:
+            self._wake_r, self._wake_w = os.pipe()
+            self._thread = threading.Thread(
+                target=self._run, name=f"serial-{self.name}", daemon=True
             )
+            self._thread.start()
+        ok = self.wait_for(lambda: self._up or self._stop.is_set(), self.handshake_timeout_s + 0.5)
         if not ok or not self._up:
             mismatch = self._extra["identity_mismatches"] > 0
             self.close()
@@ -195,6 +204,8 @@ class SerialBoard:
     def read(self, now_s: float) -> dict[Side, ChannelReading]:
         """Latest reading of each side; stale ones flagged (see module doc). Never blocks."""
         sides = self.info.sides
+        if not self._threaded and self._connecting:
+            self._pump()
         out: dict[Side, ChannelReading] = {}
         with self._lock:
             for side in sides:
@@ -246,6 +257,7 @@ class SerialBoard:
         with contextlib.suppress(Exception):
             if self._port is not None:
                 self._port.cancel_read()
+        self._connecting = False
         thread, self._thread = self._thread, None
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout=2.0)
@@ -277,6 +289,13 @@ class SerialBoard:
         """Block until `predicate()` holds, up to `timeout_s`. It is evaluated under the state
         lock at each new frame and at least every 20 ms (so it also sees a silent link)."""
         deadline = self._clock() + timeout_s
+        if not self._threaded:  # poll mode: this caller runs the link meanwhile
+            while not predicate():
+                left = deadline - self._clock()
+                if left <= 0 or not self._connecting:
+                    return False
+                self._step(min(left, 0.02))
+            return True
         with self._lock:
             while not predicate():
                 left = deadline - self._clock()
@@ -287,11 +306,8 @@ class SerialBoard:
 
     def wait_fresh(self, timeout_s: float) -> bool:
         """Block until a new telemetry frame arrives (and the link is up)."""
-        with self._lock:
-            start = self._decoder.stats.frames
-            return self._fresh.wait_for(
-                lambda: self._up and self._decoder.stats.frames > start, timeout=timeout_s
-            )
+        start = self._decoder.stats.frames
+        return self.wait_for(lambda: self._up and self._decoder.stats.frames > start, timeout_s)
 
     def heartbeat(self) -> None:
         """Send one Heartbeat now (the reader thread also sends them periodically)."""
@@ -366,36 +382,55 @@ class SerialBoard:
 
     # -- the reader thread --------------------------------------------------------------
     def _run(self) -> None:
-        backoff = self.reconnect_min_s
         while not self._stop.is_set():
-            if self._port is None:
-                try:
-                    self._open()
-                except (serial.SerialException, OSError, ValueError):
-                    self._stop.wait(backoff)
-                    backoff = min(backoff * 2.0, self.reconnect_max_s)
-                continue
-            try:
-                data = self._receive()
-            except Exception:  # unplugged: EIO, hang-up, closed under us
-                self._close_port()
-                continue
-            if data:
-                self._on_bytes(data)
-                if self._up:
-                    backoff = self.reconnect_min_s
-            self._housekeeping()
+            self._step(0.02)
 
-    def _receive(self) -> bytes:
-        """Whatever arrived within ~20 ms. On a port with a descriptor: one select and one
-        read per burst (pyserial's read(1)-then-in_waiting costs a syscall more per frame)."""
+    def _step(self, timeout_s: float) -> bool:
+        """One round of the link: reopen when due, receive for up to `timeout_s`, handle what
+        arrived, housekeeping. Returns whether bytes arrived. Run by the reader thread, or
+        by `read()` itself when `thread=False`."""
+        if self._port is None:
+            now = self._clock()
+            if now < self._retry_at_s:
+                if self._thread is not None:
+                    self._stop.wait(min(self._retry_at_s - now, timeout_s))
+                return False
+            try:
+                self._open()
+            except (serial.SerialException, OSError, ValueError):
+                self._retry_at_s = self._clock() + self._backoff_s
+                self._backoff_s = min(self._backoff_s * 2.0, self.reconnect_max_s)
+            return False
+        try:
+            data = self._receive(timeout_s)
+        except Exception:  # unplugged: EIO, hang-up, closed under us
+            self._close_port()
+            return False
+        if data:
+            self._on_bytes(data)
+            if self._up:
+                self._backoff_s = self.reconnect_min_s
+        self._housekeeping()
+        return bool(data)
+
+    def _pump(self) -> None:
+        """Poll mode: handle everything that has arrived, without waiting."""
+        for _ in range(64):  # bounded: a flood cannot hold the caller
+            if not self._step(0.0):
+                return
+
+    def _receive(self, timeout_s: float) -> bytes:
+        """Whatever arrives within `timeout_s`. On a port with a descriptor: one select and
+        one read per burst (pyserial's read(1)-then-in_waiting costs a syscall more)."""
         fd, port = self._fd, self._port
         if fd is None:
-            return bytes(port.read(port.in_waiting or 1))
-        ready, _, _ = select.select([fd, self._wake_r], [], [], 0.02)
-        if self._wake_r in ready:
-            return b""
-        if not ready:
+            waiting = port.in_waiting
+            if waiting == 0 and timeout_s == 0:
+                return b""
+            return bytes(port.read(waiting or 1))
+        watch = [fd] if self._wake_r < 0 else [fd, self._wake_r]
+        ready, _, _ = select.select(watch, [], [], timeout_s)
+        if fd not in ready:
             return b""
         data = os.read(fd, 65536)
         if not data:  # readable but empty: the other end hung up (an unplugged adapter)
@@ -439,6 +474,7 @@ class SerialBoard:
                 self._send_locked(cfg)
 
     _pending_config: Config | None = None
+    _connecting = False
 
     def _handle(self, seq: int, msg: Message, now: float) -> None:
         """Apply one received frame; caller holds _lock."""

@@ -334,3 +334,34 @@ def test_soak_every_fault_at_once(emu: Emulator) -> None:
         assert board.wait_for(lambda: emu.drive("board")[Side.SLAVE].value == 0.5, BOUND_S)
     finally:
         board.close()
+
+
+def test_poll_mode_runs_the_link_from_read_without_a_thread(emu: Emulator) -> None:
+    import threading
+
+    threads_before = threading.active_count()
+    board = SerialBoard(emu.path("board"), thread=False, reconnect_min_s=0.02)
+    board.connect()
+    try:
+        assert threading.active_count() == threads_before
+        assert board.wait_fresh(BOUND_S)
+        matches_sent(emu, "board", board.read(time.monotonic()), board.info.sides)
+        board.command({Side.MASTER: DriveCommand.current(1.5)})
+        assert board.wait_for(lambda: emu.drive("board")[Side.MASTER].value == 1.5, BOUND_S)
+        emu.set_faults(FaultConfig(drop_p=0.1))
+        target = emu.stats("board").telemetry_tx + 300
+        deadline = time.monotonic() + BOUND_S
+        while emu.stats("board").telemetry_tx < target and time.monotonic() < deadline:
+            r = board.read(time.monotonic())  # read() itself pumps the link
+            if not r[Side.MASTER].stale:
+                matches_sent(emu, "board", r, board.info.sides)
+            time.sleep(0.002)
+        _settle(board, emu)
+        s, e = board.stats(), emu.stats("board")
+        assert e.dropped > 5 and s.lost_frames == e.dropped + e.overflows
+        emu.unplug(0.2)
+        assert board.wait_for(lambda: not board.connected, BOUND_S)
+        assert board.wait_for(lambda: board.connected, BOUND_S)
+        assert board.wait_fresh(BOUND_S) and board.stats().reconnects == 1
+    finally:
+        board.close()
