@@ -21,6 +21,9 @@ export const names = { subjects: new Map(), protocols: new Map() };
 export function stimulusText(st) {
   if (!st) return "";
   if (Array.isArray(st)) return st.map(stimulusText).join(" | ");
+  // A trial's stored stimulus: {kind: "intervals", intervals: [...], names: [...]} or a ramp.
+  if (Array.isArray(st.intervals)) return st.intervals.map(stimulusText).join(" | ");
+  if (Array.isArray(st.names)) return st.names.join(" | ");
   if (Array.isArray(st.stimuli)) return st.stimuli.map(stimulusText).join(" | ");
   if (st.label) return st.temp_c != null ? `${st.label} @ ${fmt(st.temp_c, 1)} °C` : st.label;
   if (st.material || st.effusivity != null) {
