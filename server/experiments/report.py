@@ -123,7 +123,8 @@ def session_report(factory: sessionmaker[Session], session_id: int) -> dict[str,
     }
     answered = [r for r in scored if r["correct"] is not None]
     kind = definition.kind
-    if kind in ("nafc", "constant_stimuli", "staircase", "quest") and answered:
+    forced_choice = kind == "nafc" or getattr(definition, "reference", None) is not None
+    if forced_choice and answered:  # yes/no levels have no false-alarm rate: no d'
         n_alt = 2  # levels, staircases and QUEST are 2AFC against the reference (or yes/no)
         if kind == "nafc":
             n_alt = len(definition.conditions[0].foils) + 1  # type: ignore[union-attr]

@@ -36,6 +36,7 @@ from server.experiments.protocols import ExperimentProtocol, ProtocolStatus
 from server.experiments.station import Station, StationError
 from server.experiments.trial import Effect, TrialError, TrialMachine
 from server.storage.models import (
+    Block,
     Event,
     ExperimentSession,
     Response,
@@ -92,6 +93,7 @@ class SessionRunner:
         self._presented = False
         self._coupling: str | None = None
         self._repeat: tuple[PlannedTrial, int] | None = None
+        self._blocks: dict[int, int] = {}  # block index -> blocks.id
         self._lock = asyncio.Lock()
         self._task: asyncio.Task[None] | None = None
         self.finished = asyncio.Event()
@@ -319,8 +321,10 @@ class SessionRunner:
             self._coupling = coupling
         now = self.clock_ns()
         with self.factory() as db, db.begin():
+            block_id = self._block_row(db, plan, coupling, now)
             trial = Trial(
                 session_id=self.session_id,
+                block_id=block_id,
                 index=self.trial_index,
                 index_in_block=plan.index_in_block,
                 practice=plan.practice,
@@ -347,6 +351,28 @@ class SessionRunner:
                 await self.station.start_recording(self.session_id, self.trial_id) is not None
             )
         await self._apply(self.machine.start(now))
+
+    def _block_row(self, db: Session, plan: PlannedTrial, coupling: str, now: int) -> int:
+        """The `blocks` row of the plan's block (created when its first trial starts)."""
+        if plan.block_index in self._blocks:
+            return self._blocks[plan.block_index]
+        wall = self._wall(now)
+        if self._blocks:  # the previous block ends where this one starts
+            previous = db.get(Block, self._blocks[max(self._blocks)])
+            if previous is not None and previous.ended_at is None:
+                previous.ended_at = wall
+        row = Block(
+            session_id=self.session_id,
+            index=plan.block_index,
+            name=plan.block_name,
+            practice=plan.practice,
+            condition={"coupling": coupling if plan.ramp is None else "display"},
+            started_at=wall,
+        )
+        db.add(row)
+        db.flush()
+        self._blocks[plan.block_index] = row.id
+        return row.id
 
     async def _finish_trial(self, m: TrialMachine) -> None:
         outstanding = self.protocol.outstanding
@@ -498,6 +524,10 @@ class SessionRunner:
             row = db.get_one(ExperimentSession, self.session_id)
             row.state = to.value
             row.ended_at = self._wall(now)
+            for block_id in self._blocks.values():
+                block = db.get(Block, block_id)
+                if block is not None and block.ended_at is None:
+                    block.ended_at = row.ended_at
             soon = self._wall(now) + dt.timedelta(minutes=10)
             expires = row.join_expires_at
             row.join_expires_at = soon if expires is None or expires > soon else expires

@@ -173,10 +173,15 @@ class TrialMachine:
                 last = Effect("display", {"temp_c": ramp.cutoff_c})
                 return [last, *self._inter_trial(now_ns, "cut-off reached")]
             return [Effect("display", {"temp_c": self._ramp_value_c})]
+        returning: list[Effect] = []
         if ramp is not None and self.state is TrialState.INTER_TRIAL and self._returning(now_ns):
-            return [Effect("display", {"temp_c": self._ramp_value_c})]
+            returning = [Effect("display", {"temp_c": self._ramp_value_c})]
         if self._deadline_ns is None or now_ns < self._deadline_ns:
-            return []
+            return returning
+        return returning + self._on_deadline(now_ns)
+
+    def _on_deadline(self, now_ns: int) -> list[Effect]:
+        ramp = self.plan.ramp
         state = self.state
         if state is TrialState.PREPARING and ramp is not None:
             self._go(TrialState.STIMULUS, now_ns, "adapted")

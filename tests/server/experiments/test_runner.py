@@ -19,7 +19,15 @@ from server.experiments.runner import RunnerError, SessionRunner
 from server.experiments.station import StationError
 from server.experiments.trial import NS
 from server.storage import db
-from server.storage.models import Event, ExperimentSession, Protocol, Response, Subject, Trial
+from server.storage.models import (
+    Block,
+    Event,
+    ExperimentSession,
+    Protocol,
+    Response,
+    Subject,
+    Trial,
+)
 
 PHYS = {
     "kind": "nafc",
@@ -249,5 +257,62 @@ def test_close_marks_live_session_interrupted(tmp_path: Path) -> None:
         with factory() as s:
             assert s.get_one(ExperimentSession, runner.session_id).state == "interrupted"
             assert s.scalars(select(Trial)).one().state == "interrupted"
+
+    asyncio.run(scenario())
+
+
+MOL = {
+    "kind": "method_of_limits",
+    "name": "qst",
+    "adapt_s": 1.0,
+    "ramp_rate_c_per_s": 1.0,
+    "return_rate_c_per_s": 5.0,
+    "timing": {"iti_s": 1.0},
+    "design": {"blocks": [{"name": "b1"}, {"name": "b2"}]},
+    "ramps": [{"direction": "cold", "repetitions": 1}],
+}
+
+
+def test_method_of_limits_drives_the_display_and_stores_the_stop(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        factory, runner = setup(tmp_path, MOL, station, clock)
+        await runner.start()
+        assert station.calls[-1] == ("display", 32.0)  # baseline while adapting
+        assert runner.channel.message["type"] == "wait"
+        clock.advance(1.0)
+        await runner.tick()
+        msg = runner.channel.message
+        assert msg["type"] == "prompt" and [c["value"] for c in msg["choices"]] == ["stop"]
+        for _ in range(3):
+            clock.advance(0.5)
+            await runner.tick()
+        assert station.calls[-1] == ("display", pytest.approx(30.5))
+        await runner.answer("stop", prompt_id=msg["prompt_id"])
+        clock.advance(0.3)  # returning at 5 C/s: 30.5 -> 32 in 0.3 s
+        await runner.tick()
+        assert station.calls[-1] == ("display", pytest.approx(32.0))
+        clock.advance(1.1)
+        await runner.tick()
+        assert ("release_display", None) in station.calls
+        with factory() as s:
+            resp = s.scalars(select(Response)).one()
+            assert resp.value == pytest.approx(30.5) and resp.correct is None
+            assert resp.server_reaction_time_s == pytest.approx(1.5)
+        # second block: nobody stops it; the cut-off (15 C) ends the ramp after 17 s
+        clock.advance(1.0)
+        await runner.tick()
+        clock.advance(17.0)
+        await runner.tick()
+        clock.advance(5.0)
+        await runner.tick()
+        assert runner.state.value == "complete"
+        with factory() as s:
+            trials = s.scalars(select(Trial).order_by(Trial.index)).all()
+            assert [t.outcome for t in trials] == ["stopped", "cutoff"]
+            blocks = s.scalars(select(Block).order_by(Block.index)).all()
+            assert [b.name for b in blocks] == ["b1", "b2"]
+            assert [t.block_id for t in trials] == [b.id for b in blocks]
+            assert all(b.started_at and b.ended_at for b in blocks)
 
     asyncio.run(scenario())
