@@ -50,6 +50,8 @@ class ServerProcess:
     args: tuple[str, ...] = ()
     #: None: pass no --host at all (the server's default bind, which a test checks).
     host: str | None = "127.0.0.1"
+    #: The module run with `python -m` (a test launcher may wrap `server`).
+    module: str = "server"
     env: dict[str, str] = field(default_factory=dict)
     proc: subprocess.Popen[bytes] | None = None
     log_path: Path | None = None
@@ -73,12 +75,15 @@ class ServerProcess:
             **os.environ,
             "TELETHERM_TOKEN": self.token,
             "PYTHONUNBUFFERED": "1",
+            "PYTHONPATH": os.pathsep.join(
+                p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p
+            ),
             **self.env,
         }
         argv = [
             sys.executable,
             "-m",
-            "server",
+            self.module,
             "serve",
             *(("--host", self.host) if self.host is not None else ()),
             "--port",
