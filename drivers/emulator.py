@@ -411,7 +411,7 @@ class Emulator:
     `on_path(name, path)` is called from the emulator thread after each replug.
     """
 
-    backend: Board
+    backend: Board | None = None  # None: a SimBoard over the default Plant
     layout: Layout = "one"
     rate_hz: float = 1000.0
     watchdog_s: float = DEFAULT_WATCHDOG_MS / 1000.0
@@ -426,8 +426,15 @@ class Emulator:
     _stop: threading.Event = field(default_factory=threading.Event, init=False, repr=False)
     _t0: float = field(default=0.0, init=False, repr=False)
     error: BaseException | None = field(default=None, init=False, repr=False)
+    _board: Board = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
+        if self.backend is None:
+            from drivers.sim.board import SimBoard
+
+            # the emulator runs the firmware watchdog itself: the simulator's own is off
+            self.backend = SimBoard(watchdog_s=None)
+        self._board = self.backend
         if self.layout not in ("one", "two"):
             raise ValueError(f"layout must be 'one' or 'two', got {self.layout!r}")
         if not 0 < self.rate_hz <= MAX_RATE_HZ:
@@ -452,7 +459,7 @@ class Emulator:
         return {name: port.path for name, port in self._ports.items()}
 
     def start(self) -> Emulator:
-        self.backend.connect()
+        self._board.connect()
         self._t0 = self.clock()
         for port in self._ports.values():
             port.open_pty()
@@ -469,7 +476,7 @@ class Emulator:
         for port in self._ports.values():
             port.close_pty()
         with self._lock:
-            self.backend.safe_off()
+            self._board.safe_off()
 
     def __enter__(self) -> Emulator:
         return self.start()
@@ -508,16 +515,16 @@ class Emulator:
 
     def touch(self, material: Any, object_temp_c: float) -> None:
         """Slave contact with an object (needs a backend with touch(), e.g. SimBoard)."""
-        touch = getattr(self.backend, "touch", None)
+        touch = getattr(self._board, "touch", None)
         if touch is None:
-            raise TypeError(f"{type(self.backend).__name__} has no touch()")
+            raise TypeError(f"{type(self._board).__name__} has no touch()")
         with self._lock:
             touch(material, object_temp_c)
 
     def release(self) -> None:
-        release = getattr(self.backend, "release", None)
+        release = getattr(self._board, "release", None)
         if release is None:
-            raise TypeError(f"{type(self.backend).__name__} has no release()")
+            raise TypeError(f"{type(self._board).__name__} has no release()")
         with self._lock:
             release()
 
@@ -550,11 +557,11 @@ class Emulator:
         return int(now_s * 1e6) & 0xFFFFFFFF
 
     def limits(self, side: Side) -> Any:
-        return self.backend.info.limits[side]
+        return self._board.info.limits[side]
 
     def backend_command(self, drive: Mapping[Side, DriveCommand]) -> None:
         with self._lock:
-            self.backend.command(drive)
+            self._board.command(drive)
 
     def announce(self, name: str, path: str) -> None:
         if self.on_path is not None:
@@ -593,6 +600,6 @@ class Emulator:
                     port.watchdog(now)
                 readings: Mapping[Side, ChannelReading] | None = None
                 if any(p.streaming and now >= p.next_due_s for p in ports):
-                    readings = self.backend.read(now)
+                    readings = self._board.read(now)
                 for port in ports:
                     port.tick(now, readings)

@@ -272,13 +272,22 @@ def test_bad_parameters_are_refused(backend: StandInBoard) -> None:
 # -- with the simulator behind it, and through the command line ------------------------
 
 
-def test_simboard_backend_serves_contact_events() -> None:
+def test_the_default_backend_is_the_simulator_and_serves_contact_events() -> None:
     from drivers.sim.board import SimBoard
 
-    with Emulator(SimBoard(watchdog_s=None), layout="two", rate_hz=200.0) as emu:
+    with Emulator(layout="two", rate_hz=200.0) as emu:
+        assert isinstance(emu.backend, SimBoard)
+        declared = emu.backend.info.limits[Side.SLAVE]
         host = RawHost(emu.path("slave"))
         try:
             host.send(Hello())
+            ident = host.wait(is_(Identity)).message
+            assert isinstance(ident, Identity)
+            ch = ident.channels[0]
+            got = (ch.max_current_a, ch.max_voltage_v, ch.min_temp_c, ch.max_temp_c)
+            want = (declared.max_current_a, declared.max_voltage_v)
+            want += (declared.min_temp_c, declared.max_temp_c)
+            assert got == pytest.approx(want, rel=1e-7)  # the simulator's limits, as float32
             tel = host.wait(is_(Telemetry)).message
             assert isinstance(tel, Telemetry) and not tel.channels[0].contact
             emu.touch("aluminum", 15.0)
