@@ -9,7 +9,7 @@ with that runner, start a free recording, let it fill for a few seconds, then fo
 run at once: 5 websocket clients (JSON, full rate, in this process), an export of the
 recording to CSV in a loop (server.storage.export, in its own process) and `cyclictest`
 (one thread, 1 ms interval). The loop's lateness is every tick's own `lateness_us` column,
-read from the first client's stream for exactly that window; missed deadlines from
+read back from the recording for exactly that window (every tick); missed deadlines from
 `/api/health`.
 
 cyclictest runs at a real-time priority *above* the loop's (when the loop has one), so the
@@ -31,10 +31,12 @@ import argparse
 import asyncio
 import re
 import shutil
+import sqlite3
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -96,10 +98,35 @@ def cyclictest_result(proc: subprocess.Popen[str]) -> dict[str, float]:
 
 
 async def load_and_measure(server: Server, seconds: float, clients: int) -> dict[str, object]:
-    first = ws_client(server.ws(history=0), seconds, columns=("tick", "lateness_us"))
-    others = [ws_client(server.ws(history=0), seconds) for _ in range(clients - 1)]
-    results = await asyncio.gather(first, *others)
-    return {"first": results[0], "all": results}
+    results = await asyncio.gather(
+        *(ws_client(server.ws(history=0), seconds) for _ in range(clients))
+    )
+    return {"all": results}
+
+
+def recorded_lateness(
+    server: Server, recording_id: int, h0: dict[str, Any], h1: dict[str, Any]
+) -> np.ndarray:
+    """Every tick's own `lateness_us` between the two health snapshots, from the recording
+    (complete, unlike a websocket client that may lag behind on a loaded machine)."""
+    db = sqlite3.connect(server.dir / "teletherm.db")
+    try:
+        chunks = db.execute(
+            "SELECT n_samples, columns, data FROM sample_chunks WHERE recording_id = ? "
+            "ORDER BY chunk_index",
+            (recording_id,),
+        ).fetchall()
+    finally:
+        db.close()
+    parts = []
+    for n, columns, blob in chunks:
+        names = columns.split(",")
+        block = np.frombuffer(blob, dtype="<f8").reshape(len(names), n)
+        parts.append(block[[names.index("tick"), names.index("lateness_us")]])
+    data = np.concatenate(parts, axis=1)
+    first, last = h0["loop"]["ticks"], h1["loop"]["ticks"]
+    window = (data[0] > first) & (data[0] <= last)
+    return data[1][window]
 
 
 def run_design(name: str, seconds: float, clients: int, warmup_s: float) -> dict[str, object]:
@@ -120,10 +147,7 @@ def run_design(name: str, seconds: float, clients: int, warmup_s: float) -> dict
         export_out, _ = export.communicate(timeout=60)
         cyc_res = cyclictest_result(cyc) if cyc is not None else None
         rec = server.request("POST", "/api/recording/stop")[1]
-    first = load["first"]
-    assert isinstance(first, dict)
-    cols = first["columns"]
-    lateness = np.concatenate(cols["lateness_us"]) if cols["lateness_us"] else np.empty(0)
+        lateness = recorded_lateness(server, int(body["recording_id"]), h0, h1)
     ticks = h1["loop"]["ticks"] - h0["loop"]["ticks"]
     missed = h1["loop"]["missed_deadlines"] - h0["loop"]["missed_deadlines"]
     all_res = load["all"]

@@ -25,9 +25,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.control.loop import BASE_COLUMNS, TRUTH_COLUMNS  # noqa: E402
-from server.storage.db import open_database  # noqa: E402
-from server.storage.recorder import Recorder  # noqa: E402
+from server.control.loop import BASE_COLUMNS, TRUTH_COLUMNS
+from server.storage.db import open_database
+from server.storage.recorder import Recorder
 
 COLUMNS = BASE_COLUMNS + TRUTH_COLUMNS
 
@@ -81,9 +81,10 @@ def main() -> int:
         f"  capacity {rate:,.0f} rows/s = {rate / 1000:.0f}x the 1 kHz two-sided rate "
         f"({2 * rate / 2000:.0f}x in per-side samples); goal >= 20x"
     )
+    offer_p50 = statistics.median(r["offer_us_p50"] for r in results)
+    offer_p99 = statistics.median(r["offer_us_p99"] for r in results)
     print(
-        f"  offer() on the event loop: p50 {statistics.median(r['offer_us_p50'] for r in results):.1f} us, "
-        f"p99 {statistics.median(r['offer_us_p99'] for r in results):.1f} us; "
+        f"  offer() on the event loop: p50 {offer_p50:.1f} us, p99 {offer_p99:.1f} us; "
         f"{results[0]['chunks']:.0f} chunks, {results[0]['mb']:.0f} MB"
     )
     return 0

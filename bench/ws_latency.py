@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _harness import Server  # noqa: E402
+from _harness import Server
 
 
 async def client(url: str, seconds: float) -> dict[str, object]:

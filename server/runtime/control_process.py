@@ -43,16 +43,38 @@ def _set_realtime(spec: LoopSpec) -> str:
     if spec.realtime and hasattr(os, "sched_setscheduler"):
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.rt_priority))
-            return "SCHED_FIFO"
         except (PermissionError, OSError):
-            pass
+            return "SCHED_OTHER"
+        _lock_memory()
+        return "SCHED_FIFO"
     return "SCHED_OTHER"
+
+
+def _lock_memory() -> bool:
+    """mlockall(MCL_CURRENT | MCL_FUTURE), as cyclictest -m does: no page fault in a tick."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return bool(libc.mlockall(1 | 2) == 0)
+    except (OSError, AttributeError):
+        return False
 
 
 def _truth_of(boards: Sequence[Board]) -> Callable[[], tuple[float, float]] | None:
     """A (T_finger_c, T_object_c) getter when a board is a simulator that knows them."""
     for board in boards:
         plant = getattr(board, "plant", None)
+        outputs = getattr(sys.modules.get(type(plant).__module__), "OUTPUTS", ())
+        if hasattr(plant, "truth_vector") and {"T_finger_c", "T_object_c"} <= set(outputs):
+            # one matrix-vector product, not the whole PlantTruth (~10 us against ~40 us)
+            i_f, i_o = outputs.index("T_finger_c"), outputs.index("T_object_c")
+
+            def fast(plant: Any = plant, i_f: int = i_f, i_o: int = i_o) -> tuple[float, float]:
+                y = plant.truth_vector()
+                return (float(y[i_f]), float(y[i_o]))
+
+            return fast
         if plant is not None and hasattr(plant, "truth"):
 
             def truth(plant: Any = plant) -> tuple[float, float]:
