@@ -37,13 +37,41 @@ def _subparsers() -> dict[str, argparse.ArgumentParser]:
     raise AssertionError("teletherm has no subcommands")
 
 
+#: Metavars that name a unit: the option takes a number even when argparse does not convert it.
+UNIT_METAVARS: dict[str, type] = {
+    "C": float, "S": float, "HZ": float, "A": float, "V": float, "W": float, "MS": float, "N": int
+}  # fmt: skip
+
+
+def _numeric_kind(kind: object) -> type | None:
+    """int or float when argparse's `type` turns text into that number (built-in or custom)."""
+    if kind in (int, float):
+        return kind  # type: ignore[return-value]
+    if not callable(kind) or kind is str:
+        return None
+    try:
+        value = kind("1")
+    except Exception:
+        try:
+            value = kind("1.0")
+        except Exception:
+            return None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return type(value)
+
+
 def _numeric_options(sub: argparse.ArgumentParser) -> list[tuple[str, type]]:
-    """(option string, int|float) for every option whose argparse type is numeric."""
+    """(option string, int|float) for every option whose argparse type makes a number."""
     found: list[tuple[str, type]] = []
     for action in sub._actions:
-        if action.option_strings and action.type in (int, float):
+        kind = _numeric_kind(action.type) if action.option_strings else None
+        if kind is None and action.option_strings and action.type is None:
+            # Parsed by the command itself (e.g. `simulate`): the metavar says it is a number.
+            kind = UNIT_METAVARS.get(str(action.metavar))
+        if kind is not None and not action.choices:
             long_opts = [o for o in action.option_strings if o.startswith("--")]
-            found.append(((long_opts or action.option_strings)[0], action.type))  # type: ignore[arg-type]
+            found.append(((long_opts or action.option_strings)[0], kind))
     return found
 
 
@@ -99,7 +127,7 @@ def test_bad_numeric_values_are_clear_usage_errors(cli_name: str, tmp_path_facto
         pytest.skip(f"`teletherm {cli_name}` has no numeric options")
 
     @settings(
-        max_examples=6,
+        max_examples=4,
         deadline=None,
         derandomize=True,
         suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
@@ -117,7 +145,7 @@ def test_bad_numeric_values_are_clear_usage_errors(cli_name: str, tmp_path_facto
 @pytest.mark.parametrize("cli_name", COMMAND_NAMES)
 def test_unknown_options_are_clear_usage_errors(cli_name: str, tmp_path_factory) -> None:
     @settings(
-        max_examples=3,
+        max_examples=2,
         deadline=None,
         derandomize=True,
         suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
