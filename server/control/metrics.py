@@ -17,9 +17,10 @@ value in the contact windows is finite, the display stayed within a physically p
 
 Dynamics, per contact window, then over the run:
 
-    lag_s       delay of the display's temperature behind the robot's that maximises their
-                cross-correlation (means removed, FFT, searched over +-MAX_LAG_S); > 0: the display
-                follows. Mean over windows.
+    lag_s       delay of the display's temperature behind the robot's that maximises the
+                cross-correlation of their rates of change (first differences of 50 ms moving
+                averages: the transients the seed says matter, not the slow drift; FFT, searched
+                over +-MAX_LAG_S); > 0: the display follows. Mean over windows.
     settling_s  time from contact until |e_T| stays inside max(0.25 C, 10 % of its peak) to the
                 end of the window; inf if it never does. Worst (largest) over windows.
     divergence  "" or the first reason found in the last 40 % of a window of at least 2 s: the
@@ -128,22 +129,25 @@ DRIFT_C_PER_S = 0.5
 
 
 def xcorr_lag(t_s: ArrayLike, reference: ArrayLike, follower: ArrayLike) -> float:
-    """Delay [s] of `follower` behind `reference` maximising their cross-correlation.
+    """Delay [s] of `follower` behind `reference` maximising the cross-correlation of their rates.
 
-    Means removed; c[k] = sum_n f[n + k] r[n] by zero-padded FFT, k within +-MAX_LAG_S (and less
-    than half the record). NaN if a signal is constant or the record is too short.
+    Both are smoothed (50 ms moving average) and differenced; c[k] = sum_n f'[n + k] r'[n] by
+    zero-padded FFT, k within +-MAX_LAG_S (and less than half the record). NaN if a signal is
+    constant or the record is too short.
     """
     t = np.asarray(t_s, dtype=float)
-    r = np.asarray(reference, dtype=float)
-    f = np.asarray(follower, dtype=float)
-    n = t.size
-    if n < 4:
+    if t.size < 8:
         return float("nan")
+    dt = float(np.median(np.diff(t)))
+    w = max(1, min(round(0.05 / dt), t.size // 4))
+    kernel = np.ones(w) / w
+    r = np.diff(np.convolve(np.asarray(reference, dtype=float), kernel, mode="valid"))
+    f = np.diff(np.convolve(np.asarray(follower, dtype=float), kernel, mode="valid"))
+    n = r.size
     r = r - r.mean()
     f = f - f.mean()
     if not (np.any(r) and np.any(f)):
         return float("nan")
-    dt = float(np.median(np.diff(t)))
     max_k = max(1, min(int(MAX_LAG_S / dt), n // 2))
     nfft = 1 << int(np.ceil(np.log2(2 * n)))
     c = np.fft.irfft(np.fft.rfft(f, nfft) * np.conj(np.fft.rfft(r, nfft)), nfft)

@@ -240,7 +240,8 @@ class Supervisor:
     def _check_side(self, now_s: float, side: Side, r: ChannelReading) -> None:
         lim = self._limits
         key = (r.board_time_s, r.seq)
-        if self._fresh_key.get(side) != key:
+        fresh = self._fresh_key.get(side) != key
+        if fresh:
             self._fresh_key[side] = key
             self._fresh_at[side] = now_s
         age = now_s - self._fresh_at[side]
@@ -267,11 +268,13 @@ class Supervisor:
             self._trip(
                 now_s, Cause.SENSOR_RANGE, side, f"{side} flux {q:.2f} W implausible", flux_w=q
             )
+        # Frozen: new samples (sequence advancing) that repeat the same values. A repeated
+        # *sample* is the stale check's business, so the cause names the right culprit.
         if self._same_vals.get(side) != (t, q):
             self._same_vals[side] = (t, q)
             self._same_at[side] = now_s
             self._same_n[side] = 0
-        else:
+        elif fresh:
             self._same_n[side] += 1
         if self._same_n[side] >= FROZEN_MIN_SAMPLES and now_s - self._same_at[side] >= lim.frozen_s:
             self._trip(

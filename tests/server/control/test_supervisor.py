@@ -117,8 +117,8 @@ def test_frozen_readings_trip_after_frozen_s() -> None:
 
 
 def test_no_new_sample_is_stale() -> None:
-    # A repeated sample is frozen too (after 20 ms); widen frozen_s to see the stale check.
-    sup, feed = Supervisor(SafetyLimits(frozen_s=1.0), rate_hz=RATE), Feed()
+    # The same sample again and again: stale (not frozen: the sequence does not advance).
+    sup, feed = Supervisor(rate_hz=RATE), Feed()
     r = feed(0.0)
     trip_t = None
     for k in range(200):
@@ -127,7 +127,7 @@ def test_no_new_sample_is_stale() -> None:
             break
     assert trip_t is not None and trip_t > SafetyLimits().stale_s
     assert trip_t < SafetyLimits().stale_s + 2 * DT
-    assert "sensor_stale" in sup.faults
+    assert sup.faults == ["sensor_stale"]
     sup2 = Supervisor(rate_hz=RATE)
     sup2.check(0.0, feed(0.0, slave_stale=True))
     assert sup2.faults == ["sensor_stale"]
