@@ -190,10 +190,7 @@ class _Port:
                 raise
             return
         if data and self.faults.rx_bitflip_p and self.rng.random() < self.faults.rx_bitflip_p:
-            flipped = bytearray(data)
-            bit = self.rng.randrange(len(flipped) * 8)
-            flipped[bit // 8] ^= 1 << (bit % 8)
-            data = bytes(flipped)
+            data = _flip_bit(data, self.rng)
             self.stats.rx_bitflips += 1
         errors_before = self.decoder.stats.errors
         for frame in self.decoder.feed(data):
@@ -248,14 +245,11 @@ class _Port:
         return DriveCommand(cmd.mode, min(bound, max(-bound, cmd.value)))
 
     def identity(self) -> Identity:
-        channels = []
-        for side in self.sides:
-            lim = self.emu.limits(side)
-            channels.append(
-                ChannelInfo(
-                    side, lim.max_current_a, lim.max_voltage_v, lim.min_temp_c, lim.max_temp_c
-                )
-            )
+        limits = [(side, self.emu.limits(side)) for side in self.sides]
+        channels = [
+            ChannelInfo(s, lim.max_current_a, lim.max_voltage_v, lim.min_temp_c, lim.max_temp_c)
+            for s, lim in limits
+        ]
         return Identity(
             PROTOCOL_VERSION,
             self.board_id,
@@ -309,17 +303,11 @@ class _Port:
         channels = []
         for side in self.sides:
             r = readings[side]
-            channels.append(
-                TelemetryChannel(  # as the wire carries them, so `sent` is what arrives
-                    f32(r.face_temp_c),
-                    f32(r.plate_temp_c),
-                    f32(r.flux_w),
-                    f32(r.current_a),
-                    f32(r.voltage_v),
-                    (int(r.faults) | self.board_faults(side)) & _WIRE_MASK,
-                    r.contact,
-                )
-            )
+            faults = (int(r.faults) | self.board_faults(side)) & _WIRE_MASK
+            values = (r.face_temp_c, r.plate_temp_c, r.flux_w, r.current_a, r.voltage_v)
+            # rounded as the wire carries them, so `sent` holds exactly what arrives
+            face, plate, flux, cur, volt = (f32(v) for v in values)
+            channels.append(TelemetryChannel(face, plate, flux, cur, volt, faults, r.contact))
         msg = Telemetry(self.emu.board_time_us(now_s), self.cmd_seq, tuple(channels))
         seq = self.tx_seq
         self.tx_seq = (self.tx_seq + 1) & 0xFFFF
@@ -333,10 +321,7 @@ class _Port:
             self.stats.dropped += 1
             return
         if f.bitflip_p and rng.random() < f.bitflip_p:
-            flipped = bytearray(wire)
-            bit = rng.randrange(len(flipped) * 8)
-            flipped[bit // 8] ^= 1 << (bit % 8)
-            wire = bytes(flipped)
+            wire = _flip_bit(wire, rng)
             self.stats.bitflips += 1
         if f.garbage_p and rng.random() < f.garbage_p:
             burst = bytes([rng.randrange(1, 256)]) + rng.randbytes(rng.randrange(16))
@@ -399,6 +384,13 @@ class _Port:
             self.next_disconnect_s = now_s + self.faults.disconnect_every_s
         if self.pending and self.is_up(now_s):
             self.flush_pending(now_s)
+
+
+def _flip_bit(data: bytes, rng: random.Random) -> bytes:
+    flipped = bytearray(data)
+    bit = rng.randrange(len(flipped) * 8)
+    flipped[bit // 8] ^= 1 << (bit % 8)
+    return bytes(flipped)
 
 
 @dataclass
