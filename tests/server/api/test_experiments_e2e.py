@@ -283,3 +283,72 @@ def test_staircase_on_continuous_effusivity(server: Server) -> None:
     report = server.get(f"/api/sessions/{session['id']}/report")
     track = report["adaptive"][-1]["handlers"]["s"]["intensities"]
     assert track == levels
+
+
+def test_a_killed_server_loses_no_answer(server: Server) -> None:
+    """SIGKILL mid-session: every acknowledged answer survives; the run is marked interrupted
+    at the next start and the trial's samples stop less than a second before the kill."""
+    long_protocol = {
+        **PROTOCOL,
+        "name": "kill-me",
+        "design": {"practice_trials": 0},
+        "conditions": [{**PROTOCOL["conditions"][0], "repetitions": 50}],
+    }
+    subject = post(server, "/api/subjects", {"code": "S-e2e-03"}, want=201)
+    proto = post(server, "/api/protocols", {"definition": long_protocol}, want=201)
+    session = post(
+        server,
+        "/api/sessions",
+        {"subject_id": subject["id"], "protocol_id": proto["id"], "seed": 3},
+        want=201,
+    )
+    acked: list[str] = []
+
+    async def subject_until(n: int) -> None:
+        async with connect(f"{server.ws}/ws/subject/{session['join_code']}") as ws:
+            while len(acked) < n:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                if msg["type"] == "prompt":
+                    await ws.send(
+                        json.dumps(
+                            {
+                                "type": "answer",
+                                "prompt_id": msg["prompt_id"],
+                                "answer": "2",
+                                "confidence": 1,
+                            }
+                        )
+                    )
+                elif msg["type"] == "ack":
+                    acked.append(msg["prompt_id"])
+
+    async def scenario() -> None:
+        task = asyncio.create_task(subject_until(3))
+        await asyncio.sleep(0.3)
+        await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
+        await task
+        await asyncio.sleep(2.0)  # the next trial runs (and waits for its answer)
+
+    asyncio.run(scenario())
+    assert server.proc is not None
+    server.proc.kill()  # SIGKILL: no shutdown code runs in the server
+    server.proc.wait(10)
+    killed_at = time.time()
+    server.proc = None
+    try:  # same data directory: recovery at start-up
+        server.start(timeout_s=90.0)
+    except RuntimeError:  # the loop's 15 s hello timeout can expire on this loaded machine
+        server.proc = None
+        server.start(timeout_s=90.0)
+    after = server.get(f"/api/sessions/{session['id']}")
+    assert after["state"] == "interrupted"
+    trials = server.get(f"/api/sessions/{session['id']}/trials")
+    answered = [t for t in trials if t["response"] is not None]
+    assert len(answered) == len(acked) == 3
+    assert all(t["state"] == "complete" for t in trials[:2])
+    assert trials[-1]["state"] == "interrupted"
+    samples = raw_get(server, f"/api/trials/{trials[-1]['id']}/samples?format=csv")
+    n = len(pd.read_csv(io.BytesIO(samples))) if samples else 0
+    started = pd.Timestamp(trials[-1]["started_at"]).timestamp()
+    lost_s = killed_at - (started + n / RATE_HZ)
+    assert n > 0 and lost_s < 1.0 + 0.3  # at most the last second (+ this test's own latency)
