@@ -128,7 +128,10 @@ function drawPsychometric(container, points, fit) {
   const hasFit = fit && Number.isFinite(fit.alpha) && Number.isFinite(fit.beta);
   const lo = points.x.length ? Math.min(...points.x) : 0;
   const hi = points.x.length ? Math.max(...points.x) : 1;
-  const curveX = hasFit ? Array.from({ length: 61 }, (_, i) => lo + ((hi - lo) * i) / 60) : [];
+  // Effusivity levels span decades: a log axis when they do (and the curve spaced to match).
+  const logX = lo > 0 && hi / lo >= 10;
+  const at = (i) => (logX ? lo * (hi / lo) ** (i / 60) : lo + ((hi - lo) * i) / 60);
+  const curveX = hasFit ? Array.from({ length: 61 }, (_, i) => at(i)) : [];
   const xs = [...new Set([...points.x, ...curveX])].sort((a, b) => a - b);
   const px = xs.map((x) => {
     const i = points.x.indexOf(x);
@@ -140,8 +143,8 @@ function drawPsychometric(container, points, fit) {
     {
       width: chartWidth(container),
       height: 200,
-      scales: { x: { time: false }, y: { range: [0, 1] } },
-      axes: [{ ...DARK_AXIS, label: "intensity" }, { ...DARK_AXIS, label: "P(correct)" }],
+      scales: { x: logX ? { time: false, distr: 3, log: 10 } : { time: false }, y: { range: [0, 1] } },
+      axes: [{ ...DARK_AXIS, label: logX ? "intensity (log)" : "intensity" }, { ...DARK_AXIS, label: "P(correct)" }],
       series: [
         {},
         { label: "observed", stroke: "#ff8a3d", paths: () => null, points: { show: true, size: 8, fill: "#ff8a3d" } },
@@ -329,14 +332,16 @@ export async function showReport(id, plots) {
   const lv = analysis?.levels;
   const points = lv ? { x: lv.x, p: lv.x.map((_, i) => lv.k[i] / lv.n[i]), n: lv.n } : psychometricPoints(trials);
   const fit = analysis?.psychometric_fit && !analysis.psychometric_fit.error ? analysis.psychometric_fit : null;
-  drawPsychometric($("#psychometric"), points, fit);
+  $("#psychometric").closest(".card").hidden = points.x.length === 0;
+  if (points.x.length) drawPsychometric($("#psychometric"), points, fit);
   $("#psy-fit").textContent = fit
     ? `${fit.family}: α=${fmt(fit.alpha, 3)} β=${fmt(fit.beta, 3)} guess=${fmt(fit.guess, 2)} lapse=${fmt(fit.lapse, 3)} threshold=${fmt(fit.threshold, 3)}`
     : analysis?.psychometric_fit?.error
       ? `fit failed: ${analysis.psychometric_fit.error}`
       : "no psychometric fit for this protocol (constant stimuli with 3+ levels)";
   const tracks = staircaseTracks(trials, analysis?.adaptive);
-  drawStaircase($("#staircase"), tracks);
+  $("#staircase").closest(".card").hidden = tracks.names.length === 0;
+  if (tracks.names.length) drawStaircase($("#staircase"), tracks);
   renderTrialTable(trials, plots);
   renderExports(id);
   document.body.dataset.reportSession = String(id);

@@ -27,7 +27,8 @@ export function stimulusText(st) {
   if (Array.isArray(st.stimuli)) return st.stimuli.map(stimulusText).join(" | ");
   if (st.label) return st.temp_c != null ? `${st.label} @ ${fmt(st.temp_c, 1)} °C` : st.label;
   if (st.material || st.effusivity != null) {
-    const what = st.material ?? `e=${fmt(st.effusivity, 0)}`;
+    // A virtual object of a set effusivity keeps its template material's name: show both.
+    const what = st.effusivity != null ? `${st.material ? `${st.material} ` : ""}e=${fmt(st.effusivity, 0)}` : st.material;
     return st.temp_c != null || st.object_temp_c != null ? `${what} @ ${fmt(st.temp_c ?? st.object_temp_c, 1)} °C` : what;
   }
   if (st.ramp || st.direction) return `ramp ${st.direction ?? st.ramp?.direction ?? ""}`;
