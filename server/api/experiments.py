@@ -45,7 +45,7 @@ from server.experiments.report import session_report, trial_transparency
 from server.experiments.runner import RunnerError
 from server.experiments.service import JOIN_TTL, ExperimentService, new_join_code
 from server.experiments.station import RuntimeStation
-from server.storage import export
+from server.storage import archive, export
 from server.storage.models import (
     Event,
     ExperimentSession,
@@ -497,9 +497,9 @@ def export_session(
                 headers={"Content-Disposition": f'attachment; filename="{stem}.json"'},
             )
         if format == "bids":
-            return _stream(export.bids_zip(factory, session_id), "application/zip", f"{stem}.zip")
+            return _stream(archive.bids_zip(factory, session_id), "application/zip", f"{stem}.zip")
         return _stream(
-            export.session_zip(factory, session_id), "application/zip", f"session-{session_id}.zip"
+            archive.session_zip(factory, session_id), "application/zip", f"session-{session_id}.zip"
         )
     except export.ExportError as exc:
         raise HTTPException(404, str(exc)) from exc

@@ -15,7 +15,7 @@ memory; FastAPI streams the iterator as it is produced.
 - `trial_samples_csv`: one trial's recorded samples, columnar from the chunks, with every float
   written by `repr` (the shortest string that round-trips a float64: lossless, unlike the
   sqlite3 shell's 15 digits, REFERENCES §7).
-- `session_zip`: all of the above plus every trial's samples, as a zip written on the fly.
+- zips of the session and of the BIDS files: `server.storage.archive`.
 
 May import: sqlalchemy, numpy, orjson, the standard library, server.storage.models.
 """
@@ -25,8 +25,7 @@ from __future__ import annotations
 import csv
 import io
 import re
-import zipfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -465,94 +464,3 @@ def _samples_csv(factory: sessionmaker[Session], recording_id: int) -> Iterator[
             yield _format_block(block).encode()
         if header is None:
             yield b""
-
-
-# -- zip ---------------------------------------------------------------------------------------
-class _Sink(io.RawIOBase):
-    """A write-only stream whose bytes are taken out as they come (zipfile writes into it)."""
-
-    def __init__(self) -> None:
-        self._parts: list[bytes] = []
-        self._pos = 0
-
-    def writable(self) -> bool:
-        return True
-
-    def write(self, b: Any) -> int:
-        data = bytes(b)
-        self._parts.append(data)
-        self._pos += len(data)
-        return len(data)
-
-    def tell(self) -> int:
-        return self._pos
-
-    def take(self) -> bytes:
-        out = b"".join(self._parts)
-        self._parts.clear()
-        return out
-
-
-def session_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[bytes]:
-    """The whole session as a zip, produced entry by entry and chunk by chunk."""
-    _check_session(factory, session_id)
-    return _session_zip(factory, session_id)
-
-
-def _session_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[bytes]:
-    sub, task = bids_names(factory, session_id)
-    sink = _Sink()
-    stem = f"session-{session_id}"
-    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as zf:  # type: ignore[arg-type]
-
-        def entry(name: str, parts: Iterable[bytes]) -> Iterator[bytes]:
-            with zf.open(f"{stem}/{name}", "w", force_zip64=True) as f:
-                for part in parts:
-                    f.write(part)
-                    out = sink.take()
-                    if out:
-                        yield out
-            yield sink.take()
-
-        yield from entry("trials.csv", session_csv(factory, session_id))
-        yield from entry("data_dictionary.json", [_dumps(bids_sidecar(factory, session_id))])
-        yield from entry("session.json", session_json(factory, session_id))
-        bids = f"bids/sub-{sub}/beh/sub-{sub}_task-{task}_beh"
-        yield from entry(f"{bids}.tsv", bids_tsv(factory, session_id))
-        yield from entry(f"{bids}.json", [_dumps(bids_sidecar(factory, session_id))])
-        with factory() as db:
-            trials = [
-                (t.id, t.index, trial_recording_id(db, t.id))
-                for t in db.scalars(select(Trial).where(Trial.session_id == session_id))
-            ]
-        for trial_id, index, rec in sorted(trials, key=lambda x: x[1]):
-            if rec is not None:
-                name = f"samples/trial-{index:04d}-id{trial_id}.csv"
-                yield from entry(name, _samples_csv(factory, rec))
-    yield sink.take()
-
-
-def bids_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[bytes]:
-    """A minimal BIDS-style dataset: dataset_description.json + the subject's beh.tsv/json."""
-    _check_session(factory, session_id)
-    return _bids_zip(factory, session_id)
-
-
-def _bids_zip(factory: sessionmaker[Session], session_id: int) -> Iterator[bytes]:
-    sub, task = bids_names(factory, session_id)
-    sink = _Sink()
-    description = {
-        "Name": f"teletherm session {session_id}",
-        "BIDSVersion": "1.9.0",
-        "DatasetType": "raw",
-        "GeneratedBy": [{"Name": "teletherm"}],
-    }
-    with zipfile.ZipFile(sink, "w", compression=zipfile.ZIP_DEFLATED) as zf:  # type: ignore[arg-type]
-        stem = f"sub-{sub}/beh/sub-{sub}_task-{task}_beh"
-        zf.writestr("dataset_description.json", _dumps(description))
-        with zf.open(f"{stem}.tsv", "w", force_zip64=True) as f:
-            for part in bids_tsv(factory, session_id):
-                f.write(part)
-                yield sink.take()
-        zf.writestr(f"{stem}.json", _dumps(bids_sidecar(factory, session_id)))
-    yield sink.take()

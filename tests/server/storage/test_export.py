@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from server.storage import db, export
+from server.storage import archive, db, export
 from server.storage.models import (
     ExperimentSession,
     Protocol,
@@ -153,14 +153,14 @@ def test_json_and_zip_reload(tmp_path: object) -> None:
     assert doc["format"] == "teletherm-session" and len(doc["trials"]) == 2
     assert doc["trials"][0]["response"]["answer"] == "1"
     assert "join_code" not in doc["session"]
-    with zipfile.ZipFile(io.BytesIO(b"".join(export.session_zip(factory, sid)))) as zf:
+    with zipfile.ZipFile(io.BytesIO(b"".join(archive.session_zip(factory, sid)))) as zf:
         names = zf.namelist()
         assert f"session-{sid}/trials.csv" in names and f"session-{sid}/session.json" in names
         samples = [n for n in names if "/samples/" in n]
         assert len(samples) == 1
         arr = np.loadtxt(zf.open(samples[0]), delimiter=",", skiprows=1)
         assert np.array_equal(arr, data)
-    with zipfile.ZipFile(io.BytesIO(b"".join(export.bids_zip(factory, sid)))) as zf:
+    with zipfile.ZipFile(io.BytesIO(b"".join(archive.bids_zip(factory, sid)))) as zf:
         assert "dataset_description.json" in zf.namelist()
         assert "sub-S07/beh/sub-S07_task-whichmetal_beh.tsv" in zf.namelist()
     engine.dispose()
