@@ -492,6 +492,15 @@ class SessionRunner:
             message=message,
         )
 
+    def record_identification(self, msg: dict[str, Any]) -> None:
+        """Store a material identification event (docs/identification.md) as an `info` event of
+        the live trial (of the session when no trial is live); exports carry it with the trial."""
+        row = self._event("info", "identification", self.clock_ns(), str(msg.get("best", "")))
+        row.source = "identifier"
+        row.data = _jsonable(msg)
+        with self.factory() as db, db.begin():
+            db.add(row)
+
     def _action(self, name: str, message: str = "") -> None:
         with self.factory() as db, db.begin():
             db.add(self._event("action", name, self.clock_ns(), message))

@@ -124,7 +124,13 @@ class ExperimentService:
 
     # -- the loop's events ------------------------------------------------------------------------
     def on_runtime_event(self, msg: dict[str, Any]) -> None:
-        """Runtime event listener (plain callable on the event loop): contact -> the runner."""
+        """Runtime event listener (plain callable on the event loop): contact -> the runner;
+        a material identification (server.identification) is stored with the live trial."""
+        if msg.get("event") == "identification":
+            live = self.active()
+            if live is not None:
+                live.record_identification(msg)
+            return
         if msg.get("event") != "contact":
             return
         runner = self.active()
