@@ -170,6 +170,7 @@ def run_design(name: str, seconds: float, clients: int, warmup_s: float) -> dict
         "export_rounds": int(rounds),
         "export_mb": int(nbytes) / 1e6,
         "cyclictest": cyc_res,
+        "loop_dropped": h1["loop"].get("dropped_samples", 0),
     }
 
 
@@ -213,7 +214,7 @@ def main() -> int:
             f"    load: ws samples per client {r['ws_samples']}, dropped frames {r['ws_dropped']}, "
             f"recorded {r['recorded']} samples, export {r['export_rounds']} rounds "
             f"({r['export_mb']:.0f} MB CSV); loop ticks {r['ticks']}, "
-            f"lateness samples {r['samples_seen']}"
+            f"lateness samples {r['samples_seen']}, lost loop->server {r['loop_dropped']}"
             + (f"; cyclictest >=1 ms late: {cyc['late_1ms']:.0f}" if cyc else ""),
             flush=True,
         )

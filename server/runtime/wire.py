@@ -29,17 +29,22 @@ SAMPLES = b"S"
 JSON = b"J"
 _COUNT = struct.Struct("<I")
 #: Socket buffer size each way. The control process never blocks on send: when the server does
-#: not drain the socket, batches are dropped (counted), so this only bounds the burst a busy
-#: server can absorb (1 MiB ~ 3 s of 1 kHz samples of 20 columns).
-SOCKET_BUFFER_BYTES = 1 << 20
+#: not drain the socket, batches are dropped (counted), so this bounds how long the server may
+#: be starved of CPU before samples are lost. Measured here: with a 2 MiB buffer 911 packets of
+#: 5 samples fit (4.5 s at 1 kHz; each packet costs ~2.3 KB of kernel accounting); 8 MiB (set
+#: with SO_SNDBUFFORCE, which needs CAP_NET_ADMIN, else capped at net.core.wmem_max) ~36 s.
+SOCKET_BUFFER_BYTES = 8 << 20
+_SO_SNDBUFFORCE = getattr(socket, "SO_SNDBUFFORCE", 32)
 
 
 def socketpair() -> tuple[socket.socket, socket.socket]:
     """A connected (server end, control end) pair with large buffers."""
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     for s in (a, b):
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SOCKET_BUFFER_BYTES)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, _SO_SNDBUFFORCE, SOCKET_BUFFER_BYTES)
+        except OSError:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SOCKET_BUFFER_BYTES)
     return a, b
 
 
