@@ -69,6 +69,8 @@ class SensorModel:
     `temp_prior_c`, `temp_prior_sd_c`: prior on the object's initial temperature (broad).
     `noise_floor_c`: model error added in quadrature to the measured noise, per binned point.
     `switch_delay_s`: how long after the touch the contact switch reports it (its debounce).
+    `rel_floor`: relative error of e the model itself carries, added in quadrature to the fit's:
+    on noise-free simulator data the fit is within 1.5 % (tests and docs/identification.md).
     """
 
     area_m2: float = 15e-3 * 15e-3
@@ -80,13 +82,20 @@ class SensorModel:
     temp_prior_sd_c: float = 12.0
     noise_floor_c: float = 1e-3
     switch_delay_s: float = 2e-3
+    rel_floor: float = 0.03
 
     def __post_init__(self) -> None:
         for name in ("area_m2", "flux_gain", "r_series_sd_m2k_w", "temp_prior_sd_c"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SensorModel.{name} must be a positive number, got {value!r}")
-        for name in ("layer_capacity_j_m2k", "noise_floor_c", "switch_delay_s", "r_series_m2k_w"):
+        for name in (
+            "layer_capacity_j_m2k",
+            "noise_floor_c",
+            "switch_delay_s",
+            "r_series_m2k_w",
+            "rel_floor",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"SensorModel.{name} must be >= 0, got {value!r}")
@@ -534,7 +543,7 @@ def _estimate(
     pred = y_t[0] * t0[0] + y_c[0]
     return EffusivityEstimate(
         w_mean=w_mean,
-        w_sd=w_mean * min(sd(1), 50.0),
+        w_sd=w_mean * min(math.hypot(sd(1), model.rel_floor), 50.0),
         temp_c=float(t0[0]),
         temp_sd_c=sd(2),
         r_series_m2k_w=r_hat,
