@@ -45,7 +45,9 @@ from server.control.limits import LimitsError, SafetyLimits
 
 #: Board fault bits that mean the channel cannot be trusted (WATCHDOG and DRIVE_DISABLED only say
 #: the drive is off; CONFIG is a rejected configuration, reported at handshake).
-_BAD_FAULTS = Fault.OVERTEMP | Fault.OVERCURRENT | Fault.SENSOR | Fault.SUPPLY | Fault.LINK
+_BAD_FAULTS = int(Fault.OVERTEMP | Fault.OVERCURRENT | Fault.SENSOR | Fault.SUPPLY | Fault.LINK)
+_OFF = DriveCommand.off()  # immutable: one instance serves every tick
+_isfinite = math.isfinite
 
 RATE_WINDOW_S = 0.05  # the display's rate is the slope over this window (noise: ~28 sigma / s)
 FROZEN_MIN_SAMPLES = 8  # and at least this many repeats (slow loops)
@@ -247,7 +249,13 @@ class Supervisor:
         age = now_s - self._fresh_at[side]
         if r.stale or age > lim.stale_s:
             self._trip(now_s, Cause.SENSOR_STALE, side, f"{side} reading stale", age_s=age)
-        if not (r.finite and math.isfinite(r.voltage_v)):
+        if not (
+            _isfinite(r.face_temp_c)
+            and _isfinite(r.flux_w)
+            and _isfinite(r.plate_temp_c)
+            and _isfinite(r.current_a)
+            and _isfinite(r.voltage_v)
+        ):
             self._trip(
                 now_s,
                 Cause.SENSOR_NAN,
@@ -285,7 +293,7 @@ class Supervisor:
                 temp_c=t,
                 flux_w=q,
             )
-        if r.faults & _BAD_FAULTS:
+        if int(r.faults) & _BAD_FAULTS:
             self._trip(
                 now_s, Cause.BOARD_FAULT, side, f"{side} board fault {r.faults!r}", bits=r.faults
             )
@@ -345,27 +353,26 @@ class Supervisor:
             else _clamp(now_s - self._last_filter_s, 0, 0.1)
         )
         self._last_filter_s = now_s
-        off = {Side.MASTER: DriveCommand.off(), Side.SLAVE: DriveCommand.off()}
         action = self.action
         if action is SafeAction.OFF:
-            return off
+            return {Side.MASTER: _OFF, Side.SLAVE: _OFF}
         master = readings.get(Side.MASTER)
         slave = readings.get(Side.SLAVE)
         if master is None or slave is None:  # check() has tripped on it already
-            return off
+            return {Side.MASTER: _OFF, Side.SLAVE: _OFF}
         if action is SafeAction.NEUTRAL:
             return {
                 Side.MASTER: self._return_command(master.face_temp_c, dt),
-                Side.SLAVE: off[Side.SLAVE],
+                Side.SLAVE: _OFF,
             }
         out: dict[Side, DriveCommand] = {}
         for side, reading in ((Side.MASTER, master), (Side.SLAVE, slave)):
-            cmd = commands.get(side, DriveCommand.off())
-            if not math.isfinite(cmd.value) or not isinstance(cmd.mode, DriveMode):
+            cmd = commands.get(side, _OFF)
+            if not _isfinite(cmd.value) or not isinstance(cmd.mode, DriveMode):
                 self._trip(
                     now_s, Cause.BAD_COMMAND, side, f"{side} command {cmd!r}", value=cmd.value
                 )
-                return off
+                return {Side.MASTER: _OFF, Side.SLAVE: _OFF}
             out[side] = self._envelope(side, reading.face_temp_c, cmd)
         return out
 
@@ -388,11 +395,12 @@ class Supervisor:
         lim = self._limits
         if cmd.mode is DriveMode.OFF:
             return cmd
-        full = {
-            DriveMode.CURRENT: lim.max_current_a,
-            DriveMode.VOLTAGE: lim.max_voltage_v,
-            DriveMode.PWM: 1.0,
-        }[cmd.mode]
+        if cmd.mode is DriveMode.CURRENT:
+            full = lim.max_current_a
+        elif cmd.mode is DriveMode.VOLTAGE:
+            full = lim.max_voltage_v
+        else:
+            full = 1.0  # PWM duty
         if side is Side.MASTER:
             rate = self._rate_c_per_s
             t_pred = temp_c + rate * lim.lookahead_s
