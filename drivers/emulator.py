@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 from drivers.base import Board, ChannelReading, DriveCommand, DriveMode, Fault, Side
+from drivers.emulator_faults import FaultConfig, PortStats, flip_bit
 from drivers.protocol.codec import Decoder, encode_frame
 from drivers.protocol.messages import (
     ALL_SENSORS,
@@ -60,6 +61,8 @@ from drivers.protocol.messages import (
     f32,
 )
 
+__all__ = ["Emulator", "FaultConfig", "PortStats"]
+
 Layout = Literal["one", "two"]
 DEFAULT_WATCHDOG_MS = 100
 MIN_WATCHDOG_MS = 10
@@ -68,50 +71,7 @@ MAX_RATE_HZ = 2000
 KEEP_SENT = 4096  # telemetry frames remembered per port for tests
 _BOARD_BITS = Fault.WATCHDOG | Fault.DRIVE_DISABLED
 _WIRE_MASK = 0xFFFF & ~int(Fault.LINK)  # a board never reports LINK
-
-
-@dataclass(frozen=True, slots=True)
-class FaultConfig:
-    """Faults to inject on one port. Probabilities are per frame (or per received chunk)."""
-
-    garbage_p: float = 0.0  # random burst of 1-16 bytes before a telemetry frame
-    bitflip_p: float = 0.0  # one bit of a telemetry frame flipped on the wire
-    drop_p: float = 0.0  # telemetry frame not sent (its sequence number is used up)
-    rx_bitflip_p: float = 0.0  # one bit flipped in a chunk the host sent
-    stall_every_s: float = 0.0  # 0: never; else the link freezes both ways every so often
-    stall_s: float = 0.3
-    disconnect_every_s: float = 0.0  # 0: never; else unplug every so often
-    disconnect_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("garbage_p", "bitflip_p", "drop_p", "rx_bitflip_p"):
-            p = getattr(self, name)
-            if not 0.0 <= p <= 1.0:
-                raise ValueError(f"{name} must be a probability in [0, 1], got {p}")
-        for name in ("stall_every_s", "stall_s", "disconnect_every_s", "disconnect_s"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name} must be >= 0 s")
-
-
-@dataclass(slots=True)
-class PortStats:
-    """What one virtual board did and injected, since the emulator started."""
-
-    frames_tx: int = 0
-    telemetry_tx: int = 0
-    frames_rx: int = 0
-    commands_rx: int = 0
-    rx_errors: int = 0  # host frames that failed CRC/decoding
-    nacks: int = 0
-    garbage_bursts: int = 0
-    bitflips: int = 0
-    dropped: int = 0
-    rx_bitflips: int = 0
-    overflows: int = 0  # telemetry not written because the host was not reading
-    stalls: int = 0
-    disconnects: int = 0
-    watchdog_trips: int = 0
-    late_ticks: int = 0
+_HOST_GONE_S = 1.0
 
 
 class _Port:
@@ -144,6 +104,8 @@ class _Port:
         self.next_stall_s = math.inf
         self.next_disconnect_s = math.inf
         self.pending: list[Message] = []  # control messages held back by a stalled link
+        self.tx_rest = b""  # tail of a frame the pty did not take at once
+        self.blocked_since_s = math.inf
         self.sent: OrderedDict[int, Telemetry] = OrderedDict()
 
     # -- pty lifecycle ------------------------------------------------------------------
@@ -154,6 +116,8 @@ class _Port:
         self.pts = os.ttyname(self.slave_fd)
         self.decoder.reset()
         self.streaming = False
+        self.tx_rest = b""
+        self.blocked_since_s = math.inf
         if self.emu.link_dir is not None:
             tmp = os.path.join(self.emu.link_dir, f".{self.name}.tmp")
             with contextlib.suppress(FileNotFoundError):
@@ -190,7 +154,7 @@ class _Port:
                 raise
             return
         if data and self.faults.rx_bitflip_p and self.rng.random() < self.faults.rx_bitflip_p:
-            data = _flip_bit(data, self.rng)
+            data = flip_bit(data, self.rng)
             self.stats.rx_bitflips += 1
         errors_before = self.decoder.stats.errors
         for frame in self.decoder.feed(data):
@@ -321,13 +285,13 @@ class _Port:
             self.stats.dropped += 1
             return
         if f.bitflip_p and rng.random() < f.bitflip_p:
-            wire = _flip_bit(wire, rng)
+            wire = flip_bit(wire, rng)
             self.stats.bitflips += 1
         if f.garbage_p and rng.random() < f.garbage_p:
             burst = bytes([rng.randrange(1, 256)]) + rng.randbytes(rng.randrange(16))
             wire = burst + wire
             self.stats.garbage_bursts += 1
-        self.write(wire)
+        self.write(wire, now_s, telemetry=True)
 
     def send(self, msg: Message, now_s: float) -> None:
         """A control message (never subject to injected faults; held back while stalled)."""
@@ -337,19 +301,53 @@ class _Port:
             return
         wire = encode_frame(msg, self.tx_seq)
         self.tx_seq = (self.tx_seq + 1) & 0xFFFF
-        self.write(wire)
+        self.write(wire, now_s)
 
-    def write(self, wire: bytes) -> None:
+    def write(self, wire: bytes, now_s: float, *, telemetry: bool = False) -> None:
+        """Whole frames only, as a UART driver's TX buffer does: the tail of a partly written
+        frame goes out before anything else; telemetry that finds the buffer full is skipped
+        (and counted); a host that has not read for `_HOST_GONE_S` stops the streaming."""
+        if self.tx_rest and not self.flush_rest(now_s):
+            if telemetry:
+                self.stats.overflows += 1
+            elif len(self.tx_rest) < 1024:
+                self.tx_rest += wire  # a control message waits behind the tail
+            return
         try:
             n = os.write(self.master_fd, wire)
         except BlockingIOError:
             n = 0
         except OSError:
             return
-        self.stats.frames_tx += 1
-        if n < len(wire):  # host not reading: stop streaming until it speaks again
+        if n == 0 and telemetry:
             self.stats.overflows += 1
-            self.streaming = False
+            self.note_blocked(now_s)
+            return
+        self.stats.frames_tx += 1
+        if n < len(wire):
+            self.tx_rest = wire[n:]
+            self.note_blocked(now_s)
+        else:
+            self.blocked_since_s = math.inf
+
+    def flush_rest(self, now_s: float) -> bool:
+        """Try to send the tail of a partly written frame; True when nothing is left."""
+        if self.tx_rest and self.master_fd >= 0:
+            try:
+                n = os.write(self.master_fd, self.tx_rest)
+            except BlockingIOError:
+                n = 0
+            except OSError:
+                n = len(self.tx_rest)
+            self.tx_rest = self.tx_rest[n:]
+            if self.tx_rest:
+                self.note_blocked(now_s)
+        return not self.tx_rest
+
+    def note_blocked(self, now_s: float) -> None:
+        self.blocked_since_s = min(self.blocked_since_s, now_s)
+        if now_s - self.blocked_since_s > _HOST_GONE_S:
+            self.streaming = False  # nobody reads: stop until the host speaks again
 
     def flush_pending(self, now_s: float) -> None:
         pending, self.pending = self.pending, []
@@ -382,15 +380,10 @@ class _Port:
         if now_s >= self.next_disconnect_s:
             self.unplug(now_s, self.faults.disconnect_s)
             self.next_disconnect_s = now_s + self.faults.disconnect_every_s
+        if self.tx_rest and self.is_up(now_s):
+            self.flush_rest(now_s)
         if self.pending and self.is_up(now_s):
             self.flush_pending(now_s)
-
-
-def _flip_bit(data: bytes, rng: random.Random) -> bytes:
-    flipped = bytearray(data)
-    bit = rng.randrange(len(flipped) * 8)
-    flipped[bit // 8] ^= 1 << (bit % 8)
-    return bytes(flipped)
 
 
 @dataclass

@@ -208,8 +208,27 @@ def _drain_until_sent(host: RawHost, emu: Emulator, frames: int) -> None:
     while emu.stats("board").telemetry_tx < frames and time.monotonic() < deadline:
         host.pump(0.02)
     emu.set_faults(FaultConfig())
+    _see_everything_sent(host, emu)
+
+
+def _see_everything_sent(host: RawHost, emu: Emulator) -> None:
+    """Receive until a telemetry frame built after this call arrives (a Heartbeat first, so a
+    board that stopped streaming for a host that did not read starts again)."""
     newest = max(emu.sent_telemetry("board"))
+    host.send(Heartbeat(1))
     host.wait(lambda f: isinstance(f.message, Telemetry) and f.seq > newest, BOUND_S)
+
+
+def test_a_host_that_does_not_read_loses_whole_frames_only(emu: Emulator, host: RawHost) -> None:
+    host.send(Hello())
+    deadline = time.monotonic() + BOUND_S
+    while emu.stats("board").overflows == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)  # not reading: the pty fills up
+    assert emu.stats("board").overflows > 0
+    _see_everything_sent(host, emu)
+    stats = emu.stats("board")
+    assert host.decoder.stats.errors == 0  # never half a frame on the wire
+    assert host.lost == stats.overflows + stats.dropped
 
 
 def test_corruption_is_caught_and_never_accepted(emu: Emulator, host: RawHost) -> None:
