@@ -60,7 +60,7 @@ class Server:
         q = "&".join(f"{k}={v}" for k, v in {**query, "token": TOKEN}.items())
         return f"ws://127.0.0.1:{self.port}/ws/telemetry?{q}"
 
-    def start(self, timeout_s: float = 30.0) -> Server:
+    def start(self, timeout_s: float = 90.0) -> Server:
         log = open(self.dir / "server.log", "wb")  # noqa: SIM115
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "server", "serve"],

@@ -53,6 +53,16 @@ DESIGNS = {
         "TELETHERM_REALTIME": "true",
         "TELETHERM_SPIN_US": "0",
     },
+    "process-spin100": {
+        "TELETHERM_LOOP_RUNNER": "process",
+        "TELETHERM_REALTIME": "true",
+        "TELETHERM_SPIN_US": "100",
+    },
+    "process-spin50": {
+        "TELETHERM_LOOP_RUNNER": "process",
+        "TELETHERM_REALTIME": "true",
+        "TELETHERM_SPIN_US": "50",
+    },
     "thread": {"TELETHERM_LOOP_RUNNER": "thread", "TELETHERM_REALTIME": "false"},
 }
 LOOP_RT_PRIORITY = 50  # server.runtime.parts.LoopSpec.rt_priority

@@ -68,7 +68,7 @@ class Runtime:
         history_s: float = 60.0,
         ws_period_s: float = 0.02,
         ws_max_frames: int = 100,
-        start_timeout_s: float = 15.0,
+        start_timeout_s: float = 60.0,
     ) -> None:
         if runner not in ("process", "thread"):
             raise ValueError(f"runner must be 'process' or 'thread', got {runner!r}")
