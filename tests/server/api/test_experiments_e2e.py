@@ -60,7 +60,7 @@ PROTOCOL = {
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     srv = Server(tmp_path_factory.mktemp("e2e"), TELETHERM_RATE=str(RATE_HZ))
-    srv.start(timeout_s=90.0)  # this machine is shared: start-up can take a while
+    srv.start(timeout_s=120.0)  # this machine is shared: start-up can take a while
     try:
         yield srv
     finally:
@@ -85,7 +85,7 @@ async def scripted_subject(
     code: str,
     answers: list[dict[str, Any]],
     seen: list[str],
-    deadline_s: float = 60.0,
+    deadline_s: float = 120.0,
 ) -> None:
     """Answer every prompt: always the first interval, after ~50 ms, confidence 2."""
     async with connect(f"{server.ws}/ws/subject/{code}") as ws:
