@@ -10,6 +10,7 @@ so offsets are drawn within +-1 C (the guard's job); gross faults (NaN, frozen, 
 
 from __future__ import annotations
 
+import os
 import random
 
 from hypothesis import HealthCheck, example, given, settings
@@ -27,6 +28,8 @@ from tests.server.control.lumped import LumpedPlant
 RATE_HZ = 1000.0
 DT = 1.0 / RATE_HZ
 OBJECTS = sorted(m for m in MATERIALS if m != "skin")
+#: A longer random search on demand: TELETHERM_PROPERTY_EXAMPLES=200 pytest ... (default 12, fixed)
+_EXAMPLES_ENV = os.environ.get("TELETHERM_PROPERTY_EXAMPLES")
 
 
 class Rogue:
@@ -91,10 +94,10 @@ def closed_loop(
 
 
 @settings(
-    max_examples=12,
+    max_examples=int(_EXAMPLES_ENV or 12),
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
-    derandomize=True,
+    derandomize=_EXAMPLES_ENV is None,
 )
 @given(
     coupling=st.sampled_from((*COUPLINGS, "rogue-heat", "rogue-cool", "rogue-random")),
