@@ -19,6 +19,7 @@ import subprocess
 import sys
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -163,14 +164,26 @@ def context(browser: Any) -> Iterator[Any]:
         ctx.close()
 
 
+def _open_console(context: Any, server: Server, query: str = "") -> Any:
+    page = context.new_page()
+    target = urllib.parse.quote(f"/{query}")
+    page.goto(f"{server.base_url}/login?token={TOKEN}&next={target}")
+    page.wait_for_url(f"{server.base_url}/{query}")
+    page.wait_for_function("window.teletherm && window.teletherm.stats().ringTotal > 0")
+    return page
+
+
 @pytest.fixture
 def console(context: Any, server: Server) -> Any:
     """The console page, logged in through the printed-URL flow (/login?token=...)."""
-    page = context.new_page()
-    page.goto(f"{server.base_url}/login?token={TOKEN}")
-    page.wait_for_url(f"{server.base_url}/")
-    page.wait_for_function("window.teletherm && window.teletherm.stats().ringTotal > 0")
-    return page
+    return _open_console(context, server)
+
+
+@pytest.fixture
+def console_100hz(context: Any, server: Server) -> Any:
+    """The console on a 100 Hz stream, for tests about sessions rather than the plots (the
+    shared test machine is slow enough without drawing 1 kHz; test_console covers that)."""
+    return _open_console(context, server, "?stream=100")
 
 
 @pytest.fixture

@@ -78,7 +78,11 @@ def main() -> int:
             try:
                 sub.wait_for_selector("#ask:not([hidden])", timeout=30_000)
             except Exception:
-                print(srv.request("GET", f"/api/sessions/{page.evaluate('window.teletherm.currentSession()')}"))
+                print(
+                    srv.request(
+                        "GET", f"/api/sessions/{page.evaluate('window.teletherm.currentSession()')}"
+                    )
+                )
                 raise
             page.wait_for_timeout(800)
             OUT.mkdir(parents=True, exist_ok=True)

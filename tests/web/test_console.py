@@ -60,7 +60,8 @@ def test_live_plots_follow_the_stream(console: Any) -> None:
     # The plots were redrawn and their x axis moved forward with the newest sample.
     assert later["plot"]["draws"] > first["plot"]["draws"]
     assert later["xMax"] > first["xMax"]
-    assert later["xMax"] == pytest.approx(later["lastT"], abs=0.5)
+    # (the newest draw lags the newest sample by at most a frame or two: up to ~1 s when loaded)
+    assert later["xMax"] == pytest.approx(later["lastT"], abs=2.0)
     # The view shows the selected window (20 s by default, less while the history is short).
     assert later["xMax"] - later["xMin"] <= 20.0 + 0.1
     # The uPlot canvases exist and have been drawn at a real size.

@@ -68,7 +68,7 @@ def _observer(server: Server, session_id: int, code: str) -> None:
     raise AssertionError("the session did not finish in time")
 
 
-def test_report_of_a_constant_stimuli_session(console: Any, server: Server) -> None:
+def test_report_of_a_constant_stimuli_session(console_100hz: Any, server: Server) -> None:
     protocol = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
     subject = server.request("POST", "/api/subjects", {"code": "SREPORT1", "consent": True})
     session = server.request(
@@ -82,8 +82,7 @@ def test_report_of_a_constant_stimuli_session(console: Any, server: Server) -> N
     n = len(LEVELS) * 2
     assert len(trials) == n
 
-    page = console
-    page.goto(f"{server.base_url}/?stream=100")
+    page = console_100hz
     page.click("button[data-tab=report]")
     # The Report tab opens on the newest session: this one.
     page.wait_for_function(f"document.body.dataset.reportSession === '{sid}'")

@@ -110,14 +110,10 @@ def _run_one_trial(console: Any, subject: Any, answer_index: int) -> None:
 
 
 def test_session_console_to_subject_and_back(
-    console: Any, browser: Any, server: Server, safe_reset: None
+    console_100hz: Any, browser: Any, server: Server, safe_reset: None
 ) -> None:
     protocol_id = _protocol_id(server)
-    page = console
-    # The experimenter's plots on a 100 Hz stream: this test is about the session, and the
-    # shared test machine is slow enough without drawing 1 kHz (test_console covers that).
-    page.goto(f"{server.base_url}/?stream=100")
-    page.wait_for_selector("#stream-badge.ok")
+    page = console_100hz
     page.click("button[data-tab=session]")
     page.fill("#subject-code", "SBROWSER1")
     page.click("#subject-form button[type=submit]")
