@@ -85,7 +85,9 @@ def test_report_of_a_constant_stimuli_session(console_100hz: Any, server: Server
     page = console_100hz
     page.click("button[data-tab=report]")
     # The Report tab opens on the newest session: this one.
-    page.wait_for_function(f"document.body.dataset.reportSession === '{sid}'")
+    # (the server's report fits the psychometric function with a 100-sample bootstrap: on a
+    # loaded machine that takes a while)
+    page.wait_for_function(f"document.body.dataset.reportSession === '{sid}'", timeout=45_000)
     summary = page.text_content("[data-testid=report-summary]") or ""
     # Percent correct, counted by hand from the stored answers: 3 levels x 2 right, and half of
     # the 2 x 2 answers below.

@@ -183,7 +183,8 @@ def test_session_console_to_subject_and_back(
     page.click("button[data-tab=report]")
     page.wait_for_function(
         "document.querySelector('[data-testid=report-summary]')"
-        ".textContent.includes('percent correct')"
+        ".textContent.includes('percent correct')",
+        timeout=45_000,
     )
     summary = page.text_content("[data-testid=report-summary]") or ""
     trials = server.request("GET", f"/api/sessions/{_session_id(page)}/trials")
