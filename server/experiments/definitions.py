@@ -50,6 +50,12 @@ DISPLAY_MIN_C = 15.0
 DISPLAY_MAX_C = 43.0
 
 
+#: libyaml's safe loader when present: the pure-Python one takes ~10 s of CPU to give up on a 4 kB
+#: document of 2,000 nested `[` (a cheap denial of service on an upload); libyaml refuses deep
+#: nesting at once. Both construct plain data only (no `!!python/...` tags).
+_YAML_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 class DefinitionError(ValueError):
     """A protocol definition that does not validate; `errors` lists each problem."""
 
@@ -331,7 +337,7 @@ def load_definition(source: str | bytes | dict[str, Any]) -> DefinitionModel:
             data = json.loads(text)
         except (json.JSONDecodeError, RecursionError):
             try:
-                data = yaml.safe_load(text)
+                data = yaml.load(text, Loader=_YAML_LOADER)  # a safe loader (see above)
             except yaml.YAMLError as exc:
                 raise DefinitionError(f"neither JSON nor YAML: {exc}") from exc
             except RecursionError as exc:  # both parsers recurse per nesting level

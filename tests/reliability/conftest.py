@@ -22,15 +22,27 @@ def server(tmp_path: Path) -> Iterator[ServerProcess]:
         proc.kill()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def shared_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    """One server for a module of read-mostly tests (security, bad input): starts once.
+    """One server for the read-mostly tests (security, subject scope, websocket bad input).
 
     Started without `--host`, so it also shows the default bind address."""
     require_serve()
     proc = ServerProcess(
         data_dir=tmp_path_factory.mktemp("srv") / "data", port=free_port(), host=None
     )
+    try:
+        yield proc.start()
+    finally:
+        proc.stop()
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def fuzz_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
+    """A server of its own for schemathesis, whose requests change the station's state."""
+    require_serve()
+    proc = ServerProcess(data_dir=tmp_path_factory.mktemp("fuzz") / "data", port=free_port())
     try:
         yield proc.start()
     finally:

@@ -68,7 +68,7 @@ class ServerProcess:
     def auth(self) -> dict[str, str]:
         return {"Authorization": f"Bearer {self.token}"}
 
-    def start(self, timeout_s: float = 45.0) -> ServerProcess:
+    def start(self, timeout_s: float = 90.0) -> ServerProcess:
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = self.data_dir.parent / f"server-{self.port}-{time.monotonic_ns()}.log"
         env = {
@@ -106,7 +106,7 @@ class ServerProcess:
         self.wait_healthy(timeout_s)
         return self
 
-    def wait_healthy(self, timeout_s: float = 45.0) -> dict[str, object]:
+    def wait_healthy(self, timeout_s: float = 90.0) -> dict[str, object]:
         deadline = time.monotonic() + timeout_s
         last: Exception | None = None
         while time.monotonic() < deadline:

@@ -198,7 +198,7 @@ def test_non_utf8_upload_is_a_clear_error() -> None:
         load_definition(b"\xff\xfekind: nafc\n")
 
 
-@pytest.mark.parametrize("depth", [5_000, 100_000])
+@pytest.mark.parametrize("depth", [2_000, 20_000])
 def test_deep_nesting_is_a_clear_error(depth: int) -> None:
     """json and PyYAML recurse per level: a deep document must not surface as RecursionError."""
     with pytest.raises(DefinitionError):

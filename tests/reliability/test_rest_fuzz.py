@@ -145,23 +145,23 @@ def _fuzz_operation(
     return sent
 
 
-def test_schemathesis_no_5xx_no_schema_violations_fields_named(shared_server) -> None:
+def test_schemathesis_no_5xx_no_schema_violations_fields_named(fuzz_server) -> None:
     from schemathesis import GenerationMode
 
     problems: list[str] = []
-    operations = _operations(shared_server)
+    operations = _operations(fuzz_server)
     assert operations, "the OpenAPI schema lists no operation"
     total = 0
     per_mode = max(4, TOTAL_EXAMPLES // (2 * len(operations)))
     for operation in operations:
         for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
-            total += _fuzz_operation(operation, shared_server, mode, problems, per_mode)
+            total += _fuzz_operation(operation, fuzz_server, mode, problems, per_mode)
     assert total >= len(operations), total
     # The station survived the lot.
-    health = shared_server.health()
+    health = fuzz_server.health()
     ticks0 = health["loop"]["ticks"]
     time.sleep(0.3)
-    assert shared_server.health()["loop"]["ticks"] > ticks0, "the loop stopped ticking"
+    assert fuzz_server.health()["loop"]["ticks"] > ticks0, "the loop stopped ticking"
     unique = sorted(set(problems))
 
     def known(problem: str) -> bool:

@@ -49,6 +49,11 @@ KNOWN_GAPS: dict[tuple[str, str], str] = {
 PARAMS = {"code": "ZZZZZZ", "name": "console.js", "path": "x"}
 
 
+def _subject_scoped(path: str) -> bool:
+    """The subject's routes: the join code in the path is the credential (docs/api.md)."""
+    return path.startswith("/api/subject/{code}") or path.startswith("/ws/subject/{code}")
+
+
 def _fill(path: str) -> str:
     def sub(m: re.Match[str]) -> str:
         name = m.group(1).split(":")[0]
@@ -105,6 +110,9 @@ def _protected(routes: tuple[list[tuple[str, str]], list[str]]) -> list[tuple[st
 def _refused(r: httpx.Response, path: str) -> bool:
     if r.status_code in (401, 403):
         return True
+    if _subject_scoped(path):
+        # A bogus join code: a 404 that says nothing (or a 422 for the body, before the code).
+        return r.status_code in (404, 422)
     # A page (not /api/) may send the browser to the login form instead.
     return (
         not path.startswith("/api/")

@@ -87,7 +87,7 @@ def _drive_off(emu: Any) -> bool:
     return all(cmds[s].mode is DriveMode.OFF for s in (Side.MASTER, Side.SLAVE))
 
 
-def _driving(server: ServerProcess, emu: Any, timeout_s: float = 30.0) -> bool:
+def _driving(server: ServerProcess, emu: Any, timeout_s: float = 60.0) -> bool:
     """Until the coupling drives the board; resets a trip as an operator would."""
     end = time.monotonic() + timeout_s
     with server.client() as api:

@@ -138,14 +138,13 @@ def test_disk_full_while_recording(small_fs: Path) -> None:
 
 def test_read_only_database_refuses_to_start(small_fs: Path) -> None:
     data = small_fs / "data"
-    # A database made by a first run, then the filesystem turns read-only.
-    server = ServerProcess(data_dir=data, port=free_port())
-    try:
-        server.start(timeout_s=90)
-    finally:
-        server.stop()
-        server.kill()
+    # A database as `serve` makes it (Alembic head, recovery), then the filesystem turns read-only.
+    from server.storage.db import open_database
+
+    data.mkdir()
     db = data / "teletherm.db"
+    engine, _factory = open_database(f"sqlite:///{db}")
+    engine.dispose()
     before = db.read_bytes()
     done = subprocess.run(
         ["mount", "-o", "remount,ro", str(small_fs)], capture_output=True, text=True, timeout=30
