@@ -56,13 +56,16 @@ def material_payload(stimulus: VirtualStimulus) -> str | dict[str, Any]:
 class RuntimeStation:
     """`Station` over the runtime's command channel and the recorder."""
 
-    def __init__(self, runtime: Any, recorder: Any | None = None) -> None:
+    def __init__(self, runtime: Any, recorder: Any | None = None, timeout_s: float = 5.0) -> None:
         self.runtime = runtime
         self.recorder = recorder
+        # The loop applies a command at its next tick; the wait covers a starved host (a loaded
+        # machine can hold a process off the CPU for seconds), not the loop's own latency.
+        self.timeout_s = timeout_s
 
     async def _command(self, op: str, **args: Any) -> dict[str, Any]:
         try:
-            reply: dict[str, Any] = await self.runtime.command(op, **args)
+            reply: dict[str, Any] = await self.runtime.command(op, timeout_s=self.timeout_s, **args)
             return reply
         except Exception as exc:  # CommandFailed and friends: one error type for the runner
             raise StationError(f"{op}: {exc}") from exc
@@ -97,7 +100,7 @@ class RuntimeStation:
         """Withdraw any virtual object and hand the display back; never raises."""
         for op, args in (("release", {}), ("display_setpoint", {"temp_c": None})):
             try:
-                await self.runtime.command(op, **args)
+                await self.runtime.command(op, timeout_s=self.timeout_s, **args)
             except Exception as exc:
                 log.info("teardown %s: %s", op, exc)
         try:

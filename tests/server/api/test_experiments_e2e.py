@@ -76,7 +76,7 @@ def raw_get(server: Server, path: str) -> bytes:
 
 def post(server: Server, path: str, body: Any = None, want: int = 200) -> Any:
     status, out = server.request("POST", path, body if body is not None else {})
-    assert status == want, (status, out)
+    assert status == want, (status, out, server.log()[-4000:])
     return out
 
 
@@ -143,8 +143,8 @@ def test_nafc_session_end_to_end(server: Server) -> None:
         await subject_task
 
     asyncio.run(scenario())
-    assert len(answers) == 1 + 3 + 2  # practice + repetitions of both conditions
     done = server.get(f"/api/sessions/{session['id']}")
+    assert len(answers) == 1 + 3 + 2, (done, server.log()[-4000:])  # practice + repetitions
     assert done["state"] == "complete"
 
     # the subject saw nothing about the stimuli
