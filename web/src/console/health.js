@@ -30,7 +30,7 @@ const SHORT = {
   reconnects: "reconn",
 };
 
-export function renderHealth(h, _plots) {
+export function renderHealth(h) {
   if (!h) return;
   badge("#mode-badge", `mode ${h.mode ?? "?"}`, h.mode === "sim" ? "warn" : "ok");
   const s = h.safety || {};

@@ -20,7 +20,8 @@ import { initSession } from "./session.js";
 
 /** Seconds of history kept for scrolling back (at the loop's rate; fixed memory). */
 const BUFFER_S = 120;
-const state = { health: null, rateHz: 1000, estopBusy: false };
+/** The newest GET /api/health answer. */
+const state = { health: null };
 
 window.addEventListener("teletherm:unauthorized", () => {
   location.href = `/login?next=${encodeURIComponent(location.pathname + location.search)}`;
@@ -71,9 +72,7 @@ async function pollHealth() {
   try {
     const h = await get(EP.health);
     state.health = h;
-    renderHealth(h, plots);
-    const rate = h?.loop?.rate_hz;
-    if (rate && Math.abs(rate - state.rateHz) > 1e-9) state.rateHz = rate;
+    renderHealth(h);
     document.body.dataset.mode = h?.mode ?? "";
     $("#sim-card").hidden = h?.mode && h.mode !== "sim";
   } catch (err) {
@@ -200,7 +199,7 @@ async function start() {
   pollHealth();
   setInterval(pollHealth, 500);
   initControls({ plots });
-  initSession({ plots, selectTab });
+  initSession();
   initReport({ plots });
 }
 start();

@@ -171,7 +171,7 @@ async function action(name) {
   await refresh();
 }
 
-export function initSession({ selectTab }) {
+export function initSession() {
   loadLists().catch((err) => showAnswer($("#session-answer"), err));
 
   $("#subject-form").addEventListener("submit", async (ev) => {
@@ -221,7 +221,6 @@ export function initSession({ selectTab }) {
   cur.timer = setInterval(() => {
     if (cur.id != null && (LIVE.has(cur.snapshot?.state) || !$("[data-panel=session]").hidden)) refresh();
   }, 500);
-  void selectTab;
 }
 
 export { loadSessionsInto };
