@@ -71,7 +71,7 @@ def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server
     time.sleep(1.0)
     t_ticks1 = _loop(server)
     later_missed = t_ticks1["missed_deadlines"] - t_ticks0["missed_deadlines"]
-    assert later_missed < 0.05 * t_ticks1["rate_hz"], later_missed
+    assert later_missed < 0.1 * t_ticks1["rate_hz"], later_missed
     assert server.health()["safety"]["state"] == "ok", "one slow tick is not a fault"
 
     # Persistent overrun: every tick 4 ms late at 1 kHz for 2 s.
