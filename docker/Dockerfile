@@ -27,7 +27,7 @@ RUN pip install ".[postgres]" && pip uninstall -y teletherm
 COPY server/ server/
 COPY drivers/ drivers/
 COPY migrations/ migrations/
-COPY alembic.in[i] ./
+COPY alembic.ini ./
 # Editable: the package keeps finding web/dist, migrations/ and alembic.ini beside it in /app.
 RUN pip install --no-deps -e .
 
