@@ -74,6 +74,16 @@ def raw_get(server: Server, path: str) -> bytes:
         return resp.read()
 
 
+def diagnose(server: Server, session_id: int) -> str:
+    """What to read when a run on this shared machine goes wrong: the runner, the loop, the log."""
+    try:
+        live = server.get(f"/api/sessions/{session_id}")
+        health = server.get("/api/health", auth=False)
+    except Exception as exc:  # the server itself may be gone
+        live, health = {"error": repr(exc)}, {}
+    return f"session: {live}\nhealth: {health}\nlog: {server.log()[-3000:]}"
+
+
 def post(server: Server, path: str, body: Any = None, want: int = 200) -> Any:
     status, out = server.request("POST", path, body if body is not None else {})
     assert status == want, (status, out, server.log()[-4000:])
@@ -144,7 +154,7 @@ def test_nafc_session_end_to_end(server: Server) -> None:
 
     asyncio.run(scenario())
     done = server.get(f"/api/sessions/{session['id']}")
-    assert len(answers) == 1 + 3 + 2, (done, server.log()[-4000:])  # practice + repetitions
+    assert len(answers) == 1 + 3 + 2, diagnose(server, session["id"])  # practice + repetitions
     assert done["state"] == "complete"
 
     # the subject saw nothing about the stimuli
@@ -271,7 +281,7 @@ def test_staircase_on_continuous_effusivity(server: Server) -> None:
     df = pd.read_csv(
         io.BytesIO(raw_get(server, f"/api/sessions/{session['id']}/export?format=csv"))
     )
-    assert len(df) == 6 and (df["state"] == "complete").all()
+    assert len(df) == 6 and (df["state"] == "complete").all(), diagnose(server, session["id"])
     levels, correct = df["intensity"].tolist(), df["correct"].tolist()
     assert levels[0] == 3000.0
     for i in range(5):  # 1-up/1-down, 500 per step, floor 1100 (worked by hand, not replayed)
