@@ -45,20 +45,10 @@ def _set_realtime(spec: LoopSpec) -> str:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.rt_priority))
         except (PermissionError, OSError):
             return "SCHED_OTHER"
-        _lock_memory()
+        # No mlockall: tried; MCL_FUTURE prefaults every later mapping (scipy's libraries, BLAS
+        # thread stacks), which made start-up take over a minute on this loaded VM.
         return "SCHED_FIFO"
     return "SCHED_OTHER"
-
-
-def _lock_memory() -> bool:
-    """mlockall(MCL_CURRENT | MCL_FUTURE), as cyclictest -m does: no page fault in a tick."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        return bool(libc.mlockall(1 | 2) == 0)
-    except (OSError, AttributeError):
-        return False
 
 
 def _truth_of(boards: Sequence[Board]) -> Callable[[], tuple[float, float]] | None:

@@ -267,7 +267,12 @@ class Runtime:
     def status(self) -> dict[str, Any]:
         stats = self.stats or {}
         loop = dict(stats.get("loop") or {"rate_hz": self.spec.rate_hz})
-        loop.setdefault("ticks", self.samples_received)  # before the loop's first stats
+        # before the loop's first stats (~250 ms after start): the same keys, no figures yet
+        loop.setdefault("ticks", self.samples_received)
+        loop.setdefault("missed_deadlines", 0)
+        loop.setdefault("overruns", 0)
+        for key in ("lateness_us", "compute_us"):
+            loop.setdefault(key, {"p50": None, "p99": None, "max": None})
         loop["samples_received"] = self.samples_received
         loop["runner"] = self.runner
         loop["running"] = self.running

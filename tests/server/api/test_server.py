@@ -7,6 +7,7 @@ loop in its own process); the tests use it through HTTP and real websockets clie
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 import sqlite3
 import time
@@ -61,6 +62,10 @@ def run(coro):  # type: ignore[no-untyped-def]
 
 def test_health_needs_no_token_and_reports_the_loop(server: Server) -> None:
     health = server.get("/api/health", auth=False)
+    end = time.monotonic() + 10
+    while health["loop"]["lateness_us"]["p99"] is None and time.monotonic() < end:
+        time.sleep(0.1)  # the loop's first stats come ~250 ms after start
+        health = server.get("/api/health", auth=False)
     assert health["status"] == "ok"
     assert health["mode"] == "sim"
     loop = health["loop"]
@@ -226,7 +231,7 @@ def test_limits_are_validated_against_the_supervisor(server: Server) -> None:
 def test_touch_and_release_are_events_and_contact_samples(server: Server) -> None:
     async def scenario() -> Telemetry:
         tel = Telemetry()
-        async with connect(url(server.ws, history=0, rate=100), max_size=None) as ws:
+        async with connect(url(server.ws, history=0), max_size=None) as ws:
             tel.add(await ws.recv())
             status, body = await asyncio.to_thread(
                 server.request,
@@ -241,6 +246,10 @@ def test_touch_and_release_are_events_and_contact_samples(server: Server) -> Non
             assert status == 200
             while not any(e["event"] == "contact" and not e["contact"] for e in tel.events):
                 tel.add(await asyncio.wait_for(ws.recv(), 5))
+            end = time.monotonic() + 0.3  # events overtake samples: read the frames behind
+            while time.monotonic() < end:
+                with contextlib.suppress(TimeoutError):
+                    tel.add(await asyncio.wait_for(ws.recv(), 0.1))
         return tel
 
     tel = run(scenario())
@@ -297,8 +306,9 @@ def test_a_free_recording_stores_every_sample(server: Server) -> None:
         ).fetchone()
     finally:
         db.close()
-    assert [r[0] for r in rows] == list(range(len(rows)))
-    assert sum(r[1] for r in rows) == n_rec == summary["n_samples"]
+    why = (summary, server.get("/api/recording"), server.get("/api/health")["loop"])
+    assert [r[0] for r in rows] == list(range(len(rows))), why
+    assert sum(r[1] for r in rows) == n_rec == summary["n_samples"], why
     assert state == "complete"
     columns = rows[0][2].split(",")
     ticks = []
@@ -306,7 +316,6 @@ def test_a_free_recording_stores_every_sample(server: Server) -> None:
         data = np.frombuffer(blob, dtype="<f8").reshape(len(columns), n)
         ticks.append(data[columns.index("tick")])
         assert data[columns.index("t_s")][0] == t0 and data[columns.index("t_s")][-1] == t1
-    _assert_consecutive(np.concatenate(ticks), 1)  # every sample, in order
-    assert status == 200
+    assert np.all(np.diff(np.concatenate(ticks)) == 1), why  # every sample, in order
     status, _ = server.request("POST", "/api/recording/stop")
     assert status == 409
