@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import json
 import re
-import urllib.error
 from typing import Any
 
 import pytest
@@ -63,12 +62,7 @@ TEMPERATURE = re.compile(r"\b[1-4]\d(\.\d+)?\s*(°|C\b)")
 
 
 def _protocol_id(server: Server) -> int:
-    try:
-        created = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
-    except urllib.error.HTTPError as exc:
-        if exc.code == 404:
-            pytest.skip("the experiments API (issue 6) is not in this tree yet")
-        raise
+    created = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
     return int(created["id"])
 
 
