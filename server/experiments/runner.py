@@ -409,8 +409,11 @@ class SessionRunner:
             if op == "present":
                 stim = effect.args["stimulus"]
                 if stim.type == "virtual":
-                    await self.station.present(stim)
+                    touching = await self.station.present(stim)
                     self._presented = True
+                    if touching and m is not None:
+                        # The station confirmed the touch: do not wait for the loop's event.
+                        await self._apply(m.contact(True, self.clock_ns()))
             elif op == "withdraw":
                 if self._presented:
                     self._presented = False

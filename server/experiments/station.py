@@ -22,6 +22,7 @@ from drivers.sim.materials import MATERIALS
 from server.experiments.stimuli import VirtualStimulus
 
 log = logging.getLogger("teletherm.experiments")
+RETRIES = 3
 
 
 class StationError(Exception):
@@ -29,7 +30,10 @@ class StationError(Exception):
 
 
 class Station(Protocol):
-    async def present(self, stimulus: VirtualStimulus) -> None: ...
+    async def present(self, stimulus: VirtualStimulus) -> bool | None:
+        """Touch the virtual object; True when the station knows the slave now touches it."""
+        ...
+
     async def withdraw(self) -> None: ...
     async def set_display(self, temp_c: float) -> None: ...
     async def release_display(self) -> None: ...
@@ -64,16 +68,29 @@ class RuntimeStation:
         self.timeout_s = timeout_s
 
     async def _command(self, op: str, **args: Any) -> dict[str, Any]:
-        try:
-            reply: dict[str, Any] = await self.runtime.command(op, timeout_s=self.timeout_s, **args)
-            return reply
-        except Exception as exc:  # CommandFailed and friends: one error type for the runner
-            raise StationError(f"{op}: {exc}") from exc
+        """A command, tried up to `RETRIES` times when its reply does not come (504).
 
-    async def present(self, stimulus: VirtualStimulus) -> None:
+        Every op used here is safe to repeat (release, touch, set_control, display_setpoint).
+        """
+        for attempt in range(RETRIES):
+            try:
+                reply: dict[str, Any] = await self.runtime.command(
+                    op, timeout_s=self.timeout_s, **args
+                )
+                return reply
+            except Exception as exc:  # CommandFailed and friends: one error for the runner
+                if getattr(exc, "status", None) == 504 and attempt + 1 < RETRIES:
+                    log.warning("%s: no reply from the loop, retrying", op)
+                    continue
+                raise StationError(f"{op}: {exc}") from exc
+        raise StationError(f"{op}: no reply")  # pragma: no cover (the loop above returns)
+
+    async def present(self, stimulus: VirtualStimulus) -> bool:
+        """The simulator's slave touches the object at the tick that applies the command."""
         await self._command(
             "touch", material=material_payload(stimulus), object_temp_c=stimulus.temp_c
         )
+        return True
 
     async def withdraw(self) -> None:
         await self._command("release")
