@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import socket
+import sys
 from typing import Any
 
 
@@ -73,12 +74,31 @@ def listening_socket(host: str, port: int) -> socket.socket:
     return sock
 
 
+#: Addresses that only this machine can reach.
+LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1", "[::1]"})
+
+
+def warn_if_exposed(host: str) -> None:
+    """Warn (stderr) when listening beyond loopback: the server speaks plain HTTP, so the token,
+    the login cookie and the subjects' answers would cross the network unencrypted (issue 8)."""
+    if host in LOOPBACK_HOSTS or host.startswith("127."):
+        return
+    print(
+        f"teletherm serve: WARNING: listening on {host or 'all addresses'} without TLS: the "
+        "experimenter token and the data travel unencrypted; put a TLS reverse proxy in front "
+        "or bind 127.0.0.1 (docs/deployment.md)",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 def serve(settings: Any) -> int:
     import uvicorn
 
     from server.api.auth import login_url
     from server.app import create_app
 
+    warn_if_exposed(settings.host)
     app = create_app(settings)
     config = uvicorn.Config(
         app,

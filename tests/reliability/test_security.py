@@ -303,12 +303,7 @@ def test_binding_wider_without_tls_warns(tmp_path: Path) -> None:
         for line in out.splitlines()
         if "warn" in line.lower() and ("tls" in line.lower() or "https" in line.lower())
     ]
-    if not warning:
-        pytest.xfail(
-            "server/commands/serve.py: no warning when binding beyond loopback without TLS "
-            f"(output was: {out[-600:]!r})"
-        )
-    assert warning
+    assert warning, f"no warning when binding beyond loopback without TLS: {out[-600:]!r}"
 
 
 def test_repo_has_no_allow_origin_wildcard() -> None:
