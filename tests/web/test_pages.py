@@ -17,7 +17,7 @@ def _raw(
     server: Server, method: str, path: str, body: str | None = None
 ) -> http.client.HTTPResponse:
     url = urllib.parse.urlsplit(server.base_url)
-    conn = http.client.HTTPConnection(url.hostname, url.port, timeout=10)
+    conn = http.client.HTTPConnection(url.hostname or "127.0.0.1", url.port, timeout=10)
     headers = {"Content-Type": "application/x-www-form-urlencoded"} if body is not None else {}
     conn.request(method, path, body=body, headers=headers)
     res = conn.getresponse()
