@@ -55,7 +55,30 @@ def run(args: argparse.Namespace) -> int:
             f"{'.'.join(str(p) for p in e['loc']) or 'settings'}: {e['msg']}" for e in exc.errors()
         )
         raise UsageError(problems) from exc
+    check_writable(settings.database_url())
     return serve(settings)
+
+
+def check_writable(url: str) -> None:
+    """A read-only SQLite database (file or directory: WAL needs both) is a one-line usage error
+    before anything starts, not a traceback from inside the lifespan (issue 8)."""
+    import os
+    from pathlib import Path
+
+    from server.cli import UsageError
+
+    if not url.startswith("sqlite:///"):
+        return
+    path = Path(url.removeprefix("sqlite:///"))
+    directory = path.parent
+    while not directory.exists() and directory != directory.parent:
+        directory = directory.parent
+    for target in (path, directory):
+        if target.exists() and not os.access(target, os.W_OK):
+            raise UsageError(
+                f"the database {path} is read-only (no write access to {target}); "
+                "teletherm needs writable storage to record (check the mount and --data-dir)"
+            )
 
 
 #: Kernel send buffer of every accepted connection (inherited from the listening socket).

@@ -10,7 +10,8 @@ test skips, saying so, where mounting is not allowed):
   cannot be analysed); the file passes `PRAGMA integrity_check` and the recording's chunks add
   up to its sample count.
 - **read-only at start**: the database's filesystem is read-only: `serve` must refuse to start
-  with a one-line error naming the problem — not run without storage — and leave the data intact.
+  with a one-line error naming the problem (exit 2) — not run without storage, not a traceback —
+  and leave the data intact.
 """
 
 from __future__ import annotations
@@ -173,10 +174,6 @@ def test_read_only_database_refuses_to_start(small_fs: Path) -> None:
     assert run.returncode != 0, "serve started without writable storage"
     assert db.read_bytes() == before, "the database changed"
     assert _check_db(db)[0] == "ok"
-    clear = any(w in out.lower() for w in ("read-only", "readonly", "read only"))
-    if not clear or "Traceback" in out:
-        pytest.xfail(
-            "server/commands/serve.py + server/storage/db.py: a read-only database ends start-up "
-            "with a traceback (sqlite3.OperationalError 'unable to open database file'), not a "
-            "one-line error saying the database is read-only"
-        )
+    assert "read-only" in out.lower(), out[-2000:]
+    assert "Traceback" not in out, out[-2000:]
+    assert run.returncode == 2  # a usage error, reported on one line
