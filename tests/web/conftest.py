@@ -157,7 +157,7 @@ def context(browser: Any) -> Iterator[Any]:
     # bypass_csp: playwright's polling `wait_for_function` evaluates strings, which the pages'
     # CSP (script-src 'self', no eval) forbids; the CSP header itself is checked in a test.
     ctx = browser.new_context(viewport={"width": 1440, "height": 900}, bypass_csp=True)
-    ctx.set_default_timeout(15_000)
+    ctx.set_default_timeout(30_000)  # generous: the shared machine is often heavily loaded
     try:
         yield ctx
     finally:

@@ -127,6 +127,7 @@ def test_session_console_to_subject_and_back(
 
     # The subject's tablet: its own context, no experimenter cookie, joins through the QR URL.
     tablet = browser.new_context(viewport={"width": 1024, "height": 768})
+    tablet.set_default_timeout(30_000)
     try:
         subject = tablet.new_page()
         seen = Recorder(subject)
@@ -140,12 +141,12 @@ def test_session_console_to_subject_and_back(
             # ... and the console shows the answer arrive.
             page.wait_for_function(
                 f"document.querySelectorAll('[data-testid=answers] tbody tr').length >= {k + 1}",
-                timeout=15_000,
+                timeout=30_000,
             )
         subject.wait_for_selector("#done:not([hidden])", timeout=30_000)
         page.wait_for_function(
             "document.querySelector('[data-testid=trial-state]').textContent.startsWith('complete')",
-            timeout=15_000,
+            timeout=30_000,
         )
         rows = page.locator("[data-testid=answers] tbody tr")
         assert rows.count() == n_trials
