@@ -269,6 +269,8 @@ class Runtime:
         loop = dict(stats.get("loop") or {"rate_hz": self.spec.rate_hz})
         # before the loop's first stats (~250 ms after start): the same keys, no figures yet
         loop.setdefault("ticks", self.samples_received)
+        loop.setdefault("pid", self.hello.get("pid"))
+        loop.setdefault("policy", self.hello.get("policy"))
         loop.setdefault("missed_deadlines", 0)
         loop.setdefault("overruns", 0)
         for key in ("lateness_us", "compute_us"):
