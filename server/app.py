@@ -40,6 +40,7 @@ ROUTERS: tuple[str, ...] = (
     "server.api.health",
     "server.api.control",
     "server.api.recording",
+    "server.api.materials",
     "server.api.telemetry",
     "server.api.experiments",
     "server.api.subject",
