@@ -5,7 +5,14 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# Every `teletherm serve` a test starts would spin a SCHED_FIFO loop; several at once exhaust this
+# 2-core machine's real-time budget (the kernel throttles RT tasks). Tests run at SCHED_OTHER
+# unless one asks for real-time explicitly; subprocess servers inherit it through os.environ.
+os.environ.setdefault("TELETHERM_REALTIME", "false")
 
 from tests.pg_support import db_url, pg_database_url, pg_server, terminal_summary
 

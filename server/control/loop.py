@@ -1,9 +1,10 @@
 """The bilateral control loop: one tick, its self-measurement and its fixed-rate scheduler.
 
-A tick (docs/interfaces.md): read both sides -> `supervisor.check` -> `controller.update` ->
-`supervisor.filter` -> command both sides -> publish one sample row. `ControlLoop.tick` does
-exactly that and nothing else; it never waits on I/O it does not own (`Board.read` and
-`Board.command` never block by contract), so the only thing that can make it late is the OS.
+A tick (docs/interfaces.md): read both sides -> `supervisor.check` -> `controller.update`
+(-> `master_override`, the display hold, when set) -> `supervisor.filter` -> command both
+sides -> publish one sample row. `ControlLoop.tick` does exactly that and nothing else; it
+never waits on I/O it does not own (`Board.read` and `Board.command` never block by contract),
+so the only thing that can make it late is the OS.
 
 `run_periodic` schedules ticks on absolute deadlines `t0 + k * period_s` (no drift: a late tick
 does not push the next one). It sleeps until `spin_s` before the deadline, then spins on the
@@ -217,6 +218,9 @@ class ControlLoop:
         self.controller = controller
         self.supervisor = supervisor
         self.truth = truth
+        #: When set, replaces the controller's master command (server.control.hold.DisplayHold:
+        #: the display held at a commanded temperature); the supervisor still filters it.
+        self.master_override: Callable[[ChannelReading], DriveCommand] | None = None
         self.columns = BASE_COLUMNS + (TRUTH_COLUMNS if truth is not None else ())
         self._route: dict[Side, Board] = {}
         for board in self.boards:
@@ -250,6 +254,8 @@ class ControlLoop:
         master = readings[Side.MASTER]
         slave = readings[Side.SLAVE]
         cmd_m, cmd_s = self.controller.update(master, slave)
+        if self.master_override is not None:
+            cmd_m = self.master_override(master)
         safe = sup.filter(now_s, readings, {Side.MASTER: cmd_m, Side.SLAVE: cmd_s})
         self.command(safe)
         self.last_readings = readings

@@ -6,20 +6,26 @@ Ops and their arguments (the server's REST layer validates first; this layer val
 because the loop is what touches the hardware):
 
 - `estop` {reason}: latch the supervisor's e-stop.
-- `reset` {}: clear a latched trip if the supervisor allows it -> {"reset": bool}.
+- `reset` {}: clear a latched trip if the supervisor allows it -> {"reset": bool}; on success
+  the controller (and a display hold) restart from zero, so no integrator carries over a trip.
 - `set_control` {coupling?, gains?, neutral_c?}: a new coupling builds a fresh controller
   (integrators start from zero); gains or the neutral setpoint alone update the current one.
 - `set_limits` {field: value, ...}: new operating limits (start-up-only fields refused).
 - `touch` {material, object_temp_c} / `release` {}: the simulated slave's object.
+- `display_setpoint` {temp_c: float | null}: hold the display face at temp_c (inside the
+  supervisor's display limits in force; the caller ramps it), null hands it back to the
+  coupling (whose neutral regulation ramps from where the display is). server.control.hold.
 
 Failures raise `CommandError` with the offending field, turned into a 422/409 by the API.
 """
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any
 
 from drivers.sim.materials import Material
+from server.control.hold import DEFAULT_HOLD_GAINS, DisplayHold
 from server.control.limits import LimitsError, check_neutral
 from server.runtime.parts import build_controller
 
@@ -53,6 +59,13 @@ def _estop(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
 def _reset(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
     sup = rt.loop.supervisor
     ok = bool(sup.reset())
+    if ok:  # integrators must not carry over the trip
+        reset_ctl = getattr(rt.loop.controller, "reset", None)
+        if reset_ctl is not None:
+            reset_ctl()
+        hold = rt.loop.master_override
+        if isinstance(hold, DisplayHold):
+            hold.reset()
     rt.event("reset", ok=ok, tick=rt.loop.ticks + 1)
     return {"reset": ok, "state": str(getattr(sup.state, "value", sup.state))}
 
@@ -141,6 +154,37 @@ def _release(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
     return {}
 
 
+def _display_setpoint(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
+    temp_c = args.get("temp_c")
+    loop = rt.loop
+    if temp_c is None:
+        if loop.master_override is not None:
+            loop.master_override = None
+            rt.display_hold_c = None
+            reset_ctl = getattr(loop.controller, "reset", None)
+            if reset_ctl is not None:  # neutral regulation ramps from the display's temperature
+                reset_ctl()
+            rt.event("display_setpoint", temp_c=None)
+        return {"temp_c": None}
+    if isinstance(temp_c, bool) or not isinstance(temp_c, int | float) or not math.isfinite(temp_c):
+        raise CommandError(f"temp_c must be a finite number or null, got {temp_c!r}", "temp_c")
+    limits = loop.supervisor.limits
+    lo, hi = float(limits.display_min_c), float(limits.display_max_c)
+    if not lo <= temp_c <= hi:
+        raise CommandError(
+            f"{temp_c:g} C is outside the display limits in force {lo:g}-{hi:g} C", "temp_c"
+        )
+    hold = loop.master_override
+    if isinstance(hold, DisplayHold):
+        hold.set(temp_c)
+    else:
+        gains = getattr(getattr(loop.controller, "gains", None), "master_temp", DEFAULT_HOLD_GAINS)
+        loop.master_override = DisplayHold(temp_c, rt.spec.rate_hz, gains)
+        rt.event("display_setpoint", temp_c=float(temp_c))
+    rt.display_hold_c = float(temp_c)
+    return {"temp_c": float(temp_c)}
+
+
 _HANDLERS = {
     "estop": _estop,
     "reset": _reset,
@@ -148,4 +192,5 @@ _HANDLERS = {
     "set_limits": _set_limits,
     "touch": _touch,
     "release": _release,
+    "display_setpoint": _display_setpoint,
 }

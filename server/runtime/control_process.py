@@ -8,9 +8,14 @@ SCHED_FIFO where permitted and sleeps to 200 us before each deadline, then spins
 
 It talks to the server over one SOCK_SEQPACKET socket (server.runtime.wire): sample batches and
 stats out, commands in, polled without blocking once per tick. It never blocks on that socket:
-when the server does not drain it, batches are dropped and counted. When the socket reports EOF
-(the server died) or on SIGTERM or a `stop` command, the loop ends and both sides are put in the
-safe state (`safe_off`) before the boards are closed — in a `finally`, whatever happened.
+when the server does not drain it, sample batches and stats are dropped and counted; replies and
+events are never dropped for that reason — they wait, in order, in a bounded outbox (`OUTBOX_MAX`
+messages, ~minutes of events; overflow drops the oldest, counted as `dropped_messages` in the
+stats) that is flushed without blocking at every tick. (This host's `net.unix.max_dgram_qlen`
+is 10: the server falling ten packets behind is enough to fill the socket.) When the socket
+reports EOF (the server died) or on SIGTERM or a `stop` command, the loop ends and both sides
+are put in the safe state (`safe_off`) before the boards are closed — in a `finally`, whatever
+happened.
 
 Run as `python -m server.runtime.control_process FD SPEC_JSON` (the server does it), or in a
 thread of the calling process with `run(sock, spec)` (`runner="thread"`, for comparison benches).
@@ -26,6 +31,7 @@ import socket
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -36,6 +42,10 @@ from server.control.loop import ControlLoop, LatencyStats, SchedulerCounters, ru
 from server.runtime import wire
 from server.runtime.commands import CommandError, apply_command
 from server.runtime.parts import LoopSpec, build_controller, resolve
+
+#: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
+#: messages; a reply one per command) but bounded: a server that never drains cannot grow us.
+OUTBOX_MAX = 20_000
 
 
 def _set_realtime(spec: LoopSpec) -> str:
@@ -100,6 +110,9 @@ class ControlRuntime:
         self.gains = spec.gains
         self.neutral_c = spec.neutral_c
         self._pending_replies: list[dict[str, Any]] = []
+        self._outbox: deque[bytes] = deque()
+        self.dropped_messages = 0
+        self.display_hold_c: float | None = None
         self._contact = False
         self._state = ""
         self._next_stats = 0.0
@@ -118,10 +131,27 @@ class ControlRuntime:
             return False
 
     def send_json(self, kind: str, body: dict[str, Any]) -> None:
+        """Best effort (hello, stats, bye): dropped when the socket is full."""
         self.send(wire.encode_json(kind, body))
 
+    def send_reliable(self, kind: str, body: dict[str, Any]) -> None:
+        """A reply or an event: queued behind any earlier one, sent as soon as there is room."""
+        if len(self._outbox) >= OUTBOX_MAX:
+            self._outbox.popleft()
+            self.dropped_messages += 1
+        self._outbox.append(wire.encode_json(kind, body))
+        self.flush_outbox()
+
+    def flush_outbox(self) -> None:
+        """Send queued replies and events, oldest first, until the socket is full. Never blocks."""
+        box = self._outbox
+        while box and not self.peer_gone:
+            if not self.send(box[0]):
+                return
+            box.popleft()
+
     def event(self, name: str, **data: Any) -> None:
-        self.send_json("event", {**data, "event": name, "t_s": time.monotonic() - self.t0})
+        self.send_reliable("event", {**data, "event": name, "t_s": time.monotonic() - self.t0})
 
     def poll_commands(self) -> None:
         while True:
@@ -199,6 +229,7 @@ class ControlRuntime:
             "gains": _jsonable(getattr(self.loop.controller, "gains", self.gains)),
             "neutral_c": self.neutral_c,
             "limits": limits.as_dict() if hasattr(limits, "as_dict") else None,
+            "display_setpoint_c": self.display_hold_c,
         }
 
     def tick(self, k: int, deadline: float, now: float, lateness_us: float) -> None:
@@ -224,7 +255,8 @@ class ControlRuntime:
                 reply["tick"] = self.loop.ticks
                 reply["safety"] = self.safety()
                 reply["control"] = self.control_state()
-                self.send_json("reply", reply)
+                self.send_reliable("reply", reply)
+            self.flush_outbox()
         except Exception as exc:
             self.publish_errors += 1
             self.last_error = f"publish: {type(exc).__name__}: {exc}"
@@ -291,6 +323,8 @@ class ControlRuntime:
                 "last_error": self.last_error,
                 "dropped_batches": self.dropped_batches,
                 "dropped_samples": self.dropped_samples,
+                "queued_messages": len(self._outbox),
+                "dropped_messages": self.dropped_messages,
             },
             "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
             "safety": self.safety(),
@@ -348,9 +382,19 @@ class ControlRuntime:
                 board.close()
         if hasattr(self, "loop"):
             self.flush()
+        self._drain_outbox(1.0)
+        if hasattr(self, "loop"):
             with contextlib.suppress(Exception):
                 self.send_json("stats", self.status())
         self.send_json("bye", {"safe": True, "peer_gone": self.peer_gone})
+
+    def _drain_outbox(self, timeout_s: float) -> None:
+        """At the end (the drive is already off): give queued messages up to `timeout_s`."""
+        end = time.monotonic() + timeout_s
+        while self._outbox and not self.peer_gone and time.monotonic() < end:
+            self.flush_outbox()
+            if self._outbox:
+                time.sleep(0.002)
 
 
 def _board_name(board: Board, index: int) -> str:
