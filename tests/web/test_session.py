@@ -47,6 +47,8 @@ PROTOCOL = {
 FORBIDDEN = [
     *MATERIALS,
     "effusivity",
+    "identification",  # the machine's guess at the stimulus (console/identify.js)
+    "candidates",
     "temp_c",
     "T_display",
     "T_robot",

@@ -8,11 +8,6 @@ import { $, el, showAnswer } from "../lib/dom.js";
 import { EP } from "../lib/endpoints.js";
 
 const SCHEMES = ["none", "flux-flux", "flux-temperature", "temperature-temperature", "temperature-flux"];
-/** The simulator's catalogue (drivers/sim/materials.py); the API has no list endpoint yet. */
-const MATERIALS = [
-  "copper", "aluminum", "stainless_steel", "marble", "granite", "glass", "polyethylene", "nylon",
-  "acrylic", "pvc", "rubber", "oak", "pine", "cork", "polystyrene_foam", "skin",
-];
 
 /** Gains arrive per loop: {master_temp: {kp, ki, kd, tau_d_s}, ...}; inputs are named loop.gain. */
 function gainInputs(container, gains) {
@@ -79,14 +74,31 @@ async function loadLimits() {
   limitInputs($("#limits"), await get(EP.limits));
 }
 
-function loadMaterials() {
-  $("#material").replaceChildren(...MATERIALS.map((n) => el("option", { value: n, selected: n === "aluminum" }, n)));
+/** The simulator's catalogue from GET /api/sim/materials (drivers/sim/materials.py), grouped. */
+async function loadMaterials() {
+  const materials = await get(EP.materials);
+  const groups = new Map();
+  for (const m of materials) {
+    if (!groups.has(m.group)) groups.set(m.group, []);
+    groups.get(m.group).push(m);
+  }
+  $("#material").replaceChildren(
+    ...[...groups].map(([group, ms]) =>
+      el(
+        "optgroup",
+        { label: group.replaceAll("_", " ") },
+        ...ms.map((m) =>
+          el("option", { value: m.name, selected: m.name === "aluminum", title: `e = ${Math.round(m.effusivity)} W s½ m⁻² K⁻¹ (${m.source})` }, m.name),
+        ),
+      ),
+    ),
+  );
 }
 
 export function initControls() {
   loadControl().catch((err) => showAnswer($("#coupling-answer"), err));
   loadLimits().catch((err) => showAnswer($("#limits-answer"), err));
-  loadMaterials();
+  loadMaterials().catch((err) => showAnswer($("#touch-answer"), err));
   $("#scheme").addEventListener("change", () => $("#gains").replaceChildren());
 
   $("#coupling-form").addEventListener("submit", async (ev) => {

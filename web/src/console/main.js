@@ -14,6 +14,7 @@ import { LivePlots, PLOT_COLUMNS } from "../lib/liveplot.js";
 import { ColumnRing } from "../lib/ring.js";
 import { Telemetry } from "../lib/telemetry.js";
 import { initControls } from "./control.js";
+import { initIdentification } from "./identify.js";
 import { renderHealth } from "./health.js";
 import { initReport } from "./report.js";
 import { initSession } from "./session.js";
@@ -200,6 +201,7 @@ async function start() {
   setInterval(pollHealth, 500);
   initControls({ plots });
   initSession();
+  initIdentification();
   initReport({ plots });
 }
 start();

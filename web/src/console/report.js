@@ -12,6 +12,7 @@ import uPlot from "uplot";
 import { get } from "../lib/api.js";
 import { $, el, fmt, showAnswer } from "../lib/dom.js";
 import { EP } from "../lib/endpoints.js";
+import { machineConfusion } from "./machine.js";
 import { loadSessionsInto, stimulusText } from "./session.js";
 
 const charts = { psy: null, stair: null };
@@ -40,7 +41,7 @@ export function confusion(trials) {
   return { labels, matrix };
 }
 
-function drawConfusion(canvas, { labels, matrix }) {
+export function drawConfusion(canvas, { labels, matrix }) {
   const ctx = canvas.getContext("2d");
   const W = canvas.width;
   const H = canvas.height;
@@ -318,6 +319,32 @@ function renderExports(id) {
   $("#exports").replaceChildren(...links.map(([label, href]) => el("a", { href, download: "", "data-format": label.toLowerCase() }, `Export ${label}`)));
 }
 
+/** The catalogue's groups by material (GET /api/sim/materials), fetched once. */
+let groups = null;
+async function materialGroups() {
+  if (!groups) groups = new Map((await get(EP.materials)).map((m) => [m.name, m.group]));
+  return groups;
+}
+
+/** Identification protocols: the identifier's confusion matrix beside the subject's (machine.js). */
+async function showMachineConfusion(id, trials, analysis, human) {
+  const box = $("#machine-confusion-box");
+  const canvas = $("#confusion-machine");
+  box.hidden = analysis?.kind !== "identification";
+  if (box.hidden) return;
+  try {
+    const [events, g] = await Promise.all([get(EP.sessionEvents(id, "info")), materialGroups()]);
+    const m = machineConfusion(trials, events.items ?? events, (name) => g.get(name), human?.labels ?? []);
+    drawConfusion(canvas, m);
+    canvas.dataset.labels = JSON.stringify(m.labels);
+    canvas.dataset.matrix = JSON.stringify(m.matrix);
+    const pc = m.n ? ` (${((100 * m.nCorrect) / m.n).toFixed(1)} %)` : "";
+    $("#machine-summary").textContent = `machine: ${m.nCorrect} / ${m.n} correct${pc}, ${m.decided} decided`;
+  } catch (err) {
+    showAnswer($("#machine-summary"), err);
+  }
+}
+
 export async function showReport(id, plots) {
   const [trialsRes, analysis] = await Promise.all([
     get(EP.sessionTrials(id)),
@@ -328,7 +355,9 @@ export async function showReport(id, plots) {
   ]);
   const trials = trialsRes.items ?? trialsRes;
   renderSummary(trials, analysis);
-  drawConfusion($("#confusion"), analysis?.confusion?.matrix ? analysis.confusion : confusion(trials));
+  const human = analysis?.confusion?.matrix ? analysis.confusion : confusion(trials);
+  drawConfusion($("#confusion"), human);
+  await showMachineConfusion(id, trials, analysis, human);
   const lv = analysis?.levels;
   const points = lv ? { x: lv.x, p: lv.x.map((_, i) => lv.k[i] / lv.n[i]), n: lv.n } : psychometricPoints(trials);
   const fit = analysis?.psychometric_fit && !analysis.psychometric_fit.error ? analysis.psychometric_fit : null;

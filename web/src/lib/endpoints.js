@@ -12,6 +12,7 @@ export const EP = {
   reset: "/api/control/reset",
   touch: "/api/sim/touch",
   release: "/api/sim/release",
+  materials: "/api/sim/materials",
   telemetry: "/ws/telemetry",
   // experiments (issue 6)
   subjects: "/api/subjects",
@@ -21,6 +22,7 @@ export const EP = {
   sessionTrials: (id) => `/api/sessions/${id}/trials`,
   sessionLive: (id) => `/api/sessions/${id}/live`,
   sessionReport: (id) => `/api/sessions/${id}/report`,
+  sessionEvents: (id, kind) => `/api/sessions/${id}/events${kind ? `?kind=${kind}` : ""}`,
   sessionExport: (id, fmt) => `/api/sessions/${id}/export?format=${fmt}`,
   sessionAction: (id, action) => `/api/sessions/${id}/${action}`,
   trialSamples: (id) => `/api/trials/${id}/samples?format=csv`,

@@ -1,0 +1,103 @@
+/**
+ * The material identification panel, beside the live plots (issue 9, docs/identification.md).
+ *
+ * On each contact the server sends, on the experimenter's /ws/telemetry only, one frame
+ *   {type: "identification", candidates: [{name, group, probability, effusivity}...] (best first,
+ *    "unknown" among them), best, group, group_probability, effusivity, effusivity_low,
+ *    effusivity_high, uncertainty (sd(e)/e), object_temp_c, after_s, contact_t_s}
+ * (docs/interfaces.md "Material identification"). This panel shows the top candidates as
+ * probability bars, the effusivity estimate with its uncertainty, and how long after contact the
+ * decision came; "unknown" when nothing in the library fits. The subject's page never loads
+ * this module and never opens the telemetry socket.
+ *
+ * A `contact` event (`{type: "event", event: "contact", contact: true}`) clears the panel to
+ * "identifying…" so an old answer is never mistaken for the current contact's.
+ */
+import { $, el, fmt } from "../lib/dom.js";
+
+/** Candidates shown as bars (the server sends at most 6). */
+const TOP_N = 5;
+/** Earlier decisions kept in the one-line history. */
+const HISTORY_N = 6;
+const E_UNIT = "W s½ m⁻² K⁻¹";
+
+const label = (name) => String(name ?? "?").replaceAll("_", " ");
+const pct = (p) => `${fmt(100 * Number(p ?? 0), 0)} %`;
+
+/** A bar's fill, sized through the CSSOM (the page's CSP allows no inline style attribute). */
+function fill(p) {
+  const f = el("span", { class: "id-fill" });
+  f.style.width = `${Math.max(0, Math.min(100, 100 * Number(p ?? 0)))}%`;
+  return f;
+}
+
+/** The bars of the top candidates, best first. */
+function bars(candidates) {
+  return el(
+    "ul",
+    { class: "id-bars", "data-testid": "id-candidates" },
+    ...(candidates || []).slice(0, TOP_N).map((c) =>
+      el(
+        "li",
+        { dataset: { name: c.name, probability: c.probability }, class: c.name === "unknown" ? "unknown" : "" },
+        el("span", { class: "id-name", title: c.group ?? "" }, label(c.name)),
+        el(
+          "span",
+          { class: "id-bar" },
+          fill(c.probability),
+        ),
+        el("span", { class: "id-p mono" }, pct(c.probability)),
+      ),
+    ),
+  );
+}
+
+/** "e = 1234 ± 56 W s½ m⁻² K⁻¹ (1180–1290)", or why there is no estimate. */
+function effusivityLine(ev) {
+  if (ev.effusivity == null) return "effusivity: no estimate (the transient could not be fitted)";
+  const e = Number(ev.effusivity);
+  const sd = ev.uncertainty != null ? e * Number(ev.uncertainty) : null;
+  const range = ev.effusivity_low != null && ev.effusivity_high != null ? ` (${fmt(ev.effusivity_low, 0)}–${fmt(ev.effusivity_high, 0)})` : "";
+  return `e = ${fmt(e, 0)}${sd != null ? ` ± ${fmt(sd, 0)}` : ""} ${E_UNIT}${range}`;
+}
+
+export function renderIdentification(root, ev) {
+  const unknown = ev.best === "unknown";
+  const top = (ev.candidates || [])[0];
+  const headline = unknown
+    ? el("b", { class: "id-best unknown", "data-testid": "id-best" }, "unknown: nothing in the library fits")
+    : el("b", { class: "id-best", "data-testid": "id-best" }, `${label(ev.best)} ${top ? pct(top.probability) : ""}`);
+  const group = ev.group && !unknown ? el("span", { class: "muted" }, ` · ${label(ev.group)} ${pct(ev.group_probability)}`) : null;
+  root.replaceChildren(
+    el("div", { class: "id-head" }, headline, group),
+    bars(ev.candidates),
+    el("div", { class: "mono", "data-testid": "id-effusivity" }, effusivityLine(ev)),
+    el(
+      "div",
+      { class: "muted mono", "data-testid": "id-after" },
+      ev.after_s != null ? `decided ${fmt(ev.after_s, 2)} s after contact` : "decided at contact end",
+      ev.object_temp_c != null ? ` · object ≈ ${fmt(ev.object_temp_c, 1)} °C` : "",
+    ),
+  );
+  root.dataset.state = "decided";
+  root.dataset.best = ev.best ?? "";
+}
+
+export function initIdentification() {
+  const root = $("#id-body");
+  const history = [];
+  if (!root) return;
+  document.addEventListener("teletherm:event", (e) => {
+    const ev = e.detail || {};
+    if (ev.type === "identification") {
+      renderIdentification(root, ev);
+      history.unshift(ev.best === "unknown" ? "unknown" : label(ev.best));
+      history.length = Math.min(history.length, HISTORY_N);
+      $("#id-history").textContent = `recent: ${history.join(" · ")}`;
+    } else if (ev.type === "event" && ev.event === "contact" && ev.contact) {
+      root.dataset.state = "identifying";
+      root.dataset.best = "";
+      root.replaceChildren(el("span", { class: "muted" }, "contact: identifying…"));
+    }
+  });
+}
