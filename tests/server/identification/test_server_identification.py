@@ -66,7 +66,9 @@ def test_a_touch_yields_one_identification_event_on_the_telemetry(server: Server
     names = [c["name"] for c in ev["candidates"]]
     assert "glass" in names[:3], ev
     probs = [c["probability"] for c in ev["candidates"]]
-    assert probs == sorted(probs, reverse=True) and 0 < sum(probs) <= 1.0 + 1e-6
+    # each probability is rounded to 4 decimals on the wire: the sum may exceed 1 by 5e-5 each
+    assert probs == sorted(probs, reverse=True)
+    assert 0 < sum(probs) <= 1.0 + 5e-5 * len(probs)
     assert ev["effusivity"] is not None and ev["uncertainty"] is not None
     assert ev["object_temp_c"] == pytest.approx(12.0, abs=2.0)
 
