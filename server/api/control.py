@@ -16,21 +16,25 @@ value is a 422 whose `detail[0].loc` names the field, in FastAPI's own error sha
     POST /api/sim/touch               {"material": "aluminum", "object_temp_c": 23.0}
     POST /api/sim/release
 
-Every route needs the experimenter's token except the e-stop: stopping the drive is always
-safe, so anyone who can reach the station may do it (the subject included); only the
-experimenter can reset.
+Every route needs the experimenter's token. The e-stop also takes a subject's scope: the join
+code of a live session (`?code=` or the `X-Join-Code` header), because a subject stopping the
+stimulus is a safety feature; anonymous callers get a 401 (issue 8: no local process or
+cross-site form may stop a running experiment). Only the experimenter can reset.
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 from typing import Any
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, Header, HTTPException, Query, Request, status
 from pydantic import BaseModel, Field
 
 from drivers.sim.materials import MATERIALS
+from server.api.auth import is_experimenter
 from server.api.deps import Experimenter, RuntimeDep
+from server.api.subject import live_session_for_code
 from server.control.limits import FIELDS, LimitsError, SafetyLimits, check_neutral
 from server.runtime.service import CommandFailed, Runtime
 from server.settings import KNOWN_COUPLINGS
@@ -147,8 +151,24 @@ async def put_limits(
 
 
 @router.post("/api/control/estop", summary="Emergency stop: both drives off at the next tick")
-async def estop(runtime: RuntimeDep, body: EstopIn | None = None) -> dict[str, Any]:
+async def estop(
+    request: Request,
+    runtime: RuntimeDep,
+    body: EstopIn | None = None,
+    code: str | None = Query(None, max_length=64, description="a live session's join code"),
+    x_join_code: str | None = Header(None, max_length=64),
+) -> dict[str, Any]:
     reason = body.reason if body is not None else "e-stop (REST)"
+    if not is_experimenter(request):
+        join = code or x_join_code
+        session_id = await asyncio.to_thread(live_session_for_code, request, join)
+        if session_id is None:
+            raise HTTPException(
+                status.HTTP_401_UNAUTHORIZED,
+                detail="experimenter token or a live session's join code required",
+                headers={"WWW-Authenticate": "Bearer"},
+            )
+        reason = f"subject of session {session_id}: {reason}"
     return await _send(runtime, "estop", reason=reason)
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect
 from pydantic import ValidationError
+from starlette.requests import HTTPConnection
 
 from server.api.experiment_schemas import SubjectAnswer, SubjectMessage
 from server.api.experiments import Service, get_service
@@ -31,8 +32,30 @@ from server.experiments.runner import RunnerError
 from server.experiments.service import ExperimentService
 
 router = APIRouter(tags=["subject"])
+#: Session states in which a join code gives its subject the e-stop (server/api/control.py).
+LIVE_STATES = frozenset({"created", "running", "paused"})
 WAITING: dict[str, Any] = {"type": "wait", "version": 0, "message": "please wait"}
 DONE: dict[str, Any] = {"type": "done", "version": 0, "message": "the session has ended"}
+
+
+def live_session_for_code(conn: HTTPConnection, code: str | None) -> int | None:
+    """The session a join code opens, when that session is live (created, running or paused,
+    code not expired); else None. The subject's only reach beyond its prompt: the e-stop
+    (`POST /api/control/estop?code=...`), because a subject stopping the stimulus is a safety
+    feature. Blocking (one database read): call it off the event loop."""
+    service = getattr(conn.app.state, "experiments", None)
+    if not code or service is None:
+        return None
+    try:
+        session_id = service.channel_for_code(code)[0]
+    except RunnerError:
+        return None
+    from server.storage.models import ExperimentSession
+
+    with service.factory() as db:
+        row = db.get(ExperimentSession, session_id)
+        live = row is not None and str(row.state) in LIVE_STATES
+    return session_id if live else None
 
 
 def _channel(service: ExperimentService, code: str) -> tuple[int, SubjectChannel | None]:

@@ -39,12 +39,7 @@ PUBLIC: dict[tuple[str, str], str] = {
 
 #: Routes that are public on purpose although the issue asks for a token, with the reason; each
 #: is xfail(strict) so that the test flips red once it is fixed (then remove the entry).
-KNOWN_GAPS: dict[tuple[str, str], str] = {
-    ("POST", "/api/control/estop"): (
-        "server/api/control.py: estop has no Experimenter (or subject-scope) dependency, so any "
-        "local process or any web page's cross-site form POST can stop a running experiment"
-    ),
-}
+KNOWN_GAPS: dict[tuple[str, str], str] = {}
 
 PARAMS = {"code": "ZZZZZZ", "name": "console.js", "path": "x"}
 

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import socket
 import sqlite3
 import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -178,8 +180,12 @@ def test_estop_makes_the_drive_safe_at_the_next_tick(server: Server) -> None:
             while not (tel.frames and tel.column("drive_on").size > 20):
                 tel.add(await ws.recv())
             assert tel.column("drive_on")[-1] == 1.0  # flux-temperature holds the display
+            status, _ = await asyncio.to_thread(
+                server.request, "POST", "/api/control/estop", {"reason": "anonymous"}, False
+            )
+            assert status == 401  # issue 8: no anonymous caller stops the station
             status, reply = await asyncio.to_thread(
-                server.request, "POST", "/api/control/estop", {"reason": "test"}, False
+                server.request, "POST", "/api/control/estop", {"reason": "test"}
             )
             assert status == 200, reply
             while tel.column("tick").size == 0 or tel.column("tick")[-1] < reply["tick"] + 3:
@@ -198,9 +204,64 @@ def test_estop_makes_the_drive_safe_at_the_next_tick(server: Server) -> None:
     health = server.get("/api/health", auth=False)
     assert health["safety"]["estop"] is True and health["status"] == "degraded"
     status, _ = server.request("POST", "/api/control/reset", auth=False)
-    assert status == 401  # anyone may stop; only the experimenter may reset
+    assert status == 401  # only the experimenter may reset
     status, body = server.request("POST", "/api/control/reset")
     assert status == 200 and body["reset"] is True
+
+
+SCOPE_PROTOCOL = {
+    "kind": "nafc",
+    "name": "estop-scope",
+    "prompt": {"question": "Which felt colder?"},
+    "conditions": [
+        {
+            "name": "cu-oak",
+            "target": {"type": "virtual", "material": "copper", "temp_c": 24},
+            "foils": [{"type": "virtual", "material": "oak", "temp_c": 24}],
+            "repetitions": 1,
+        }
+    ],
+}
+
+
+def _estop_as_subject(server: Server, query: str, headers: dict[str, str]) -> tuple[int, Any]:
+    req = urllib.request.Request(
+        server.base + "/api/control/estop" + query,
+        data=b'{"reason": "hot"}',
+        method="POST",
+        headers={"Content-Type": "application/json", **headers},
+    )
+    try:
+        with urllib.request.urlopen(req, timeout=10) as resp:
+            return int(resp.status), json.loads(resp.read())
+    except urllib.error.HTTPError as exc:
+        return int(exc.code), None
+
+
+def test_a_subject_of_a_live_session_may_estop_and_nobody_else(server: Server) -> None:
+    status, subject = server.request("POST", "/api/subjects", {"code": "S-estop"})
+    assert status == 201, subject
+    status, proto = server.request("POST", "/api/protocols", {"definition": SCOPE_PROTOCOL})
+    assert status == 201, proto
+    status, session = server.request(
+        "POST", "/api/sessions", {"subject_id": subject["id"], "protocol_id": proto["id"]}
+    )
+    assert status == 201, session
+    code = session["join_code"]
+    try:
+        assert _estop_as_subject(server, "?code=AAAAAAAA", {})[0] == 401  # unknown code
+        assert _estop_as_subject(server, "", {"Authorization": f"Bearer {code}"})[0] == 401
+        status, reply = _estop_as_subject(server, f"?code={code}", {})
+        assert status == 200 and reply["safety"]["estop"] is True
+        assert reply["reason"] == f"subject of session {session['id']}: hot"
+        assert server.request("POST", "/api/control/reset")[0] == 200
+        status, reply = _estop_as_subject(server, "", {"X-Join-Code": code})
+        assert status == 200 and reply["safety"]["estop"] is True
+        # the subject's code opens nothing else of the controls
+        status, _ = server.request("POST", f"/api/control/reset?code={code}", auth=False)
+        assert status == 401
+    finally:
+        server.request("POST", "/api/control/reset")
 
 
 def test_limits_are_validated_against_the_supervisor(server: Server) -> None:
