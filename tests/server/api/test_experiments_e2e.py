@@ -5,6 +5,7 @@ into pandas/numpy with the right numbers."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import io
 import itertools
 import json
@@ -362,3 +363,88 @@ def test_a_killed_server_loses_no_answer(server: Server) -> None:
     started = pd.Timestamp(trials[-1]["started_at"]).timestamp()
     lost_s = killed_at - (started + n / RATE_HZ)
     assert n > 0 and lost_s < 1.0 + 0.3  # at most the last second (+ this test's own latency)
+
+
+RAMPS = {
+    "kind": "method_of_limits",
+    "name": "qst-short",
+    "baseline_c": 32.0,
+    "ramp_rate_c_per_s": 3.0,
+    "return_rate_c_per_s": 6.0,
+    "adapt_s": 0.5,
+    "cutoff_cold_c": 26.0,
+    "cutoff_warm_c": 38.0,
+    "ramps": [{"direction": "cold", "repetitions": 1}, {"direction": "warm", "repetitions": 1}],
+}
+
+
+def test_method_of_limits_ramps_the_real_display(server: Server) -> None:
+    """The runner ramps the display through `display_setpoint`; the simulated display follows
+    (telemetry), the subject's "stop" ends each ramp, and the session completes."""
+    subject = post(server, "/api/subjects", {"code": "S-e2e-mol"}, want=201)
+    proto = post(server, "/api/protocols", {"definition": RAMPS}, want=201)
+    session = post(
+        server,
+        "/api/sessions",
+        {"subject_id": subject["id"], "protocol_id": proto["id"], "seed": 1},
+        want=201,
+    )
+    stops: list[float] = []
+    display: list[float] = []
+
+    async def subject_stops() -> None:
+        """Says "stop" 1 s after each ramp starts (~3 C from baseline at 3 C/s)."""
+        async with connect(f"{server.ws}/ws/subject/{session['join_code']}") as ws:
+            end = time.monotonic() + 90
+            while time.monotonic() < end:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
+                if msg["type"] == "done":
+                    return
+                assert msg["type"] != "error", msg
+                if msg["type"] == "prompt":
+                    await asyncio.sleep(1.0)
+                    stops.append(time.monotonic())
+                    await ws.send(
+                        json.dumps(
+                            {"type": "answer", "prompt_id": msg["prompt_id"], "answer": "stop"}
+                        )
+                    )
+            raise AssertionError("the session did not finish in time")
+
+    async def watch_display(done: asyncio.Event) -> None:
+        tel_url = f"{server.ws}/ws/telemetry?token={TOKEN}&rate=50&history=0"
+        async with connect(tel_url, max_size=None) as ws:
+            while not done.is_set():
+                with contextlib.suppress(TimeoutError):
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 0.5))
+                    if msg["type"] == "samples":
+                        display.extend(v for v in msg["data"]["T_display_c"] if v is not None)
+
+    async def scenario() -> None:
+        done = asyncio.Event()
+        watcher = asyncio.create_task(watch_display(done))
+        task = asyncio.create_task(subject_stops())
+        await asyncio.sleep(0.3)
+        await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
+        try:
+            await task
+        finally:
+            done.set()
+            await watcher
+
+    asyncio.run(scenario())
+    live = server.get(f"/api/sessions/{session['id']}")
+    assert live["state"] == "complete", diagnose(server, session["id"])
+    df = pd.read_csv(
+        io.BytesIO(raw_get(server, f"/api/sessions/{session['id']}/export?format=csv"))
+    )
+    assert len(df) == 2 and (df["state"] == "complete").all(), df.to_dict("records")
+    assert len(stops) == 2
+    # the display itself went ~3 C below and then above the 32 C baseline (hand-computed: 3 C/s
+    # for ~1 s; wide bounds for a loaded machine, but far outside the neutral hold's +-0.5 C)
+    temps = np.asarray(display)
+    assert temps.size > 50
+    assert temps.min() < 30.5 and temps.max() > 33.5, (temps.min(), temps.max())
+    assert temps.min() > 26.0 - 0.5 and temps.max() < 38.0 + 0.5  # never past the cut-offs
+    health = server.get("/api/health", auth=False)
+    assert health["control"]["display_setpoint_c"] is None  # handed back to the coupling
