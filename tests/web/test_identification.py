@@ -79,7 +79,10 @@ def test_panel_names_the_touched_material(console_100hz: Any, server: Server) ->
         assert copper["effusivity"].startswith("e = ") and "±" in copper["effusivity"], copper
         assert "s after contact" in copper["after"], copper
 
-        cork = _touch_and_read(page, "cork", 30.0)
+        # At 18 C, a step of >10 K from the robot finger near the neutral zone: a small step
+        # (cork at 30 C) leaves the foams' tiny flux in the sensor noise, and cork and
+        # polystyrene foam (both e < 200) then trade places (docs/identification.md).
+        cork = _touch_and_read(page, "cork", 18.0)
         assert cork["best"] == "cork", cork
         assert cork["bars"][0]["name"] == "cork", cork
         # cork's tabulated effusivity is ~160 (Incropera Table A.3); the estimate shown is of

@@ -390,8 +390,12 @@ export function initReport({ plots }) {
   sel.addEventListener("change", refresh);
   document.addEventListener("teletherm:tab", async (ev) => {
     if (ev.detail !== "report") return;
-    const items = await loadSessionsInto(sel, sel.value || window.teletherm.currentSession?.()).catch(() => []);
-    if (!sel.value && items.length) sel.value = String(items[items.length - 1].id);
+    const want = sel.value || window.teletherm.currentSession?.();
+    const items = await loadSessionsInto(sel, want).catch(() => []);
+    // Nothing chosen yet (the <select> falls back to its first option): open the newest session.
+    if (items.length && !items.some((s) => String(s.id) === String(want))) {
+      sel.value = String(Math.max(...items.map((s) => Number(s.id))));
+    }
     refresh();
   });
 }
