@@ -448,3 +448,6 @@ def test_method_of_limits_ramps_the_real_display(server: Server) -> None:
     assert temps.min() > 26.0 - 0.5 and temps.max() < 38.0 + 0.5  # never past the cut-offs
     health = server.get("/api/health", auth=False)
     assert health["control"]["display_setpoint_c"] is None  # handed back to the coupling
+    # tests/conftest.py: test servers inherit TELETHERM_REALTIME=false unless they ask (several
+    # SCHED_FIFO spinning loops at once exhaust this 2-core machine's real-time budget)
+    assert health["loop"]["policy"] == "SCHED_OTHER"

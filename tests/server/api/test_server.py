@@ -53,6 +53,9 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         TELETHERM_RATE=str(RATE_HZ),
         TELETHERM_COUPLING="flux-temperature",
         TELETHERM_WS_QUEUE_FRAMES="8",
+        # Real-time, explicitly: these tests check the loop's rate and tick-exact e-stop on a
+        # loaded machine (every other test server runs SCHED_OTHER, tests/conftest.py).
+        TELETHERM_REALTIME="true",
     )
     with srv:
         yield srv
@@ -78,6 +81,7 @@ def test_health_needs_no_token_and_reports_the_loop(server: Server) -> None:
         0 <= loop["lateness_us"]["p50"] <= loop["lateness_us"]["p99"] <= loop["lateness_us"]["max"]
     )
     assert loop["missed_deadlines"] >= 0
+    assert loop["policy"] == "SCHED_FIFO"  # asked for below (tests/conftest.py: off by default)
     assert health["safety"]["state"] == "ok" and health["safety"]["estop"] is False
     (link,) = health["links"].values()
     assert link["connected"] is True and link["frames_rx"] > 0
