@@ -176,14 +176,24 @@ def delete_subject(subject_id: int, _: Experimenter, factory: Factory) -> None:
 
 
 # -- protocols --------------------------------------------------------------------------------
+def _invalid(loc: list[str], msg: str, kind: str = "value_error") -> HTTPException:
+    """A 422 in FastAPI's own list form (what `/openapi.json` declares and the console reads)."""
+    return HTTPException(422, [{"loc": ["body", *loc], "msg": msg, "type": kind}])
+
+
 def _parse_definition(body: ProtocolCreate) -> Any:
+    field = "definition" if body.definition is not None else "definition_text"
     source: Any = body.definition if body.definition is not None else body.definition_text
     if source is None:
-        raise HTTPException(422, "give `definition` (object) or `definition_text` (JSON/YAML)")
+        msg = "give `definition` (object) or `definition_text` (JSON/YAML)"
+        raise _invalid(["definition"], msg, "missing")
     try:
         return load_definition(source)
     except DefinitionError as exc:
-        raise HTTPException(422, {"message": str(exc), "errors": exc.errors}) from exc
+        if not exc.errors:  # unparseable text, no mapping, unknown kind: the field as a whole
+            raise _invalid([field], str(exc)) from exc
+        detail = [{**e, "loc": ["body", field, *e["loc"]]} for e in exc.errors]
+        raise HTTPException(422, detail) from exc
 
 
 @router.get("/protocols/schema")
@@ -239,7 +249,8 @@ def replace_protocol(
         if row.locked or used:
             raise HTTPException(409, "this version is in use and immutable; POST a new version")
         if definition.name != row.name:
-            raise HTTPException(422, "the name is the protocol's identity; POST to rename")
+            msg = "the name is the protocol's identity; POST to rename"
+            raise _invalid(["definition", "name"], msg)
         row.kind = definition.kind
         row.definition = definition.model_dump(mode="json")
         if body.description is not None:

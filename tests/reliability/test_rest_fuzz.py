@@ -38,17 +38,7 @@ TOTAL_EXAMPLES = 100
 
 #: Problems found and reported to the owner, not fixed yet: (label prefix, problem prefix) ->
 #: where. Only these make the test xfail; any other problem fails it. Remove an entry once fixed.
-KNOWN_GAPS: dict[tuple[str, str], str] = {
-    ("POST /api/protocols ", "Response violates schema"): (
-        "server/api/experiments.py raises HTTPException(422, <str or {message, errors}>) while "
-        "the schema declares FastAPI's HTTPValidationError (detail: list of {loc, msg, type}); "
-        "declare its 422 model or raise the list form (loc naming `definition`)"
-    ),
-    (
-        "PUT /api/protocols/{protocol_id} ",
-        "Response violates schema",
-    ): "same as POST /api/protocols",
-}
+KNOWN_GAPS: dict[tuple[str, str], str] = {}
 #: A body-level error may only say "body" when there is no field to name.
 BODY_LEVEL_TYPES = {"json_invalid", "missing", "model_attributes_type", "dict_type", "model_type"}
 

@@ -144,7 +144,8 @@ async def test_crud_conflicts_and_validation(client: httpx.AsyncClient) -> None:
     bad = await client.post(
         "/api/protocols", json={"definition": {**DEF, "items": [DEF["items"][0]]}}, headers=AUTH
     )
-    assert bad.status_code == 422 and bad.json()["detail"]["errors"][0]["loc"][-1] == "items"
+    assert bad.status_code == 422 and bad.json()["detail"][0]["loc"][:2] == ["body", "definition"]
+    assert bad.json()["detail"][0]["loc"][-1] == "items"
     yaml_text = "kind: method_of_limits\nname: qst\nramp_rate_c_per_s: 1.5\n"
     r = await client.post("/api/protocols", json={"definition_text": yaml_text}, headers=AUTH)
     assert r.status_code == 201 and r.json()["definition"]["ramp_rate_c_per_s"] == 1.5
