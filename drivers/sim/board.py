@@ -34,7 +34,7 @@ from drivers.base import (
     LinkStats,
     Side,
 )
-from drivers.sim.materials import Material, get_material
+from drivers.sim.materials import MATERIALS, Material, get_material
 from drivers.sim.plant import Plant, PlantConfig
 
 #: Catch-up beyond this many internal steps in one read uses coarse steps (a paused host).
@@ -87,6 +87,7 @@ class SimBoard:
             simulated=True,
         )
         self._connected = False
+        self._prepared = False
         self._t0: float | None = None
         self._commands: dict[Side, DriveCommand] = {s: DriveCommand.off() for s in Side}
         self._last_command_s: float = 0.0
@@ -107,6 +108,14 @@ class SimBoard:
         return self._info
 
     def connect(self) -> None:
+        """Start-up: also prepares every catalogue material's matrices (Plant.prepare, ~30 ms
+        in all), so `touch`/`release` of a catalogue object never computes inside a tick (a
+        first use cost 1-80 ms, a missed deadline at 1 kHz). Virtual objects of arbitrary
+        properties still compute on their first touch."""
+        if not self._prepared:
+            objects = [m for m in MATERIALS.values() if m.name != "skin"]
+            self.plant.prepare(objects, self.step_s)
+            self._prepared = True
         self._connected = True
         self._t0 = None
         self._stats.connected = True

@@ -31,6 +31,7 @@ Imports numpy and drivers (base, sim) only.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -264,6 +265,30 @@ def _outputs(lay: _Layout, cfg: PlantConfig, contact: bool) -> FloatArray:
     return out
 
 
+_Caches = tuple[
+    dict[tuple[str, float, float], "_Layout"], dict[tuple[int, bool, float], FloatArray]
+]
+#: Networks and discretisations per PlantConfig (read-only once built), shared by every Plant of
+#: an equal config so that preparing the catalogue (SimBoard.connect) is paid once per process;
+#: the few most recent configs only (a parameter sweep must not grow memory).
+_SHARED: dict[PlantConfig, _Caches] = {}
+_SHARED_MAX = 4
+
+
+def _shared_caches(config: PlantConfig) -> _Caches:
+    try:
+        hash(config)
+    except TypeError:  # a config with an unhashable part: caches of its own
+        return ({}, {})
+    caches = _SHARED.pop(config, None)
+    if caches is None:
+        caches = ({}, {})
+        while len(_SHARED) >= _SHARED_MAX:
+            del _SHARED[next(iter(_SHARED))]  # the least recently used
+    _SHARED[config] = caches  # most recent last
+    return caches
+
+
 class Plant:
     """Both sides of the teleoperator; see the module docstring. Not thread-safe.
 
@@ -280,8 +305,7 @@ class Plant:
         self._contact = False
         self._contact_changed_s = -1e9
         self._material = self.config.material
-        self._layouts: dict[tuple[str, float, float], _Layout] = {}
-        self._disc: dict[tuple[int, bool, float], FloatArray] = {}
+        self._layouts, self._disc = _shared_caches(self.config)
         cfg = self.config
         self._set_material(self._material)
         lay = self._lay
@@ -300,7 +324,8 @@ class Plant:
         self._m_dt, self._m_contact, self._m_lay = 1e-3, self._contact, self._lay
 
     # -- structure -------------------------------------------------------------------------
-    def _set_material(self, material: Material) -> None:
+    def _layout_for(self, material: Material) -> _Layout:
+        """The network of the plant touching `material` (built once per material, cached)."""
         key = (material.name, material.effusivity, material.diffusivity)
         lay = self._layouts.get(key)
         if lay is None:
@@ -313,6 +338,10 @@ class Plant:
                 lay.out[contact] = _outputs(lay, self.config, contact)
             assert lay is not None
             self._layouts[key] = lay
+        return lay
+
+    def _set_material(self, material: Material) -> None:
+        lay = self._layout_for(material)
         self._lay = lay
         self._material = material
         mod = self.config.module
@@ -322,10 +351,24 @@ class Plant:
 
     def _matrix(self, dt_s: float, contact: bool | None = None) -> FloatArray:
         contact = self._contact if contact is None else contact
-        key = (id(self._lay), contact, dt_s)
+        return self._disc_for(self._lay, contact, dt_s)
+
+    def prepare(self, materials: Iterable[Material], dt_s: float) -> None:
+        """Build, ahead of time, what touching each of `materials` and stepping by `dt_s` need
+        (the network and both contact states' discretisations, ~1-2 ms each on this machine,
+        up to tens of ms when it is loaded), so a later `touch`/`release` inside a real-time
+        tick only switches to cached matrices. The physics is the same: the very matrices a
+        first `touch` would have computed."""
+        for material in materials:
+            lay = self._layout_for(material)
+            for contact in (False, True):
+                self._disc_for(lay, contact, dt_s)
+
+    def _disc_for(self, lay: _Layout, contact: bool, dt_s: float) -> FloatArray:
+        key = (id(lay), contact, dt_s)
         m = self._disc.get(key)
         if m is None:
-            phi, gamma = discretize(self._lay.a[contact], self._lay.b[contact], dt_s)
+            phi, gamma = discretize(lay.a[contact], lay.b[contact], dt_s)
             m = np.ascontiguousarray(np.hstack([phi, gamma]))
             # Entries below 1e-30 are physically nothing, but their products with the state can
             # underflow into subnormal numbers, which multiply ~100x slower on x86.
