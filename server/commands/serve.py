@@ -12,8 +12,10 @@ stops the server: the loop puts both sides in the safe state before the boards a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import socket
 import sys
+from collections.abc import Iterator
 from typing import Any
 
 
@@ -115,6 +117,28 @@ def warn_if_exposed(host: str) -> None:
     )
 
 
+def _server_class() -> type:
+    import uvicorn
+
+    class CleanExitServer(uvicorn.Server):
+        """uvicorn re-raises the SIGINT/SIGTERM it caught once it has shut down (so the
+        process dies of the signal: exit 130 or -15). Our lifespan has by then put both sides
+        in the safe state and closed everything: a signal-initiated stop is a clean stop, exit 0.
+        """
+
+        @contextlib.contextmanager
+        def capture_signals(self) -> Iterator[None]:
+            with super().capture_signals():
+                try:
+                    yield
+                finally:
+                    captured = getattr(self, "_captured_signals", None)
+                    if isinstance(captured, list):
+                        captured.clear()
+
+    return CleanExitServer
+
+
 def serve(settings: Any) -> int:
     import uvicorn
 
@@ -133,7 +157,7 @@ def serve(settings: Any) -> int:
         log_level="info",
         access_log=False,
     )
-    server = uvicorn.Server(config)
+    server = _server_class()(config)
     url = login_url(settings.host, settings.port, app.state.token)
     mode = "simulator" if settings.simulated else "boards"
 

@@ -120,7 +120,7 @@ def test_serve_on_the_emulator_goes_safe_on_exit_and_restarts(
         assert link["connected"] and link["frames_rx"] > 0
         assert _driving(server, emulator), "the coupling never drove the board"
         with OffWatcher(emulator) as watcher:
-            assert server.stop() == 130  # Ctrl-C's conventional status, after a full shutdown
+            assert server.stop() == 0  # Ctrl-C after a full, safe shutdown: a clean exit
     finally:
         server.stop()
     assert "Application shutdown complete" in server.log()
