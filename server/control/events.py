@@ -47,6 +47,7 @@ class Cause(StrEnum):
     DISPLAY_UNDER_TEMP = "display_under_temp"
     DISPLAY_RATE = "display_rate"
     WARM_DWELL = "warm_dwell"
+    LOOP_OVERRUN = "loop_overrun"  # the loop lost its rate (server.control.loop.OverrunWatch)
     ESTOP = "estop"
 
 
@@ -67,6 +68,7 @@ ACTION: dict[Cause, SafeAction] = {
     Cause.DISPLAY_OVER_TEMP: SafeAction.NEUTRAL,
     Cause.DISPLAY_UNDER_TEMP: SafeAction.NEUTRAL,
     Cause.WARM_DWELL: SafeAction.NEUTRAL,
+    Cause.LOOP_OVERRUN: SafeAction.OFF,
     Cause.ESTOP: SafeAction.OFF,
 }
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -194,6 +195,64 @@ class LatencyStats:
 # one tick
 
 
+class OverrunWatch:
+    """The persistence rule for missed deadlines: a loop that can no longer keep its rate trips.
+
+    One slow tick (a GC pause, a page fault) skips some deadlines and is only counted. A loop
+    whose ticks are late again and again has lost its rate: its commands act on old readings and
+    the supervisor's own time-based checks sample too seldom. `update` is fed every tick's
+    lateness; it returns True while, over the deadlines of the last `window_s`, more than
+    `max_missed_fraction` were missed (no tick started within one period) *and* at least
+    `min_late_ticks` ticks were late — the second condition keeps one long stall (a single late
+    tick, however long) a counted event, not a fault. Defaults: 1 s window, half the deadlines
+    missed, 20 late ticks (at 1 kHz, every tick 2 ms late trips in under 1 s; one 200 ms tick
+    misses 200 of ~1200 deadlines and does not).
+    """
+
+    def __init__(
+        self,
+        rate_hz: float,
+        window_s: float = 1.0,
+        max_missed_fraction: float = 0.5,
+        min_late_ticks: int = 20,
+    ) -> None:
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+        self.period_us = 1e6 / rate_hz
+        self.window_deadlines = max(1, round(window_s * rate_hz))
+        self.max_missed_fraction = max_missed_fraction
+        self.min_late_ticks = min_late_ticks
+        self._ticks: deque[int] = deque()  # missed deadlines before each tick in the window
+        self._deadlines = 0  # deadlines the window covers (1 + missed per tick)
+        self._missed = 0
+        self._late = 0  # ticks in the window with missed > 0
+
+    @property
+    def missed_fraction(self) -> float:
+        return self._missed / self._deadlines if self._deadlines else 0.0
+
+    @property
+    def late_ticks(self) -> int:
+        return self._late
+
+    def update(self, lateness_us: float) -> bool:
+        """Record one tick started `lateness_us` after its deadline; True if the rule holds."""
+        missed = int(lateness_us // self.period_us) if lateness_us >= self.period_us else 0
+        self._ticks.append(missed)
+        self._deadlines += 1 + missed
+        self._missed += missed
+        self._late += missed > 0
+        while self._deadlines - (1 + self._ticks[0]) >= self.window_deadlines:
+            old = self._ticks.popleft()
+            self._deadlines -= 1 + old
+            self._missed -= old
+            self._late -= old > 0
+        return (
+            self._late >= self.min_late_ticks
+            and self._missed > self.max_missed_fraction * self._deadlines
+        )
+
+
 def _value(cmd: DriveCommand | None) -> float:
     return 0.0 if cmd is None or cmd.mode is DriveMode.OFF else cmd.value
 
@@ -213,6 +272,7 @@ class ControlLoop:
         controller: Controller,
         supervisor: SupervisorLike,
         truth: Callable[[], tuple[float, float]] | None = None,
+        rate_hz: float | None = None,
     ) -> None:
         self.boards = tuple(boards)
         self.controller = controller
@@ -235,6 +295,8 @@ class ControlLoop:
         }
         self.last_readings: dict[Side, ChannelReading] = {}
         self.ticks = 0
+        #: The persistent-overrun rule, when the loop knows its rate (`rate_hz`).
+        self.overrun = OverrunWatch(rate_hz) if rate_hz is not None else None
 
     def read(self, now_s: float) -> dict[Side, ChannelReading]:
         readings: dict[Side, ChannelReading] = {}
@@ -251,6 +313,8 @@ class ControlLoop:
         readings = self.read(now_s)
         sup = self.supervisor
         sup.check(now_s, readings)
+        if self.overrun is not None and self.overrun.update(lateness_us):
+            self._trip_overrun(now_s, lateness_us)
         master = readings[Side.MASTER]
         slave = readings[Side.SLAVE]
         cmd_m, cmd_s = self.controller.update(master, slave)
@@ -287,6 +351,30 @@ class ControlLoop:
         if self.truth is not None:
             row.extend(self.truth())
         return row
+
+    def _trip_overrun(self, now_s: float, lateness_us: float) -> None:
+        """Latch `loop_overrun` through the supervisor's trip path (after `check`, so the cause
+        stays active, and a reset refused, while the rule holds; before `filter`, so this
+        tick's commands are already the safe ones)."""
+        watch = self.overrun
+        assert watch is not None
+        message = (
+            f"loop overrun: {watch.missed_fraction:.0%} of the deadlines of the last "
+            f"{watch.window_deadlines} missed ({watch.late_ticks} late ticks)"
+        )
+        trip = getattr(self.supervisor, "trip", None)
+        if trip is None:  # a supervisor without causes: the e-stop is the safe state it has
+            self.supervisor.estop(message)
+            return
+        trip(
+            now_s,
+            "loop_overrun",
+            message,
+            missed_fraction=watch.missed_fraction,
+            late_ticks=float(watch.late_ticks),
+            window_deadlines=float(watch.window_deadlines),
+            lateness_us=lateness_us,
+        )
 
     def command(self, commands: Mapping[Side, DriveCommand]) -> None:
         """Send each side's command to the board carrying it (one call per board)."""

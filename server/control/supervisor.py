@@ -163,6 +163,12 @@ class Supervisor:
         self._events.append(SafetyEvent(t, "reset", "reset", "cleared: " + ", ".join(cleared)))
         return True
 
+    def trip(self, now_s: float, cause: Cause | str, message: str, **values: float) -> None:
+        """Latch a fault found outside `check` (the loop's overrun rule): the same path, event
+        and safe action as a trip of `check`'s own. Call it after `check` in a tick: the cause
+        then counts as still present for `reset` until the next check."""
+        self._trip(now_s, Cause(cause), None, message, **values)
+
     def _trip(
         self,
         now_s: float,

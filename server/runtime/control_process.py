@@ -196,7 +196,9 @@ class ControlRuntime:
             board.connect()
         controller = build_controller(spec, spec.coupling, spec.gains, spec.neutral_c)
         supervisor = resolve(spec.supervisor_factory)(spec)
-        self.loop = ControlLoop(self.boards, controller, supervisor, truth=_truth_of(self.boards))
+        self.loop = ControlLoop(
+            self.boards, controller, supervisor, truth=_truth_of(self.boards), rate_hz=spec.rate_hz
+        )
         self.stats = LatencyStats(spec.rate_hz, spec.stats_window_s)
         self.counters = SchedulerCounters()
         per_batch = max(1, round(spec.publish_period_s * spec.rate_hz))

@@ -82,8 +82,6 @@ def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server
     persistent = health["loop"]["missed_deadlines"] - t_ticks1["missed_deadlines"]
     print(f"persistent overrun: {persistent} missed in 2 s; safety {health['safety']['state']}")
     assert persistent > 500, "the slow controller did not slow the loop"  # of ~2000 deadlines
-    if health["safety"]["state"] == "ok" and not health["safety"].get("estop"):
-        pytest.xfail(
-            "server/runtime/control_process.py / server/control/supervisor.py: persistent missed "
-            "deadlines are counted but never trip the supervisor into the safe state"
-        )
+    # server.control.loop.OverrunWatch: over half the deadlines of 1 s missed -> latched trip
+    assert health["safety"]["state"] != "ok", health["safety"]
+    assert "loop_overrun" in health["safety"]["faults"], health["safety"]
