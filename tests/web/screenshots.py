@@ -85,6 +85,7 @@ def main() -> int:
                 )
                 raise
             page.wait_for_timeout(800)
+            page.evaluate("window.scrollTo(0, 0)")  # the clicks above scrolled the page
             OUT.mkdir(parents=True, exist_ok=True)
             page.screenshot(path=str(OUT / "console.png"))
             sub.screenshot(path=str(OUT / "subject.png"))

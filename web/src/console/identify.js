@@ -83,18 +83,30 @@ export function renderIdentification(root, ev) {
   root.dataset.best = ev.best ?? "";
 }
 
+/**
+ * A decision can arrive after the NEXT contact has begun (short stimulus intervals: it comes up
+ * to ~1 s after its own contact). Its `contact_t_s` and the contact event's `t_s` are on the
+ * same clock (the samples' t_s), so such a late frame goes to the history only, never over the
+ * current contact's "identifying…".
+ */
+const SAME_CONTACT_S = 0.05;
+
 export function initIdentification() {
   const root = $("#id-body");
   const history = [];
+  let contactT = -Infinity;
   if (!root) return;
   document.addEventListener("teletherm:event", (e) => {
     const ev = e.detail || {};
     if (ev.type === "identification") {
-      renderIdentification(root, ev);
-      history.unshift(ev.best === "unknown" ? "unknown" : label(ev.best));
+      const stale = Number(ev.contact_t_s) < contactT - SAME_CONTACT_S;
+      const name = ev.best === "unknown" ? "unknown" : label(ev.best);
+      if (!stale) renderIdentification(root, ev);
+      history.unshift(name);
       history.length = Math.min(history.length, HISTORY_N);
       $("#id-history").textContent = `recent: ${history.join(" · ")}`;
     } else if (ev.type === "event" && ev.event === "contact" && ev.contact) {
+      if (Number.isFinite(Number(ev.t_s))) contactT = Number(ev.t_s);
       root.dataset.state = "identifying";
       root.dataset.best = "";
       root.replaceChildren(el("span", { class: "muted" }, "contact: identifying…"));
