@@ -90,11 +90,14 @@ export function renderIdentification(root, ev) {
  * current contact's "identifying…".
  */
 const SAME_CONTACT_S = 0.05;
+/** After a release, how long a decision may still take to arrive (worker lag included). */
+const UNDECIDED_AFTER_MS = 1500;
 
 export function initIdentification() {
   const root = $("#id-body");
   const history = [];
   let contactT = -Infinity;
+  let undecided = null;
   if (!root) return;
   document.addEventListener("teletherm:event", (e) => {
     const ev = e.detail || {};
@@ -106,10 +109,20 @@ export function initIdentification() {
       history.length = Math.min(history.length, HISTORY_N);
       $("#id-history").textContent = `recent: ${history.join(" · ")}`;
     } else if (ev.type === "event" && ev.event === "contact" && ev.contact) {
+      clearTimeout(undecided);
       if (Number.isFinite(Number(ev.t_s))) contactT = Number(ev.t_s);
       root.dataset.state = "identifying";
       root.dataset.best = "";
       root.replaceChildren(el("span", { class: "muted" }, "contact: identifying…"));
+    } else if (ev.type === "event" && ev.event === "contact" && ev.contact === false) {
+      // The server drops a contact too short to fit (under the estimator's minimum window)
+      // without a frame: say so rather than "identifying…" for ever.
+      clearTimeout(undecided);
+      undecided = setTimeout(() => {
+        if (root.dataset.state !== "identifying") return;
+        root.dataset.state = "undecided";
+        root.replaceChildren(el("span", { class: "muted" }, "no decision for the last contact (too short to fit)"));
+      }, UNDECIDED_AFTER_MS);
     }
   });
 }
