@@ -21,7 +21,7 @@ import asyncio
 import contextlib
 import importlib
 import logging
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -89,6 +89,35 @@ def _fallback_safe_off(spec: LoopSpec) -> None:
                 board.close()
 
 
+def _safe_on_storage_error(
+    runtime: Runtime, aloop: asyncio.AbstractEventLoop
+) -> Callable[[str], None]:
+    """The recorder's `on_error`: a recording that cannot be stored (disk full, read-only
+    database) is a trial that cannot be analysed, so the drive goes safe through the runtime's
+    own command path — an e-stop that also latches the `storage_error` fault (in /api/health's
+    `safety.faults`; the event's message says why). Called from the recorder's writer thread."""
+    tasks: set[asyncio.Task[Any]] = set()
+
+    async def estop(message: str) -> None:
+        try:
+            await runtime.command(
+                "estop", reason=f"storage_error: {message}"[:500], cause="storage_error"
+            )
+        except Exception as exc:
+            log.error("could not e-stop on a storage error: %s", exc)
+
+    def start(message: str) -> None:
+        task = aloop.create_task(estop(message))
+        tasks.add(task)
+        task.add_done_callback(tasks.discard)
+
+    def on_error(message: str) -> None:
+        log.error("storage error while recording, e-stop: %s", message)
+        aloop.call_soon_threadsafe(start, message)
+
+    return on_error
+
+
 def _attach_identifier(runtime: Runtime, settings: Settings) -> Any:
     """The material identifier (server.identification), subscribed to the loop's samples; its
     events go out on the experimenter's telemetry. Optional: a failure here never stops the
@@ -132,7 +161,12 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             app.state.runtime = runtime
             from server.storage.recorder import Recorder
 
-            recorder = Recorder(engine, runtime.columns, spec.rate_hz)
+            recorder = Recorder(
+                engine,
+                runtime.columns,
+                spec.rate_hz,
+                on_error=_safe_on_storage_error(runtime, asyncio.get_running_loop()),
+            )
             runtime.sample_listeners.append(recorder.offer)
             app.state.recorder = recorder
             identifier = _attach_identifier(runtime, settings)

@@ -48,6 +48,7 @@ class Cause(StrEnum):
     DISPLAY_RATE = "display_rate"
     WARM_DWELL = "warm_dwell"
     LOOP_OVERRUN = "loop_overrun"  # the loop lost its rate (server.control.loop.OverrunWatch)
+    STORAGE_ERROR = "storage_error"  # a recording could not be written (server.app, recorder)
     ESTOP = "estop"
 
 
@@ -69,6 +70,7 @@ ACTION: dict[Cause, SafeAction] = {
     Cause.DISPLAY_UNDER_TEMP: SafeAction.NEUTRAL,
     Cause.WARM_DWELL: SafeAction.NEUTRAL,
     Cause.LOOP_OVERRUN: SafeAction.OFF,
+    Cause.STORAGE_ERROR: SafeAction.OFF,
     Cause.ESTOP: SafeAction.OFF,
 }
 

@@ -163,11 +163,13 @@ class Supervisor:
         self._events.append(SafetyEvent(t, "reset", "reset", "cleared: " + ", ".join(cleared)))
         return True
 
-    def trip(self, now_s: float, cause: Cause | str, message: str, **values: float) -> None:
-        """Latch a fault found outside `check` (the loop's overrun rule): the same path, event
-        and safe action as a trip of `check`'s own. Call it after `check` in a tick: the cause
-        then counts as still present for `reset` until the next check."""
-        self._trip(now_s, Cause(cause), None, message, **values)
+    def trip(self, now_s: float | None, cause: Cause | str, message: str, **values: float) -> None:
+        """Latch a fault found outside `check` (the loop's overrun rule, a storage error): the
+        same path, event and safe action as a trip of `check`'s own (`now_s` None: the last
+        check's time). Called after `check` in a tick, the cause counts as still present for
+        `reset` until the next check. An unknown cause raises ValueError."""
+        t = now_s if now_s is not None else (self._last_check_s or 0.0)
+        self._trip(t, Cause(cause), None, message, **values)
 
     def _trip(
         self,

@@ -51,7 +51,14 @@ def apply_command(rt: ControlRuntime, op: str, args: dict[str, Any]) -> dict[str
 
 def _estop(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
     reason = str(args.get("reason") or "e-stop")
-    rt.loop.supervisor.estop(reason)
+    rt.loop.supervisor.estop(reason)  # first: whatever follows, the e-stop holds
+    cause = args.get("cause")  # optional: also latch this fault cause (shown in safety.faults)
+    trip = getattr(rt.loop.supervisor, "trip", None)
+    if cause is not None and trip is not None:
+        try:
+            trip(None, str(cause), reason)
+        except ValueError as exc:
+            raise CommandError(f"unknown fault cause {cause!r}", field="cause") from exc
     rt.event("estop", reason=reason, tick=rt.loop.ticks + 1)
     return {"reason": reason}
 

@@ -2,10 +2,11 @@
 
 The loop must never wait for the disk. Sample batches arrive on the server's event loop
 (`offer`, called by the runtime for every batch); `offer` only appends them to a bounded deque
-and returns (no lock, no thread wake-up: the writer polls every 50 ms). A single writer thread — the one writer SQLite wants (REFERENCES.md section 6,
-Qcodes#1194) — turns them into chunks of `chunk_samples` consecutive samples, stored as one
-float64 little-endian, column-major blob per chunk (docs/interfaces.md), several chunks per
-short transaction when it has a backlog. When the queue is full the batch is dropped and
+and returns (no lock, no thread wake-up: the writer polls every 50 ms). A single writer
+thread — the one writer SQLite wants (REFERENCES.md section 6, Qcodes#1194) — turns them into
+chunks of `chunk_samples` consecutive samples, stored as one float64 little-endian,
+column-major blob per chunk (docs/interfaces.md), several chunks per short transaction when it
+has a backlog. When the queue is full the batch is dropped and
 counted (`dropped_samples`), never waited for.
 
 Blobs rather than rows: REFERENCES.md section 7 measured ~3 million samples/s as 1,000-sample
@@ -16,6 +17,11 @@ Recordings: `start(session_id=?, trial_id=?)` creates a `recordings` row (state 
 and returns its id; `stop()` flushes, sets `complete`, `ended_at` and `n_samples`; `close()` at
 shutdown ends an active recording as `interrupted` (its samples are kept). Both go through the
 writer thread, so a recording's rows are written in order by one connection.
+
+A failed write (disk full, read-only database) keeps the samples (up to 10 min) for the next
+attempt, counts the error and calls `on_error(message)` from the writer thread, at most once
+per `error_report_s` while the writes keep failing: the server puts the drive in the safe state
+(server.app), since a recording that cannot be stored is a trial that cannot be analysed.
 
 May import: sqlalchemy, numpy, server.storage.models.
 """
@@ -28,6 +34,7 @@ import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
@@ -65,8 +72,13 @@ class Recorder:
         max_queue_batches: int = 4000,
         flush_after_s: float = 0.5,
         poll_s: float = 0.05,
+        on_error: Callable[[str], None] | None = None,
+        error_report_s: float = 2.0,
     ) -> None:
         self.engine = engine
+        self.on_error = on_error
+        self.error_report_s = error_report_s
+        self._reported_s: float | None = None  # last on_error call while writes keep failing
         self.columns = tuple(columns)
         self.rate_hz = float(rate_hz)
         self.chunk_samples = int(chunk_samples)
@@ -275,15 +287,31 @@ class Recorder:
             self.errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
             log.error("recorder write failed: %s", self.last_error)
+            orig = getattr(exc, "orig", None) or exc  # the driver's own words, without the SQL
+            self._report(f"{type(orig).__name__}: {orig}")
             if rows.shape[0] > 600 * self.rate_hz:  # bound memory: keep at most 10 min
                 self.dropped_samples += rows.shape[0] - int(600 * self.rate_hz)
                 rows = rows[-int(600 * self.rate_hz) :]
             self._pending = [rows]
             self._pending_n = rows.shape[0]
             return
+        self._reported_s = None
         active.chunk_index += len(chunks)
         active.n_samples += n_new
         self.written_samples += n_new
         self.written_chunks += len(chunks)
         self._pending = [rest] if rest.shape[0] else []
         self._pending_n = int(rest.shape[0])
+
+    def _report(self, message: str) -> None:
+        """Tell `on_error` (never raises: the writer thread must go on)."""
+        now = time.monotonic()
+        if self.on_error is None or (
+            self._reported_s is not None and now - self._reported_s < self.error_report_s
+        ):
+            return
+        self._reported_s = now
+        try:
+            self.on_error(message)
+        except Exception:
+            log.exception("recorder on_error failed")

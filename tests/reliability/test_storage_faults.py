@@ -96,7 +96,6 @@ def _check_db(db: Path) -> tuple[str, list[tuple[int, int, int]]]:
 
 def test_disk_full_while_recording(small_fs: Path) -> None:
     server = ServerProcess(data_dir=small_fs / "data", port=free_port())
-    safe_problem = ""
     try:
         server.start(timeout_s=90)
         with server.client() as api:
@@ -113,12 +112,12 @@ def test_disk_full_while_recording(small_fs: Path) -> None:
             assert rec["last_error"], "an error without a message"
             assert health["loop"]["ticks"] > 0 and server.proc is not None
             assert server.proc.poll() is None, "the server died on a full disk"
-            if health["safety"]["state"] == "ok" and not health["safety"].get("estop"):
-                safe_problem = (
-                    "server/storage/recorder.py + server/app.py: a failing recorder is counted "
-                    "in /api/health but the drive is not put in the safe state (no e-stop on "
-                    "storage errors during a recording)"
-                )
+            # the drive goes safe: e-stop with the latched storage_error fault (server/app.py)
+            assert _wait(lambda: "storage_error" in server.health()["safety"]["faults"], 10), (
+                f"a failing recorder did not put the drive in the safe state: {health['safety']}"
+            )
+            safety = server.health()["safety"]
+            assert safety["estop"] and safety["state"] != "ok", safety
             # Space again: the kept samples are written, nothing was dropped.
             filler.unlink()
             written = server.health()["recording"]["written_samples"]
@@ -133,8 +132,6 @@ def test_disk_full_while_recording(small_fs: Path) -> None:
     ok, recordings = _check_db(server.data_dir / "teletherm.db")
     assert ok == "ok"
     assert recordings and all(n == chunks for _id, n, chunks in recordings), recordings
-    if safe_problem:
-        pytest.xfail(safe_problem)
 
 
 def test_read_only_database_refuses_to_start(small_fs: Path) -> None:
