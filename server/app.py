@@ -41,6 +41,7 @@ ROUTERS: tuple[str, ...] = (
     "server.api.control",
     "server.api.recording",
     "server.api.materials",
+    "server.api.identification",
     "server.api.telemetry",
     "server.api.experiments",
     "server.api.subject",
@@ -125,7 +126,7 @@ def _attach_identifier(runtime: Runtime, settings: Settings) -> Any:
     try:
         from server.identification.subscriber import attach
 
-        return attach(runtime, settings.data_dir)
+        return attach(runtime, settings.data_dir, settings.station)
     except Exception:
         log.exception("material identification is off")
         return None
@@ -170,9 +171,11 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             runtime.sample_listeners.append(recorder.offer)
             app.state.recorder = recorder
             identifier = _attach_identifier(runtime, settings)
+            app.state.identifier = identifier
             yield
         finally:
             app.state.runtime = None
+            app.state.identifier = None
             try:
                 await runtime.stop()
             finally:
@@ -196,6 +199,7 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
     app.state.token = token
     app.state.runtime = None
     app.state.recorder = None
+    app.state.identifier = None
     for name in ROUTERS:
         app.include_router(importlib.import_module(name).router)
     return app

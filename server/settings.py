@@ -12,6 +12,7 @@ setting can never loosen a limit past what the supervisor accepts.
     TELETHERM_TOKEN=...                          (else generated once, kept in the data dir)
     TELETHERM_COUPLING=none TELETHERM_NEUTRAL_C=32
     TELETHERM_LIMITS='{"display_max_c": 42}'     (start-up safety limits, JSON)
+    TELETHERM_STATION=default                    (whose identification calibration to load/save)
 """
 
 from __future__ import annotations
@@ -52,6 +53,10 @@ class Settings(BaseSettings):
     baudrate: int | None = Field(default=None, gt=0)
     token: SecretStr | None = None
     seed: int = 0
+    station: str = Field(
+        default="default",
+        description="station name: its calibration is <data_dir>/identification/<station>.json",
+    )
 
     # safety start-up settings
     coupling: str = "none"
@@ -72,6 +77,17 @@ class Settings(BaseSettings):
         if not (math.isfinite(value) and MIN_RATE_HZ <= value <= MAX_RATE_HZ):
             raise ValueError(f"loop rate must be {MIN_RATE_HZ:g}-{MAX_RATE_HZ:g} Hz, got {value:g}")
         return float(value)
+
+    @field_validator("station")
+    @classmethod
+    def _station_name(cls, value: str) -> str:
+        # The one declaration of a valid name is the calibration store's (a file name).
+        from server.identification.calibration import CalibrationError, check_station
+
+        try:
+            return check_station(value)
+        except CalibrationError as exc:
+            raise ValueError(str(exc)) from exc
 
     @field_validator("coupling")
     @classmethod

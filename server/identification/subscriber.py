@@ -11,6 +11,12 @@ the trial; never the subject's channel).
 A full queue (the worker fell > `max_batches` behind) drops the batch and abandons the contact in
 progress, rather than identifying from a transient with a hole in it.
 
+For the station calibration (`server.api.identification`), the worker also keeps the slave samples
+of the last completed contact exactly as the identifier saw them (`ContactRecorder`: ~1 s before
+the touch to the release, or to `post_s` after it, whichever comes first), and a new `SensorModel`
+can be swapped in from any thread (`set_model`): the worker applies it between contacts, never in
+the middle of one, so every contact is identified with one model from start to end.
+
 The station's calibration, when `<data_dir>/identification/<station>.json` exists, sets the
 sensor model; otherwise the defaults apply (`estimator.SensorModel`). Imports: the standard
 library, numpy and this package.
@@ -23,7 +29,9 @@ import contextlib
 import logging
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -39,6 +47,121 @@ log = logging.getLogger("teletherm.identification")
 COLUMNS = ("t_s", "T_robot_c", "phi_slave_w", "contact")
 
 Publish = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True, slots=True)
+class CapturedContact:
+    """The slave's samples of one completed contact (pre-contact second included).
+
+    `seq` counts contacts since the worker started (1, 2, ...), so a client can tell two
+    contacts apart. `first_contact_t_s` is the first sample with the switch closed (the touch
+    itself came `SensorModel.switch_delay_s` earlier); `duration_s` runs from it to the last
+    recorded contact sample; `released` is False when the finger was still touching after
+    `post_s` (the recording then stops there). Times in the samples' own clock, s; face
+    temperature in C; flux as the board reports it, W.
+    """
+
+    seq: int
+    time_s: np.ndarray
+    face_temp_c: np.ndarray
+    flux_w: np.ndarray
+    contact: np.ndarray
+    first_contact_t_s: float
+    duration_s: float
+    released: bool
+
+
+class ContactRecorder:
+    """Keeps the last completed contact's samples; fed in time order by the worker thread.
+
+    Bounded: at most `pre_s` + `post_s` of samples are kept (2.2 s: 4 400 rows at 2 kHz).
+    `last` may be read from any thread (the reference swap is atomic; the arrays are never
+    changed after a contact is stored).
+    """
+
+    def __init__(self, pre_s: float = 1.0, post_s: float = 1.2) -> None:
+        if not (pre_s > 0 and post_s > 0):
+            raise ValueError("pre_s and post_s must be positive")
+        self.pre_s = pre_s
+        self.post_s = post_s
+        self._pre: deque[np.ndarray] = deque()  # chunks of rows (t, temp, flux)
+        self._pre_rows: np.ndarray | None = None  # frozen at the touch
+        self._post: list[np.ndarray] = []
+        self._first_t: float | None = None
+        self._holding = False  # still touching after post_s: wait for the release
+        self._seq = 0
+        self.last: CapturedContact | None = None
+
+    @property
+    def recording(self) -> bool:
+        return self._first_t is not None and not self._holding
+
+    def abandon(self) -> None:
+        """A hole in the samples (dropped batch): forget the contact in progress."""
+        self._pre.clear()
+        self._post = []
+        self._first_t = None
+        self._pre_rows = None
+
+    def feed(self, rows: np.ndarray) -> None:
+        """Rows of (t_s, face_temp_c, flux_w, contact), in time order."""
+        rows = rows[np.all(np.isfinite(rows), axis=1)]
+        if rows.shape[0] == 0:
+            return
+        touching = rows[:, 3] > 0.5
+        edges = np.flatnonzero(np.diff(touching.astype(np.int8))) + 1
+        for seg in np.split(rows, edges):
+            if seg[0, 3] > 0.5:
+                self._touching(seg)
+            else:
+                self._free(seg)
+
+    def _free(self, seg: np.ndarray) -> None:
+        if self._first_t is not None:
+            if not self._holding:
+                self._store(released=True)
+            self._first_t = None
+            self._holding = False
+            self._post = []
+        self._pre.append(seg[:, :3])
+        t_end = float(seg[-1, 0])
+        while self._pre and float(self._pre[0][-1, 0]) < t_end - self.pre_s:
+            self._pre.popleft()
+
+    def _touching(self, seg: np.ndarray) -> None:
+        if self._first_t is None:
+            self._first_t = float(seg[0, 0])
+            pre = np.concatenate(list(self._pre)) if self._pre else np.zeros((0, 3))
+            self._pre_rows = pre[pre[:, 0] >= self._first_t - self.pre_s]
+            self._pre.clear()
+            self._post = []
+        if self._holding:
+            return
+        end = self._first_t + self.post_s
+        keep = seg[seg[:, 0] <= end]
+        if keep.shape[0]:
+            self._post.append(keep[:, :3])
+        if keep.shape[0] < seg.shape[0]:
+            self._store(released=False)
+            self._holding = True
+
+    def _store(self, released: bool) -> None:
+        assert self._first_t is not None and self._pre_rows is not None
+        post = np.concatenate(self._post) if self._post else np.zeros((0, 3))
+        rows = np.concatenate((self._pre_rows, post))
+        flags = np.concatenate((np.zeros(self._pre_rows.shape[0]), np.ones(post.shape[0])))
+        self._seq += 1
+        duration = float(post[-1, 0]) - self._first_t if post.shape[0] else 0.0
+        self.last = CapturedContact(
+            seq=self._seq,
+            time_s=rows[:, 0].copy(),
+            face_temp_c=rows[:, 1].copy(),
+            flux_w=rows[:, 2].copy(),
+            contact=flags > 0.5,
+            first_contact_t_s=self._first_t,
+            duration_s=duration,
+            released=released,
+        )
 
 
 class RuntimeLike(Protocol):
@@ -84,6 +207,9 @@ class TelemetryIdentifier:
         self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max_batches)
         self._thread = threading.Thread(target=self._run, name="identification", daemon=True)
         self._gap = False
+        self.contacts = ContactRecorder()
+        self._model_lock = threading.Lock()
+        self._pending_model: SensorModel | None = None
         self.dropped_batches = 0
         self.events_published = 0
         self.errors = 0
@@ -100,6 +226,28 @@ class TelemetryIdentifier:
             self.dropped_batches += 1
             self._gap = True
 
+    @property
+    def model(self) -> SensorModel:
+        """The model the next contact will be identified with (a pending swap included)."""
+        with self._model_lock:
+            return self._pending_model or self.identifier.model
+
+    @property
+    def model_pending(self) -> bool:
+        """True while a `set_model` waits for the contact in progress to end."""
+        with self._model_lock:
+            return self._pending_model is not None
+
+    def set_model(self, model: SensorModel) -> None:
+        """Identify from the next contact on with `model` (thread-safe; applied by the worker
+        between contacts, so a contact in progress keeps the model it began with)."""
+        with self._model_lock:
+            self._pending_model = model
+
+    def last_contact(self) -> CapturedContact | None:
+        """The most recent completed contact's samples (any thread)."""
+        return self.contacts.last
+
     def close(self, timeout_s: float = 2.0) -> None:
         """Stop the worker (pending batches are still processed first, within the timeout)."""
         if not self._thread.is_alive():
@@ -115,16 +263,11 @@ class TelemetryIdentifier:
                 return
             if self._gap:
                 self._gap = False
-                self.identifier = OnlineIdentifier(
-                    self.identifier.model,
-                    self.identifier.classifier,
-                    self.identifier.window,
-                    self.identifier.rule,
-                )
+                self.contacts.abandon()
+                self._renew(self.identifier.model)
             try:
-                events = self.identifier.feed_batch(
-                    batch[:, 0], batch[:, 1], batch[:, 2], batch[:, 3] > 0.5
-                )
+                self.contacts.feed(batch)
+                events = self._identify(batch)
             except Exception:  # a bug here must never take the server down
                 self.errors += 1
                 log.exception("identification failed on a sample batch")
@@ -136,6 +279,38 @@ class TelemetryIdentifier:
                 except Exception:
                     self.errors += 1
                     log.exception("publishing an identification event failed")
+
+    def _renew(self, model: SensorModel) -> None:
+        self.identifier = OnlineIdentifier(
+            model, self.identifier.classifier, self.identifier.window, self.identifier.rule
+        )
+
+    def _identify(self, batch: np.ndarray) -> list[dict[str, Any]]:
+        """Feed the identifier, swapping in a pending model at the first moment out of contact
+        (before the batch, or right after the release sample that ends the current contact)."""
+        with self._model_lock:
+            pending, self._pending_model = self._pending_model, None
+        if pending is not None and not self.identifier.in_contact:
+            self._renew(pending)
+            pending = None
+        touching = batch[:, 3] > 0.5
+        split = batch.shape[0]
+        if pending is not None:
+            free = np.flatnonzero(~touching)
+            split = int(free[0]) + 1 if free.size else split
+        head, tail = batch[:split], batch[split:]
+        events = self.identifier.feed_batch(head[:, 0], head[:, 1], head[:, 2], touching[:split])
+        if pending is not None:
+            if self.identifier.in_contact:  # no release in this batch: try again with the next
+                with self._model_lock:
+                    self._pending_model = self._pending_model or pending
+            else:
+                self._renew(pending)
+        if tail.shape[0]:
+            events += self.identifier.feed_batch(
+                tail[:, 0], tail[:, 1], tail[:, 2], touching[split:]
+            )
+        return events
 
 
 def attach(

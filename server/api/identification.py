@@ -1,0 +1,370 @@
+"""Station calibration of the material identifier, from the console: touch known objects, fit, save.
+
+The fitting is `server.identification.calibration` (docs/identification.md "Calibration per
+station"); this router makes it a step an experimenter can run on a live station:
+
+    GET    /api/identification/calibration           stored calibration (or defaults) + pending
+    POST   /api/identification/calibration/contacts  {"material": "glass"} or
+                                                     {"name": "my tile", "effusivity": 1500}
+    DELETE /api/identification/calibration/contacts  discard the pending contacts
+    POST   /api/identification/calibration/fit       fit (>= 2 contacts), save, apply live
+
+Capturing takes the slave's most recent *completed* contact (released, or held past
+`ContactRecorder.post_s`) exactly as the identifier saw it, with the second before it (the
+sensor noise), and labels it with the object's known effusivity (W s^0.5 m^-2 K^-1). The touch
+instant is the first contact sample less the sensor model's switch delay, as the online
+identifier and bench/identification_eval.py's `calibrate()` take it.
+
+A fit runs off the event loop (it takes ~0.1-1 s). It is saved atomically per station
+(`save_calibration`) and then applied to the running identifier: the next contact is identified
+with the new `SensorModel`. A fit that fails, or that lands on the flux-gain search bound (a
+mislabelled object does that), is refused with a 422 and nothing stored or applied changes.
+
+Errors: 401 without the experimenter's token; 503 when identification is off; 409 for the
+step's order (no contact yet, a contact in progress, the same contact twice, too few contacts,
+a fit already running); 422 for bad data (unknown material, effusivity not a positive finite
+number, a contact shorter than `MIN_CONTACT_S`, a failed fit). Pending contacts live in memory
+only: a restart discards them, the stored calibration stays.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import asdict, dataclass, field, replace
+from datetime import UTC, datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Request, status
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from drivers.sim.materials import MATERIALS
+from server.api.deps import Experimenter, SettingsDep
+from server.identification.calibration import (
+    CalibrationContact,
+    CalibrationError,
+    StationCalibration,
+    fit_calibration,
+    load_calibration,
+    save_calibration,
+)
+from server.identification.subscriber import CapturedContact, TelemetryIdentifier
+from server.settings import Settings
+
+router = APIRouter(tags=["identification"])
+
+#: Shortest usable calibration contact, s: the fit window skips the first 30 ms and the
+#: online identifier itself decides no earlier than 0.4 s (`DecisionRule.min_after_s`).
+MIN_CONTACT_S = 0.5
+MIN_CONTACTS = 2
+MAX_CONTACTS = 12
+#: The flux-gain search interval of `fit_calibration`; a result this close (relative) to
+#: either end is the search giving up, not a measurement.
+GAIN_BOUNDS = (0.5, 2.0)
+GAIN_EDGE = 0.03
+#: Residual chi^2 per point above which the fit is saved but flagged: on the simulator a
+#: correctly labelled set gives ~1, a mislabelled one tens (docs/api.md).
+CHI2_WARN = 10.0
+
+
+class KnownObjectIn(BaseModel):
+    """The object the last contact touched: a catalogue material, or a name and effusivity."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    material: str | None = Field(None, description="a name from GET /api/sim/materials")
+    name: str | None = Field(None, min_length=1, max_length=64, description="custom object")
+    effusivity: float | None = Field(
+        None, description="the custom object's effusivity, W s^0.5 m^-2 K^-1 (positive)"
+    )
+
+    @field_validator("material")
+    @classmethod
+    def _known(cls, value: str | None) -> str | None:
+        if value is not None and value not in MATERIALS:
+            raise ValueError(f"unknown material {value!r}; known: {', '.join(MATERIALS)}")
+        return value
+
+    @field_validator("effusivity")
+    @classmethod
+    def _positive(cls, value: float | None) -> float | None:
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ValueError("effusivity must be a positive finite number (W s^0.5 m^-2 K^-1)")
+        return value
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> KnownObjectIn:
+        if self.material is not None and (self.name is not None or self.effusivity is not None):
+            raise ValueError("give either a material, or a name and an effusivity, not both")
+        if self.material is None and (self.name is None or self.effusivity is None):
+            raise ValueError("give a material, or both a name and an effusivity")
+        return self
+
+    def label(self) -> tuple[str, float]:
+        if self.material is not None:
+            return self.material, MATERIALS[self.material].effusivity
+        assert self.name is not None and self.effusivity is not None
+        return self.name, self.effusivity
+
+
+@dataclass(frozen=True, slots=True)
+class PendingContact:
+    captured: CapturedContact
+    name: str
+    effusivity: float
+    material: str | None
+    contact_time_s: float
+    captured_at: str
+
+    def as_dict(self) -> dict[str, Any]:
+        c = self.captured
+        return {
+            "seq": c.seq,
+            "name": self.name,
+            "material": self.material,
+            "effusivity": self.effusivity,
+            "duration_s": round(c.duration_s, 4),
+            "released": c.released,
+            "samples": int(c.contact.sum()),
+            "precontact_samples": int((~c.contact).sum()),
+            "captured_at": self.captured_at,
+        }
+
+    def for_fit(self) -> CalibrationContact:
+        c = self.captured
+        return CalibrationContact(
+            c.time_s, c.face_temp_c, c.flux_w, self.contact_time_s, self.effusivity, self.name
+        )
+
+
+@dataclass
+class CalibrationSession:
+    """The contacts captured so far (in memory, one per app), and the fit-in-progress guard."""
+
+    contacts: list[PendingContact] = field(default_factory=list)
+    fitting: bool = False
+
+
+def get_identifier(request: Request) -> TelemetryIdentifier:
+    ident = getattr(request.app.state, "identifier", None)
+    if ident is None:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "material identification is off")
+    return ident  # type: ignore[no-any-return]
+
+
+def get_session(request: Request) -> CalibrationSession:
+    state = request.app.state
+    session = getattr(state, "calibration_session", None)
+    if session is None:
+        session = state.calibration_session = CalibrationSession()
+    return session  # type: ignore[no-any-return]
+
+
+IdentifierDep = Annotated[TelemetryIdentifier, Depends(get_identifier)]
+SessionDep = Annotated[CalibrationSession, Depends(get_session)]
+
+
+def _calibration_body(cal: StationCalibration) -> dict[str, Any]:
+    m = cal.model
+    return {
+        "station": cal.station,
+        "calibrated": True,
+        "flux_gain": m.flux_gain,
+        "r_series_m2k_w": m.r_series_m2k_w,
+        "r_series_sd_m2k_w": m.r_series_sd_m2k_w,
+        "chi2_per_point": cal.chi2_per_point,
+        "fitted_at": cal.fitted_at,
+        "contacts": list(cal.contacts),
+        "r_per_contact_m2k_w": list(cal.r_per_contact_m2k_w),
+        "model": asdict(m),
+        "extra": cal.extra,
+    }
+
+
+def _state(
+    settings: Settings, ident: TelemetryIdentifier, session: CalibrationSession
+) -> dict[str, Any]:
+    live = ident.model
+    try:
+        cal = load_calibration(settings.data_dir, settings.station)
+        error = None
+    except CalibrationError as exc:
+        cal, error = None, str(exc)
+    if cal is not None:
+        body = _calibration_body(cal)
+    else:
+        defaults = type(live)()
+        body = {
+            "station": settings.station,
+            "calibrated": False,
+            "flux_gain": defaults.flux_gain,
+            "r_series_m2k_w": defaults.r_series_m2k_w,
+            "r_series_sd_m2k_w": defaults.r_series_sd_m2k_w,
+            "chi2_per_point": None,
+            "fitted_at": None,
+            "contacts": [],
+            "r_per_contact_m2k_w": [],
+            "model": asdict(defaults),
+            "extra": {},
+        }
+    last = ident.last_contact()
+    body.update(
+        error=error,
+        applied=cal is not None and live == cal.model,
+        model_pending=ident.model_pending,
+        live_model=asdict(live),
+        pending=[p.as_dict() for p in session.contacts],
+        last_contact=None
+        if last is None
+        else {"seq": last.seq, "duration_s": round(last.duration_s, 4), "released": last.released},
+        contact_in_progress=ident.contacts.recording,
+        min_contacts=MIN_CONTACTS,
+        min_contact_s=MIN_CONTACT_S,
+    )
+    return body
+
+
+def _conflict(message: str) -> HTTPException:
+    return HTTPException(status.HTTP_409_CONFLICT, detail=message)
+
+
+def _unprocessable(message: str) -> HTTPException:
+    return HTTPException(422, detail=message)
+
+
+@router.get("/api/identification/calibration", summary="The station's identification calibration")
+def get_calibration(
+    settings: SettingsDep, ident: IdentifierDep, session: SessionDep, _: Experimenter
+) -> dict[str, Any]:
+    return _state(settings, ident, session)
+
+
+@router.post(
+    "/api/identification/calibration/contacts",
+    status_code=status.HTTP_201_CREATED,
+    summary="Label the last completed contact as a touch of a known object",
+)
+def capture_contact(
+    body: KnownObjectIn,
+    settings: SettingsDep,
+    ident: IdentifierDep,
+    session: SessionDep,
+    _: Experimenter,
+) -> dict[str, Any]:
+    if session.fitting:
+        raise _conflict("a fit is running: capture after it ends")
+    if ident.contacts.recording:
+        raise _conflict(
+            "a contact is in progress: hold it at least 1.2 s or release it, then capture"
+        )
+    last = ident.last_contact()
+    if last is None:
+        raise _conflict("no completed contact yet: touch the known object, hold it about 1 s")
+    for p in session.contacts:
+        if p.captured.seq == last.seq:
+            raise _conflict(
+                f"the last contact (#{last.seq}) is already captured as {p.name!r}: "
+                "touch the next object first"
+            )
+    if last.duration_s < MIN_CONTACT_S:
+        raise _unprocessable(
+            f"the last contact lasted {last.duration_s:.2f} s: a calibration contact needs at "
+            f"least {MIN_CONTACT_S:g} s (hold the object about 1 s)"
+        )
+    if len(session.contacts) >= MAX_CONTACTS:
+        raise _conflict(f"{MAX_CONTACTS} contacts are pending: fit them or discard them")
+    name, effusivity = body.label()
+    pending = PendingContact(
+        captured=last,
+        name=name,
+        effusivity=float(effusivity),
+        material=body.material,
+        contact_time_s=last.first_contact_t_s - ident.model.switch_delay_s,
+        captured_at=datetime.now(UTC).isoformat(timespec="seconds"),
+    )
+    session.contacts.append(pending)
+    return {"captured": pending.as_dict(), **_state(settings, ident, session)}
+
+
+@router.delete(
+    "/api/identification/calibration/contacts", summary="Discard the pending calibration contacts"
+)
+def discard_contacts(
+    settings: SettingsDep, ident: IdentifierDep, session: SessionDep, _: Experimenter
+) -> dict[str, Any]:
+    if session.fitting:
+        raise _conflict("a fit is running: wait for it to end")
+    n = len(session.contacts)
+    session.contacts.clear()
+    return {"discarded": n, **_state(settings, ident, session)}
+
+
+def _fit_and_save(
+    settings: Settings, contacts: list[PendingContact], ident: TelemetryIdentifier
+) -> StationCalibration:
+    """In a worker thread: fit, refuse a fit at the search bound, save atomically."""
+    cal = fit_calibration(
+        settings.station,
+        [p.for_fit() for p in contacts],
+        base=ident.model,
+        gain_bounds=GAIN_BOUNDS,
+    )
+    gain = cal.model.flux_gain
+    lo, hi = GAIN_BOUNDS
+    if not (lo * (1 + GAIN_EDGE) < gain < hi * (1 - GAIN_EDGE)):
+        raise CalibrationError(
+            f"the flux gain ran to its search bound ({gain:.3f}, allowed {lo:g}-{hi:g}): "
+            "the contacts do not fit their objects' effusivities; check each object's label"
+        )
+    cal = replace(
+        cal,
+        extra={
+            "effusivity": [p.effusivity for p in contacts],
+            "materials": [p.material for p in contacts],
+            "duration_s": [round(p.captured.duration_s, 4) for p in contacts],
+        },
+    )
+    save_calibration(settings.data_dir, cal)
+    return cal
+
+
+@router.post(
+    "/api/identification/calibration/fit",
+    summary="Fit the pending contacts, save the station's calibration and apply it",
+)
+async def fit(
+    settings: SettingsDep, ident: IdentifierDep, session: SessionDep, _: Experimenter
+) -> dict[str, Any]:
+    if session.fitting:
+        raise _conflict("a fit is already running")
+    contacts = list(session.contacts)
+    if len(contacts) < MIN_CONTACTS:
+        raise _conflict(
+            f"need at least {MIN_CONTACTS} contacts with known objects to fit "
+            f"(have {len(contacts)}): best far apart in effusivity, e.g. a metal, a glass "
+            "and a polymer"
+        )
+    session.fitting = True
+    try:
+        cal = await asyncio.to_thread(_fit_and_save, settings, contacts, ident)
+    except CalibrationError as exc:
+        raise _unprocessable(f"calibration failed, nothing saved: {exc}") from exc
+    except OSError as exc:
+        raise HTTPException(
+            status.HTTP_500_INTERNAL_SERVER_ERROR, f"could not save the calibration: {exc}"
+        ) from exc
+    finally:
+        session.fitting = False
+    ident.set_model(cal.model)
+    session.contacts.clear()
+    warnings = []
+    if cal.chi2_per_point is not None and cal.chi2_per_point > CHI2_WARN:
+        warnings.append(
+            f"residual chi2 per point {cal.chi2_per_point:.1f} (> {CHI2_WARN:g}): the contacts "
+            "fit their labels poorly; check the objects and recalibrate if in doubt"
+        )
+    return {
+        "fitted": _calibration_body(cal),
+        "warnings": warnings,
+        **_state(settings, ident, session),
+    }
