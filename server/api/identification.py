@@ -36,7 +36,7 @@ from datetime import UTC, datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field
 
 from drivers.sim.materials import MATERIALS
 from server.api.deps import Experimenter, SettingsDep
@@ -68,7 +68,12 @@ CHI2_WARN = 10.0
 
 
 class KnownObjectIn(BaseModel):
-    """The object the last contact touched: a catalogue material, or a name and effusivity."""
+    """The object the last contact touched: a catalogue material, or a name and effusivity.
+
+    Only types are checked by pydantic; the values are checked by `label()` in the route, so
+    an infinite or NaN effusivity gets a 422 (pydantic's own error would echo the value, which
+    JSON cannot carry).
+    """
 
     model_config = ConfigDict(extra="forbid")
 
@@ -78,33 +83,30 @@ class KnownObjectIn(BaseModel):
         None, description="the custom object's effusivity, W s^0.5 m^-2 K^-1 (positive)"
     )
 
-    @field_validator("material")
-    @classmethod
-    def _known(cls, value: str | None) -> str | None:
-        if value is not None and value not in MATERIALS:
-            raise ValueError(f"unknown material {value!r}; known: {', '.join(MATERIALS)}")
-        return value
-
-    @field_validator("effusivity")
-    @classmethod
-    def _positive(cls, value: float | None) -> float | None:
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise ValueError("effusivity must be a positive finite number (W s^0.5 m^-2 K^-1)")
-        return value
-
-    @model_validator(mode="after")
-    def _one_kind(self) -> KnownObjectIn:
-        if self.material is not None and (self.name is not None or self.effusivity is not None):
-            raise ValueError("give either a material, or a name and an effusivity, not both")
-        if self.material is None and (self.name is None or self.effusivity is None):
-            raise ValueError("give a material, or both a name and an effusivity")
-        return self
-
     def label(self) -> tuple[str, float]:
+        """(name, effusivity), or a 422 naming the field at fault."""
         if self.material is not None:
+            if self.name is not None or self.effusivity is not None:
+                raise _field_error(
+                    None, "give either a material, or a name and an effusivity, not both"
+                )
+            if self.material not in MATERIALS:
+                raise _field_error(
+                    "material",
+                    f"unknown material {self.material!r}; known: {', '.join(MATERIALS)}",
+                )
             return self.material, MATERIALS[self.material].effusivity
-        assert self.name is not None and self.effusivity is not None
+        if self.name is None or self.effusivity is None:
+            raise _field_error(None, "give a material, or both a name and an effusivity")
+        if not (math.isfinite(self.effusivity) and self.effusivity > 0):
+            raise _field_error("effusivity", "must be a positive finite number (W s^0.5 m^-2 K^-1)")
         return self.name, self.effusivity
+
+
+def _field_error(field: str | None, message: str) -> HTTPException:
+    """A 422 in FastAPI's own list form (the console names the field from `loc`)."""
+    loc = ["body", field] if field is not None else ["body"]
+    return HTTPException(422, detail=[{"loc": loc, "msg": message, "type": "value_error"}])
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,6 +253,7 @@ def capture_contact(
     session: SessionDep,
     _: Experimenter,
 ) -> dict[str, Any]:
+    name, effusivity = body.label()
     if session.fitting:
         raise _conflict("a fit is running: capture after it ends")
     if ident.contacts.recording:
@@ -273,7 +276,6 @@ def capture_contact(
         )
     if len(session.contacts) >= MAX_CONTACTS:
         raise _conflict(f"{MAX_CONTACTS} contacts are pending: fit them or discard them")
-    name, effusivity = body.label()
     pending = PendingContact(
         captured=last,
         name=name,

@@ -1,0 +1,278 @@
+"""The station calibration step over HTTP, on the real `teletherm serve` (simulator, loopback).
+
+The experimenter touches known objects through `POST /api/sim/touch`, labels each completed
+contact (`POST /api/identification/calibration/contacts`), fits (`.../fit`), and the server
+saves `<data_dir>/identification/<station>.json` and identifies the next contact with it.
+
+References, not the code's own output: the simulator's flux sensor is exact (`gain_error` 0,
+drivers/sim/sensors.py), so the fitted gain must be 1 within a few per cent; its object contact
+resistance is 5e-4 m^2 K/W (`PlantConfig.object_contact_resistance_m2k_per_w`,
+drivers/sim/assembly.py), which is what the fitted series-resistance prior must find; the
+objects' effusivities are the catalogue's handbook values (drivers/sim/materials.py).
+
+The tests share one server and run in file order (the first one needs a server that has seen
+no contact yet); each clears the pending contacts it may leave.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from websockets.asyncio.client import connect
+
+from drivers.sim.assembly import PlantConfig
+from drivers.sim.materials import MATERIALS
+from server.identification.calibration import StationCalibration
+from tests.server.api.server_proc import Server
+from tests.server.api.wsclient import url
+
+STATION = "bench-a"
+CAL = "/api/identification/calibration"
+CONTACTS = CAL + "/contacts"
+FIT = CAL + "/fit"
+R_SIM = PlantConfig().object_contact_resistance_m2k_per_w
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    data: Path = tmp_path_factory.mktemp("serve-cal")
+    with Server(data, TELETHERM_RATE="500", TELETHERM_STATION=STATION) as srv:
+        yield srv
+
+
+def state(server: Server) -> dict[str, Any]:
+    return server.get(CAL)  # type: ignore[no-any-return]
+
+
+def wait_until(cond: Any, timeout_s: float = 10.0) -> Any:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError("condition not met in time")
+
+
+def last_seq(server: Server) -> int:
+    last = state(server)["last_contact"]
+    return 0 if last is None else int(last["seq"])
+
+
+def touch(server: Server, material: str, temp_c: float) -> None:
+    status, body = server.request(
+        "POST", "/api/sim/touch", {"material": material, "object_temp_c": temp_c}
+    )
+    assert status == 200, body
+
+
+def release(server: Server) -> None:
+    status, body = server.request("POST", "/api/sim/release", {})
+    assert status == 200, body
+
+
+def complete_contact(server: Server, material: str, temp_c: float) -> int:
+    """Touch, wait until the server holds the contact as complete (>= 1.2 s), release, and
+    leave the finger free for a second (the next contact's pre-contact noise)."""
+    before = last_seq(server)
+    touch(server, material, temp_c)
+    try:
+        seq = wait_until(lambda: last_seq(server) > before and last_seq(server))
+    finally:
+        release(server)
+    time.sleep(1.0)
+    return int(seq)
+
+
+def capture(server: Server, label: dict[str, Any]) -> tuple[int, Any]:
+    return server.request("POST", CONTACTS, label)
+
+
+def discard(server: Server) -> None:
+    status, _ = server.request("DELETE", CONTACTS)
+    assert status == 200
+
+
+def detail(body: Any) -> str:
+    return json.dumps(body["detail"]) if isinstance(body, dict) else str(body)
+
+
+def test_nothing_to_capture_before_the_first_contact(server: Server) -> None:
+    body = state(server)
+    assert body["station"] == STATION and body["calibrated"] is False
+    assert body["flux_gain"] == 1.0 and body["pending"] == [] and body["last_contact"] is None
+    status, body = capture(server, {"material": "glass"})
+    assert status == 409 and "no completed contact" in detail(body), body
+    status, body = server.request("POST", FIT)
+    assert status == 409 and "at least 2 contacts" in detail(body), body
+
+
+def test_every_endpoint_needs_the_experimenter(server: Server) -> None:
+    for method, path, body in (
+        ("GET", CAL, None),
+        ("POST", CONTACTS, {"material": "glass"}),
+        ("DELETE", CONTACTS, None),
+        ("POST", FIT, {}),
+    ):
+        status, _ = server.request(method, path, body, auth=False)
+        assert status == 401, (method, path)
+
+
+@pytest.mark.parametrize(
+    ("label", "field", "words"),
+    [
+        ({"material": "unobtainium"}, "material", "unknown material"),
+        ({"name": "tile", "effusivity": -3.0}, "effusivity", "positive finite"),
+        ({"name": "tile", "effusivity": 0.0}, "effusivity", "positive finite"),
+        ({"name": "tile", "effusivity": math.inf}, "effusivity", "positive finite"),
+        ({"name": "tile", "effusivity": math.nan}, "effusivity", "positive finite"),
+        ({"name": "tile", "effusivity": "lots"}, "effusivity", "number"),
+        ({"name": "tile"}, None, "both a name and an effusivity"),
+        ({}, None, "give a material"),
+        ({"material": "glass", "effusivity": 1500.0}, None, "not both"),
+        ({"material": "glass", "colour": "blue"}, "colour", "xtra"),
+        ({"name": "", "effusivity": 1500.0}, "name", "at least 1"),
+    ],
+)
+def test_bad_labels_are_422_naming_the_field(
+    server: Server, label: dict[str, Any], field: str | None, words: str
+) -> None:
+    status, body = capture(server, label)
+    assert status == 422, body
+    (err,) = body["detail"]
+    assert words in err["msg"], err
+    if field is not None:
+        assert err["loc"][-1] == field, err
+    assert state(server)["pending"] == []
+
+
+def test_a_contact_in_progress_or_too_short_is_refused(server: Server) -> None:
+    discard(server)
+    before = last_seq(server)
+    touch(server, "glass", 15.0)
+    try:
+        wait_until(lambda: state(server)["contact_in_progress"])
+        status, body = capture(server, {"material": "glass"})
+        assert status == 409 and "in progress" in detail(body), body
+        time.sleep(0.2)
+    finally:
+        release(server)
+    wait_until(lambda: last_seq(server) > before)
+    status, body = capture(server, {"material": "glass"})
+    assert status == 422 and "lasted" in detail(body) and "0.5 s" in detail(body), body
+    assert state(server)["pending"] == []
+    time.sleep(1.0)
+
+
+def test_one_contact_cannot_be_fitted_nor_captured_twice(server: Server) -> None:
+    discard(server)
+    seq = complete_contact(server, "glass", 40.0)
+    status, body = capture(server, {"material": "glass"})
+    assert status == 201, body
+    assert body["captured"]["seq"] == seq and body["captured"]["name"] == "glass"
+    assert body["captured"]["effusivity"] == pytest.approx(MATERIALS["glass"].effusivity)
+    assert body["captured"]["duration_s"] >= 1.0
+    status, body = capture(server, {"material": "glass"})
+    assert status == 409 and "already captured" in detail(body), body
+    status, body = server.request("POST", FIT)
+    assert status == 409 and "have 1" in detail(body), body
+    status, body = server.request("DELETE", CONTACTS)
+    assert status == 200 and body["discarded"] == 1 and body["pending"] == []
+    assert not (server.data_dir / "identification").exists()
+
+
+def listen_for_identification(server: Server, material: str, temp_c: float) -> dict[str, Any]:
+    async def run() -> dict[str, Any]:
+        async with connect(url(server.ws, history=0, rate=10), max_size=None) as ws:
+            await ws.recv()  # hello
+            await asyncio.to_thread(touch, server, material, temp_c)
+            end = time.monotonic() + 20
+            while time.monotonic() < end:
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 20))
+                if msg.get("type") == "identification":
+                    return msg  # type: ignore[no-any-return]
+        raise AssertionError("no identification event")
+
+    try:
+        return asyncio.run(run())
+    finally:
+        release(server)
+        time.sleep(1.0)
+
+
+def test_calibrate_save_and_apply(server: Server) -> None:
+    discard(server)
+    for material, temp_c in (("aluminum", 22.0), ("glass", 42.0), ("acrylic", 15.0)):
+        complete_contact(server, material, temp_c)
+        status, body = capture(server, {"material": material})
+        assert status == 201, body
+    assert [p["name"] for p in state(server)["pending"]] == ["aluminum", "glass", "acrylic"]
+
+    status, body = server.request("POST", FIT)
+    assert status == 200, body
+    fitted = body["fitted"]
+    assert fitted["station"] == STATION and fitted["contacts"] == ["aluminum", "glass", "acrylic"]
+    assert fitted["flux_gain"] == pytest.approx(1.0, abs=0.05)  # the exact simulated sensor
+    assert fitted["r_series_m2k_w"] == pytest.approx(R_SIM, rel=0.3)
+    for r in fitted["r_per_contact_m2k_w"]:
+        assert r == pytest.approx(R_SIM, rel=0.3)
+    assert fitted["chi2_per_point"] < 3.0 and body["warnings"] == []
+    assert body["pending"] == [] and body["applied"] is True
+
+    # On disk, atomically written, in the calibration module's own format.
+    path = server.data_dir / "identification" / f"{STATION}.json"
+    stored = StationCalibration.from_json(path.read_text())
+    assert stored.model.flux_gain == fitted["flux_gain"]
+    assert stored.extra["effusivity"] == [
+        pytest.approx(MATERIALS[m].effusivity) for m in ("aluminum", "glass", "acrylic")
+    ]
+    assert [p.name for p in path.parent.iterdir()] == [path.name]  # no temp file left
+
+    got = state(server)
+    assert got["calibrated"] is True and got["fitted_at"] == fitted["fitted_at"]
+    assert got["flux_gain"] == fitted["flux_gain"] and got["applied"] is True
+
+    # Applied live: the next contact is identified (with the new model, swapped in before it).
+    ev = listen_for_identification(server, "glass", 12.0)
+    assert "glass" in [c["name"] for c in ev["candidates"][:3]], ev
+    got = state(server)
+    assert got["model_pending"] is False
+    assert got["live_model"] == got["model"] == fitted["model"]
+
+
+def test_a_mislabelled_set_is_refused_and_nothing_changes(server: Server) -> None:
+    path = server.data_dir / "identification" / f"{STATION}.json"
+    before = path.read_bytes()
+    live_before = state(server)["live_model"]
+    discard(server)
+    complete_contact(server, "aluminum", 22.0)
+    assert capture(server, {"name": "cork tile?", "effusivity": 400.0})[0] == 201
+    complete_contact(server, "glass", 42.0)
+    assert capture(server, {"material": "aluminum"})[0] == 201
+    status, body = server.request("POST", FIT)
+    assert status == 422, body
+    assert "nothing saved" in detail(body) and "search bound" in detail(body), body
+    assert path.read_bytes() == before
+    got = state(server)
+    assert got["live_model"] == live_before and len(got["pending"]) == 2  # kept, to discard
+    discard(server)
+
+
+def test_the_saved_calibration_is_used_after_a_restart(server: Server, tmp_path: Path) -> None:
+    src = server.data_dir / "identification" / f"{STATION}.json"
+    (tmp_path / "identification").mkdir()
+    shutil.copy(src, tmp_path / "identification" / src.name)
+    stored = StationCalibration.from_json(src.read_text())
+    with Server(tmp_path, TELETHERM_RATE="200", TELETHERM_STATION=STATION) as other:
+        got = other.get(CAL)
+    assert got["calibrated"] is True and got["applied"] is True
+    assert got["live_model"]["flux_gain"] == stored.model.flux_gain
+    assert got["live_model"]["r_series_m2k_w"] == stored.model.r_series_m2k_w
