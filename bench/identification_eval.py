@@ -34,6 +34,7 @@ import sys
 import time
 from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass
+from multiprocessing import Pool
 from pathlib import Path
 from typing import Any
 
@@ -45,15 +46,21 @@ from drivers.base import Side
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS
 from drivers.sim.plant import Plant, PlantConfig
+from drivers.sim.sensors import HeatFluxSensor, ThermocoupleT
 from server.control.schemes import COUPLINGS, make_controller
 from server.identification.calibration import (
     CalibrationContact,
     StationCalibration,
     fit_calibration,
 )
-from server.identification.classifier import OBJECT_GROUPS, Classifier
+from server.identification.classifier import (
+    CALIBRATED_REL_SD,
+    OBJECT_GROUPS,
+    Classifier,
+    catalogue_library,
+)
 from server.identification.estimator import SensorModel
-from server.identification.online import OnlineIdentifier
+from server.identification.online import ObjectTemperature, OnlineIdentifier
 
 SCHEMES = ("none", *COUPLINGS)
 RATES = (100.0, 250.0, 1000.0)
@@ -73,15 +80,27 @@ class Case:
     seed: int
 
 
-def run_contact(case: Case, ident: OnlineIdentifier | None, record: bool = False) -> dict[str, Any]:
-    """One touch through SimBoard + controller; returns the event (or None) and the samples."""
+def run_contact(
+    case: Case, ident: OnlineIdentifier | None, record: bool = False, noise_free: bool = False
+) -> dict[str, Any]:
+    """One touch through SimBoard + controller; returns the event (or None) and the samples.
+
+    `noise_free` turns the sensors' noise and quantisation off (bench/identification_limits.py
+    linearises the model there)."""
     mat = MATERIALS[case.material]
+    sensors: dict[str, Any] = {}
+    if noise_free:
+        sensors = {
+            "thermocouple": ThermocoupleT(noise_c=0.0, resolution_c=0.0),
+            "flux_sensor": HeatFluxSensor(noise_v=0.0, lsb_v=0.0),
+        }
     cfg = PlantConfig(
         material=mat,
         object_temp_c=case.object_c,
         robot_temp_c=case.finger_c,
         display_temp_c=case.finger_c,
         object_contact_resistance_m2k_per_w=case.rc_m2k_w,
+        **sensors,
     )
     board = SimBoard(Plant(cfg, seed=case.seed), step_s=1e-3, watchdog_s=None)
     board.connect()
@@ -223,8 +242,21 @@ def summarise(results: list[dict[str, Any]], min_contrast: float) -> dict[str, A
     }
 
 
-def evaluate_case(case: Case, model: SensorModel, classifier: Classifier) -> dict[str, Any]:
-    out = run_contact(case, OnlineIdentifier(model, classifier))
+def declared_temperature(case: Case, sd_c: float | None) -> ObjectTemperature | None:
+    """What the experimenter would declare of the object's temperature: the truth read with an
+    error of sd `sd_c` (a conditioning plate's or a thermometer's), seeded per contact."""
+    if sd_c is None:
+        return None
+    err = float(np.random.default_rng(10_000 + case.seed).standard_normal())
+    return ObjectTemperature(case.object_c + sd_c * err, sd_c)
+
+
+def evaluate_case(
+    case: Case, model: SensorModel, classifier: Classifier, object_temp_sd: float | None = None
+) -> dict[str, Any]:
+    ident = OnlineIdentifier(model, classifier)
+    ident.set_object_temperature(declared_temperature(case, object_temp_sd))
+    out = run_contact(case, ident)
     mat = MATERIALS[case.material]
     ev = out["event"] or {"best": "none", "group": "none", "effusivity": None}
     e_est = ev["effusivity"]
@@ -240,8 +272,13 @@ def evaluate_case(case: Case, model: SensorModel, classifier: Classifier) -> dic
         "e_ratio": (e_est / mat.effusivity) if e_est else math.nan,
         "material_ok": ev["best"] == case.material,
         "group_ok": ev["group"] == mat.group,
+        "lookalikes": ev.get("lookalikes", []),
         "decision_s": out["decision_s"],
     }
+
+
+def _evaluate(args: tuple[Case, SensorModel, Classifier, float | None]) -> dict[str, Any]:
+    return evaluate_case(*args)
 
 
 def plots(results: list[dict[str, Any]], outdir: Path, min_contrast: float) -> None:
@@ -334,6 +371,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--plots", type=Path, default=None, help="directory for the PNGs")
     ap.add_argument("--json", type=Path, default=None, help="write every contact's result here")
     ap.add_argument("--from-json", type=Path, default=None, help="re-summarise a saved run")
+    ap.add_argument(
+        "--object-temp-sd",
+        type=float,
+        default=None,
+        help="K: the experimenter declares each object's temperature, read with this error",
+    )
+    ap.add_argument(
+        "--library",
+        choices=("handbook", "calibrated"),
+        default="handbook",
+        help="candidate spread: handbook values (8 %%) or a lab's calibrated objects (2 %%)",
+    )
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     args = ap.parse_args(argv)
     if args.from_json:
         results = json.loads(args.from_json.read_text())["contacts"]
@@ -349,15 +399,25 @@ def main(argv: list[str] | None = None) -> int:
         f" +- {m.r_series_sd_m2k_w:.2e} m^2K/W, chi2/point {cal.chi2_per_point:.2f}"
         f" ({time.perf_counter() - t0:.1f} s)"
     )
-    classifier = Classifier()
+    rel_sd = CALIBRATED_REL_SD if args.library == "calibrated" else 0.08
+    classifier = Classifier(catalogue_library(rel_sd=rel_sd))
     cases = draw_cases(1 if args.quick else args.per_material, rng)
-    results = []
+    print(
+        f"library: {args.library} (spread {rel_sd:.0%});"
+        + (
+            " object temperature unknown"
+            if args.object_temp_sd is None
+            else f" object temperature declared +- {args.object_temp_sd:g} K"
+        )
+    )
     t1 = time.perf_counter()
-    for i, case in enumerate(cases):
-        results.append(evaluate_case(case, m, classifier))
-        if (i + 1) % 50 == 0:
-            print(f"  {i + 1}/{len(cases)} contacts, {time.perf_counter() - t1:.0f} s", flush=True)
-    print(f"{len(results)} contacts in {time.perf_counter() - t1:.0f} s")
+    work = [(case, m, classifier, args.object_temp_sd) for case in cases]
+    if args.jobs > 1:
+        with Pool(args.jobs) as pool:
+            results = pool.map(_evaluate, work, chunksize=2)
+    else:
+        results = [_evaluate(w) for w in work]
+    print(f"{len(results)} contacts in {time.perf_counter() - t1:.0f} s ({args.jobs} processes)")
     report(results, args)
     return 0
 

@@ -32,6 +32,14 @@ from server.identification.estimator import EffusivityEstimate
 
 UNKNOWN = "unknown"
 
+#: Odds (best : other) under which another candidate counts as a look-alike of the best.
+LOOKALIKE_ODDS = 4.0
+
+#: Relative spread of a lab's own calibrated objects (each object's e measured, e.g. by touching
+#: it under a known object temperature: ~1-2 % repeatability, docs/identification.md), against
+#: the ~8 % of handbook values for a named material.
+CALIBRATED_REL_SD = 0.02
+
 #: Groups reported in accuracies (`Material.group`); "tissue" (the operator's skin) is no object.
 OBJECT_GROUPS = ("metal", "stone_glass", "polymer", "wood", "foam")
 
@@ -80,6 +88,20 @@ class Classification:
     @property
     def best(self) -> Ranked:
         return self.candidates[0]
+
+    @property
+    def lookalikes(self) -> tuple[str, ...]:
+        """Candidates this contact cannot tell from the best: posterior odds against them under
+        `LOOKALIKE_ODDS` (e.g. oak and PVC, 4 % apart in e, unless T0 is known; copper and
+        aluminum when the interface resistance dominates). Best first is not repeated."""
+        top = self.candidates[0]
+        if top.name == UNKNOWN or top.probability <= 0:
+            return ()
+        return tuple(
+            c.name
+            for c in self.candidates[1:]
+            if c.name != UNKNOWN and c.probability * LOOKALIKE_ODDS >= top.probability
+        )
 
     @property
     def best_group(self) -> str:

@@ -14,6 +14,13 @@ exactly once per contact. A release before the decision decides with what there 
 `min_after_s` of contact was seen), else drops the contact silently. Never raises on bad samples:
 non-finite samples are skipped, and a contact whose data cannot be fitted yields an "unknown".
 
+The object's temperature. The transient pins down the product e (T_face - T0) far better than e
+and T0 apart: with the face held near constant temperature the flux is e (T_face - T0)/sqrt(pi t),
+whatever the split (bench/identification_limits.py measures it: with T0 unknown, sd(log e) is
+~13 % in open loop, ~3 % in the temperature-controlled schemes). A lab that conditions its objects
+knows T0 (a plate's set point, a logged room temperature): `set_object_temperature` makes it the
+prior of T0 for the contacts that start after it, and every event says which prior it used.
+
 Time is a parameter (the samples' own `t_s`); nothing here sleeps or reads a clock. Imports:
 numpy and the identification package only.
 """
@@ -55,11 +62,26 @@ class DecisionRule:
             raise ValueError(f"bad decision rule {self!r}")
 
 
+@dataclass(frozen=True, slots=True)
+class ObjectTemperature:
+    """What the experimenter declares of the next objects' temperature: `temp_c` +- `sd_c` (C)."""
+
+    temp_c: float
+    sd_c: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.temp_c) and -20.0 <= self.temp_c <= 80.0):
+            raise ValueError(f"object temperature must be in -20..80 C, got {self.temp_c!r}")
+        if not (math.isfinite(self.sd_c) and 0.01 <= self.sd_c <= 20.0):
+            raise ValueError(f"its uncertainty must be in 0.01..20 K, got {self.sd_c!r}")
+
+
 def make_event(
     est: EffusivityEstimate | None,
     result: Classification,
     contact_t_s: float,
     max_candidates: int = 6,
+    object_temp: ObjectTemperature | None = None,
 ) -> dict[str, Any]:
     """The telemetry event for one decided contact (JSON-safe: no inf or NaN)."""
 
@@ -80,6 +102,10 @@ def make_event(
         "uncertainty": None,
         "object_temp_c": None,
         "after_s": None,
+        "lookalikes": list(result.lookalikes),
+        # The prior of T0 this contact used: the declared temperature, or null (none declared).
+        "object_temp_declared_c": None if object_temp is None else object_temp.temp_c,
+        "object_temp_declared_sd_c": None if object_temp is None else object_temp.sd_c,
     }
     if est is not None:
         lo, hi = est.effusivity_interval
@@ -123,12 +149,27 @@ class OnlineIdentifier:
         self._last_est: EffusivityEstimate | None = None
         self._contact_range = (0.0, 0.0)
         self._tc_fixed = True
+        self._declared: ObjectTemperature | None = None
+        self._contact_declared: ObjectTemperature | None = None
+        self._contact_model = self.model
         empty = np.zeros(0)
         self._pre_arrays: tuple[np.ndarray, ...] = (empty, empty, empty)
 
     @property
     def in_contact(self) -> bool:
         return self._contact_t is not None
+
+    @property
+    def object_temperature(self) -> ObjectTemperature | None:
+        return self._declared
+
+    def set_object_temperature(self, declared: ObjectTemperature | None) -> None:
+        """Declare (or, with None, forget) the temperature of the objects touched from now on.
+
+        Takes effect at the next contact (a contact in progress keeps the prior it started
+        with). A single attribute store: safe to call from another thread than `feed`'s.
+        """
+        self._declared = declared
 
     def feed(
         self, t_s: float, face_temp_c: float, flux_w: float, contact: bool
@@ -181,11 +222,17 @@ class OnlineIdentifier:
         lo = hi if last is None or t_s - last > 0.05 else last - delay
         self._contact_range = (lo, hi)
         self._contact_t = 0.5 * (lo + hi)
+        self._contact_declared = declared = self._declared
+        self._contact_model = (
+            self.model
+            if declared is None
+            else replace(self.model, temp_prior_c=declared.temp_c, temp_prior_sd_c=declared.sd_c)
+        )
         self._tc_fixed = lo == hi
         pre = list(self._pre)
         self._pre_arrays = tuple(np.array([p[i] for p in pre], dtype=float) for i in range(3))
         self._noise = Noise.from_precontact(
-            [p[1] for p in pre if p[0] < lo], [p[2] for p in pre if p[0] < lo], self.model
+            [p[1] for p in pre if p[0] < lo], [p[2] for p in pre if p[0] < lo], self._contact_model
         )
         self._post_t, self._post_temp, self._post_flux = [], [], []
         self._decided = False
@@ -310,7 +357,15 @@ class OnlineIdentifier:
             start = None
         try:
             return estimate(
-                t, temp, flux, contact_t, self.model, window, self._noise, start, history_end
+                t,
+                temp,
+                flux,
+                contact_t,
+                self._contact_model,
+                window,
+                self._noise,
+                start,
+                history_end,
             )
         except IdentificationError:
             return None
@@ -338,4 +393,6 @@ class OnlineIdentifier:
         if not (final or (stable and confident)):
             return None
         self._decided = True
-        return make_event(est, result, self._contact_t, self.rule.max_candidates)
+        return make_event(
+            est, result, self._contact_t, self.rule.max_candidates, self._contact_declared
+        )
