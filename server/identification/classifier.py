@@ -147,7 +147,12 @@ class Classifier:
         unknown_prior: float = 0.05,
         e_range: tuple[float, float] = (10.0, 1e5),
         bad_fit_chi2: float = 50.0,
+        max_relative_sd: float = 1.0,
     ) -> None:
+        """`max_relative_sd`: an estimate looser than this (sd of log e; 1.0 = a factor 2.7) is
+        "unknown" outright: the posterior would be the prior, and naming its argmax would
+        present a coin toss as an answer (a contact with no contrast, or a face held at
+        constant temperature while T0 is unknown)."""
         self.library = tuple(library) if library is not None else catalogue_library()
         if not self.library:
             raise ValueError("empty candidate library")
@@ -155,6 +160,7 @@ class Classifier:
             raise ValueError("unknown_prior must be in (0, 1)")
         self.unknown_prior = unknown_prior
         self.bad_fit_chi2 = bad_fit_chi2
+        self.max_relative_sd = max_relative_sd
         self._log_w = np.array([-math.log(c.effusivity) for c in self.library])
         self._rel_sd = np.array([c.rel_sd for c in self.library])
         # "unknown": log-uniform in e over e_range, i.e. uniform in log w.
@@ -181,8 +187,9 @@ class Classifier:
         )
         prior_m = (1.0 - self.unknown_prior) / len(self.library)
         joint = np.append(like * prior_m, like_unknown * self.unknown_prior)
-        if est.chi2_per_dof > self.bad_fit_chi2:
-            # The contact does not look like a semi-infinite body at all: do not name anything.
+        if est.chi2_per_dof > self.bad_fit_chi2 or s > self.max_relative_sd:
+            # The contact does not look like a semi-infinite body at all, or says next to
+            # nothing about e: do not name anything.
             joint = np.zeros_like(joint)
             joint[-1] = 1.0
         total = float(joint.sum())

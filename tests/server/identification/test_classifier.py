@@ -9,6 +9,8 @@ import pytest
 
 from drivers.sim.materials import MATERIALS
 from server.identification.classifier import (
+    CALIBRATED_REL_SD,
+    LOOKALIKE_ODDS,
     UNKNOWN,
     Candidate,
     Classifier,
@@ -67,7 +69,28 @@ def test_a_bad_fit_is_unknown() -> None:
 
 def test_an_uninformative_posterior_commits_to_nothing() -> None:
     r = Classifier().classify(posterior(500.0, 5.0))
-    assert r.best.probability < 0.3
+    assert r.best.name == UNKNOWN
+    assert r.lookalikes == ()
+    # Just inside the limit the candidates are ranked, but none is a confident answer.
+    r = Classifier().classify(posterior(500.0, 0.9))
+    assert r.best.name != UNKNOWN and r.best.probability < 0.3
+
+
+def test_lookalikes_are_what_the_estimate_cannot_separate() -> None:
+    oak, pvc = MATERIALS["oak"].effusivity, MATERIALS["pvc"].effusivity
+    # Handbook values (8 % spread): oak and PVC, 4 % apart, are the same thing thermally.
+    handbook = Classifier().classify(posterior(oak, 0.01))
+    assert "pvc" in handbook.lookalikes
+    assert handbook.best.name not in handbook.lookalikes
+    # A lab's calibrated objects (2 %) and a 0.5 % estimate: PVC is ~12:1 against, not alike.
+    calibrated = Classifier(catalogue_library(rel_sd=CALIBRATED_REL_SD))
+    sharp = calibrated.classify(posterior(oak, 0.005))
+    assert sharp.best.name == "oak"
+    assert "pvc" not in sharp.lookalikes
+    assert sharp.probability("oak") > LOOKALIKE_ODDS * sharp.probability("pvc")
+    # Glass is 3.4x oak: never a look-alike of it.
+    assert "glass" not in handbook.lookalikes
+    assert pvc < oak
 
 
 def test_lab_library_from_json(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from server.identification.estimator import SensorModel
-from server.identification.online import DecisionRule, OnlineIdentifier
+from server.identification.online import DecisionRule, ObjectTemperature, OnlineIdentifier
 from tests.server.identification.synth import analytic_contact
 
 #: The analytic contacts have no sensor layer between thermocouple and interface.
@@ -103,3 +103,60 @@ def test_feed_batch_equals_feeding_one_by_one() -> None:
     one = [e for _, e in run(OnlineIdentifier(BARE), c)]
     batch = OnlineIdentifier(BARE).feed_batch(c.time_s, c.face_temp_c, c.flux_w, c.contact)
     assert batch == one
+
+
+def held_face_contact(seed: int):  # type: ignore[no-untyped-def]
+    """Acrylic (e 570) at 18 C touched by a face held at 31 C behind 1e-3 m^2 K/W, 100 Hz, the
+    simulator's 0.02 C thermocouple noise: the flux is h dT erfcx(b sqrt t) (synth.py) and
+    depends on e and T0 almost only through e (31 - T0)."""
+    return analytic_contact(570.0, 18.0, 31.0, 1e-3, rate_hz=100.0, noise_c=0.02, seed=seed)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_declared_object_temperature_resolves_what_the_transient_cannot(seed: int) -> None:
+    c = held_face_contact(seed)
+    ((_, unknown_t0),) = run(OnlineIdentifier(BARE), c)
+    # T0 unknown: e and T0 trade against each other; the identifier must not name anything.
+    assert unknown_t0["uncertainty"] > 1.0
+    assert unknown_t0["best"] == "unknown"
+    assert unknown_t0["object_temp_declared_c"] is None
+
+    ident = OnlineIdentifier(BARE)
+    ident.set_object_temperature(ObjectTemperature(18.0, 0.1))
+    ((_, known),) = run(ident, c)
+    assert known["effusivity"] == pytest.approx(570.0, rel=0.05)
+    assert known["uncertainty"] < 0.06
+    assert known["best"] == "acrylic"
+    assert (known["object_temp_declared_c"], known["object_temp_declared_sd_c"]) == (18.0, 0.1)
+
+    # Declared 3 K too warm: the transient fixes e (31 - T0), so e comes out 13/10 too high.
+    ident.set_object_temperature(ObjectTemperature(21.0, 0.1))
+    ((_, wrong),) = run(
+        ident,
+        analytic_contact(
+            570.0, 18.0, 31.0, 1e-3, rate_hz=100.0, noise_c=0.02, seed=seed, contact_time_s=5.0
+        ),
+    )
+    assert wrong["effusivity"] == pytest.approx(570.0 * 13.0 / 10.0, rel=0.05)
+
+
+def test_a_declaration_applies_from_the_next_contact_on() -> None:
+    c = held_face_contact(3)
+    ident = OnlineIdentifier(BARE)
+    events = []
+    for t, temp, flux, on in zip(c.time_s, c.face_temp_c, c.flux_w, c.contact, strict=True):
+        if t > c.contact_time_s + 0.1:  # mid-contact: too late for this one
+            ident.set_object_temperature(ObjectTemperature(18.0, 0.1))
+        event = ident.feed(float(t), float(temp), float(flux), bool(on))
+        if event is not None:
+            events.append(event)
+    assert len(events) == 1 and events[0]["object_temp_declared_c"] is None
+    assert ident.object_temperature == ObjectTemperature(18.0, 0.1)
+    ident.set_object_temperature(None)
+    assert ident.object_temperature is None
+
+
+@pytest.mark.parametrize("temp_c, sd_c", [(math.nan, 0.3), (120.0, 0.3), (20.0, 0.0), (20.0, -1)])
+def test_a_declared_temperature_is_checked(temp_c: float, sd_c: float) -> None:
+    with pytest.raises(ValueError, match=r"object temperature|uncertainty"):
+        ObjectTemperature(temp_c, sd_c)
