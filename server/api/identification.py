@@ -62,9 +62,15 @@ MAX_CONTACTS = 12
 #: either end is the search giving up, not a measurement.
 GAIN_BOUNDS = (0.5, 2.0)
 GAIN_EDGE = 0.03
-#: Residual chi^2 per point above which the fit is saved but flagged: on the simulator a
-#: correctly labelled set gives ~1, a mislabelled one tens (docs/api.md).
-CHI2_WARN = 10.0
+#: Residual chi^2 per point above which the fit is saved but flagged. On the simulator (the
+#: contacts of tests/server/api/test_identification_calibration.py) a correctly labelled set
+#: on a quiet machine gives 1.0-1.2, one with a contact the loop was late around ~6, a
+#: mislabelled one ~40.
+CHI2_WARN = 3.0
+#: A sampling interval this many times the median around the touch is flagged: the touch
+#: instant is then uncertain by that gap (on the simulator, gaps of 8 ms at 500 Hz moved the
+#: fitted gain by ~10 %).
+GAP_WARN = 3.0
 
 
 class KnownObjectIn(BaseModel):
@@ -118,6 +124,19 @@ class PendingContact:
     contact_time_s: float
     captured_at: str
 
+    def warnings(self) -> list[str]:
+        c = self.captured
+        if not math.isfinite(c.period_s):
+            return []
+        gap = max((g for g in (c.touch_gap_s, c.max_gap_s) if math.isfinite(g)), default=c.period_s)
+        if gap <= GAP_WARN * c.period_s:
+            return []
+        return [
+            f"the samples around the touch have a {1e3 * gap:.1f} ms gap (period "
+            f"{1e3 * c.period_s:.1f} ms): the loop was late; touch this object again if the "
+            "fit's chi2 is high"
+        ]
+
     def as_dict(self) -> dict[str, Any]:
         c = self.captured
         return {
@@ -129,7 +148,11 @@ class PendingContact:
             "released": c.released,
             "samples": int(c.contact.sum()),
             "precontact_samples": int((~c.contact).sum()),
+            "period_s": _finite(c.period_s, 6),
+            "touch_gap_s": _finite(c.touch_gap_s, 6),
+            "max_gap_s": _finite(c.max_gap_s, 6),
             "captured_at": self.captured_at,
+            "warnings": self.warnings(),
         }
 
     def for_fit(self) -> CalibrationContact:
@@ -137,6 +160,10 @@ class PendingContact:
         return CalibrationContact(
             c.time_s, c.face_temp_c, c.flux_w, self.contact_time_s, self.effusivity, self.name
         )
+
+
+def _finite(x: float, digits: int) -> float | None:
+    return round(x, digits) if math.isfinite(x) else None
 
 
 @dataclass

@@ -59,6 +59,11 @@ class CapturedContact:
     recorded contact sample; `released` is False when the finger was still touching after
     `post_s` (the recording then stops there). Times in the samples' own clock, s; face
     temperature in C; flux as the board reports it, W.
+
+    `period_s` is the median sample interval, `touch_gap_s` the interval from the last free
+    sample to the first contact sample, `max_gap_s` the longest interval in the first 0.25 s of
+    contact after that. A loop late around the touch leaves the touch instant uncertain by the
+    gap, and the fit is sensitive to it at the ms level (docs/identification.md).
     """
 
     seq: int
@@ -69,6 +74,9 @@ class CapturedContact:
     first_contact_t_s: float
     duration_s: float
     released: bool
+    period_s: float = float("nan")
+    touch_gap_s: float = float("nan")
+    max_gap_s: float = float("nan")
 
 
 class ContactRecorder:
@@ -152,6 +160,14 @@ class ContactRecorder:
         flags = np.concatenate((np.zeros(self._pre_rows.shape[0]), np.ones(post.shape[0])))
         self._seq += 1
         duration = float(post[-1, 0]) - self._first_t if post.shape[0] else 0.0
+        t = rows[:, 0]
+        dt = np.diff(t)
+        period = float(np.median(dt)) if dt.size else float("nan")
+        n_pre = self._pre_rows.shape[0]
+        touch_gap = float(dt[n_pre - 1]) if 0 < n_pre < t.size else float("nan")
+        # Intervals ending at contact samples 2.. up to 0.25 s in.
+        near = (t[1:] <= self._first_t + 0.25) & (np.arange(1, t.size) > n_pre)
+        max_gap = float(dt[near].max()) if near.any() else float("nan")
         self.last = CapturedContact(
             seq=self._seq,
             time_s=rows[:, 0].copy(),
@@ -161,6 +177,9 @@ class ContactRecorder:
             first_contact_t_s=self._first_t,
             duration_s=duration,
             released=released,
+            period_s=period,
+            touch_gap_s=touch_gap,
+            max_gap_s=max_gap,
         )
 
 

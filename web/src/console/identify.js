@@ -12,8 +12,11 @@
  *
  * A `contact` event (`{type: "event", event: "contact", contact: true}`) clears the panel to
  * "identifying…" so an old answer is never mistaken for the current contact's.
+ *
+ * Below it, "Calibrate station" (calibrate.js): label contacts with known objects, fit, save.
  */
 import { $, el, fmt } from "../lib/dom.js";
+import { initCalibration } from "./calibrate.js";
 
 /** Candidates shown as bars (the server sends at most 6). */
 const TOP_N = 5;
@@ -99,6 +102,7 @@ export function initIdentification() {
   let contactT = -Infinity;
   let undecided = null;
   if (!root) return;
+  initCalibration();
   document.addEventListener("teletherm:event", (e) => {
     const ev = e.detail || {};
     if (ev.type === "identification") {

@@ -1,0 +1,181 @@
+"""The console's "Calibrate station" section end to end, in headless Chromium against the real
+server on the simulator (issue 9: touch a few known objects, fit, store per station).
+
+The experimenter touches objects with the console's own touch controls, labels each contact in
+the identification panel (catalogue materials and a custom object), fits and saves. References:
+the simulator's flux sensor is exact (drivers/sim/sensors.py, gain_error 0), so the gain shown
+must be 1 within a few per cent; refusals must be the server's own words (asked of the server
+directly, in the same state, and compared).
+
+Its own server (not the shared session one): a fit changes the station's live sensor model and
+writes its calibration file, which the other browser tests must not inherit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from drivers.sim.materials import MATERIALS
+from server.identification.calibration import StationCalibration
+from tests.web.conftest import (
+    DIST,
+    ROOT,
+    START_TIMEOUT_S,
+    TOKEN,
+    Server,
+    _free_port,
+    _open_console,
+    _wait_healthy,
+)
+
+pytestmark = pytest.mark.browser
+
+CAL = "/api/identification/calibration"
+
+
+@pytest.fixture(scope="module")
+def cal_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    if not (DIST / "console.html").exists():
+        pytest.skip("web/dist is not built: run `make web`")
+    data_dir = tmp_path_factory.mktemp("teletherm-web-cal")
+    log_path = data_dir / "server.log"
+    port = _free_port()
+    data = str(data_dir)
+    env = {**os.environ, "TELETHERM_TOKEN": TOKEN, "TELETHERM_RATE": "500"}
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "server", "serve", "--port", str(port), "--data-dir", data],
+            cwd=ROOT,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+    srv = Server(f"http://127.0.0.1:{port}", TOKEN, data_dir, proc, log_path)
+    try:
+        _wait_healthy(srv.base_url, proc, time.monotonic() + START_TIMEOUT_S)
+        yield srv
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def refusal(server: Server, method: str, path: str, body: Any = None) -> tuple[int, Any]:
+    """The server's own error for a request (expected to fail)."""
+    try:
+        server.request(method, path, body)
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())["detail"]
+    raise AssertionError(f"{method} {path} did not fail")
+
+
+def answer(page: Any) -> str:
+    return page.text_content("[data-testid=cal-answer]") or ""
+
+
+def touch_until_complete(page: Any, material: str, temp_c: float, n: int) -> None:
+    """Touch from the console, wait until the panel shows contact #n as complete, release."""
+    page.select_option("#material", material)
+    page.fill("#object-temp", str(temp_c))
+    page.click("[data-testid=touch]")
+    page.wait_for_function(
+        f"document.querySelector('#cal-last').textContent.startsWith('last contact #{n},')"
+    )
+    page.click("[data-testid=release]")
+    page.wait_for_function("document.querySelector('#touch-answer').textContent === 'released'")
+    page.wait_for_timeout(1000)  # a free second before the next touch (its noise estimate)
+
+
+def capture(page: Any, n_before: int) -> None:
+    page.click("[data-testid=cal-capture]")
+    page.wait_for_function(
+        f"document.querySelectorAll('[data-testid=cal-contacts] li').length === {n_before + 1}"
+    )
+
+
+def test_calibrate_station_from_the_console(context: Any, cal_server: Server) -> None:
+    page = _open_console(context, cal_server, "?stream=100")
+    page.click("#cal-box > summary")
+    page.wait_for_selector("#cal-object option[value=glass]", state="attached")
+    page.wait_for_function("document.querySelector('#cal-last').textContent === 'no contact yet'")
+    assert "not calibrated" in (page.text_content("#cal-status") or "")
+    # Every catalogue material is offered, and a custom object.
+    values = page.eval_on_selector_all("#cal-object option", "els => els.map(e => e.value)")
+    assert values[:-1] == list(MATERIALS) and values[-1] == "__custom__"
+
+    # Nothing touched yet: the server's refusal, word for word.
+    code, detail = refusal(cal_server, "POST", CAL + "/contacts", {"material": "glass"})
+    page.select_option("#cal-object", "aluminum")
+    page.click("[data-testid=cal-capture]")
+    page.wait_for_function("document.querySelector('#cal-answer').className === 'answer err'")
+    assert answer(page) == f"{code} {detail}"
+
+    try:
+        touch_until_complete(page, "aluminum", 22.0, 1)
+        capture(page, 0)
+        assert "captured contact #1 as aluminum" in answer(page)
+
+        # A custom object: a bad effusivity is refused (the field outlined), then accepted.
+        touch_until_complete(page, "glass", 42.0, 2)
+        page.select_option("#cal-object", "__custom__")
+        page.fill("#cal-name", "lab glass")
+        page.fill("#cal-effusivity", "-5")
+        page.click("[data-testid=cal-capture]")
+        page.wait_for_function("document.querySelector('#cal-answer').className === 'answer err'")
+        assert (
+            answer(page) == "422 effusivity: must be a positive finite number (W s^0.5 m^-2 K^-1)"
+        )
+        assert "field-error" in (page.get_attribute("#cal-effusivity", "class") or "")
+        page.fill("#cal-effusivity", str(round(MATERIALS["glass"].effusivity)))
+        capture(page, 1)
+
+        touch_until_complete(page, "acrylic", 15.0, 3)
+        page.select_option("#cal-object", "acrylic")
+        capture(page, 2)
+        items = page.eval_on_selector_all(
+            "[data-testid=cal-contacts] li", "els => els.map(e => e.dataset.name)"
+        )
+        assert items == ["aluminum", "lab glass", "acrylic"]
+
+        page.click("[data-testid=cal-fit]")
+        page.wait_for_function(
+            "document.querySelector('#cal-answer').textContent.startsWith('saved and applied')",
+            timeout=60_000,
+        )
+    finally:
+        cal_server.request("POST", "/api/sim/release", {})
+
+    gain = float(page.get_attribute("#cal-result", "data-gain") or "nan")
+    # Near 1 (the exact simulated sensor); loose here because a loop late around a touch on
+    # this shared machine moves it by ~10 %; the 5 % check is the API test's.
+    assert gain == pytest.approx(1.0, abs=0.15)
+    fitted = page.text_content("[data-testid=cal-fitted]") or ""
+    assert "flux gain" in fitted and "m² K/W" in fitted
+    assert "in use" in (page.text_content("#cal-result") or "")
+    assert page.eval_on_selector_all("[data-testid=cal-contacts] li", "els => els.length") == 0
+    # What the page shows is what the server stored for the station.
+    state = cal_server.request("GET", CAL)
+    assert state["calibrated"] and state["flux_gain"] == gain
+    stored = StationCalibration.from_json(
+        (cal_server.data_dir / "identification" / "default.json").read_text()
+    )
+    assert stored.model.flux_gain == gain
+    assert stored.contacts == ("aluminum", "lab glass", "acrylic")
+
+    page.click("[data-testid=cal-discard]")
+    page.wait_for_function(
+        "document.querySelector('#cal-answer').textContent === 'discarded 0 contacts'"
+    )
