@@ -23,8 +23,8 @@ mislabelled object does that), is refused with a 422 and nothing stored or appli
 Errors: 401 without the experimenter's token; 503 when identification is off; 409 for the
 step's order (no contact yet, a contact in progress, the same contact twice, too few contacts,
 a fit already running); 422 for bad data (unknown material, effusivity not a positive finite
-number, a contact shorter than `MIN_CONTACT_S`, a failed fit). Pending contacts live in memory
-only: a restart discards them, the stored calibration stays.
+number, a contact shorter than `MIN_CONTACT_S`, a touch the loop was late at, a failed fit).
+Pending contacts live in memory only: a restart discards them, the stored calibration stays.
 """
 
 from __future__ import annotations
@@ -67,10 +67,12 @@ GAIN_EDGE = 0.03
 #: on a quiet machine gives 1.0-1.2, one with a contact the loop was late around ~6, a
 #: mislabelled one ~40.
 CHI2_WARN = 3.0
-#: A sampling interval this many times the median around the touch is flagged: the touch
-#: instant is then uncertain by that gap (on the simulator, gaps of 8 ms at 500 Hz moved the
-#: fitted gain by ~10 %).
-GAP_WARN = 3.0
+#: A first contact sample later than this many sample periods after the last free one is
+#: refused: the touch instant is taken from it. Measured on simulated 500 Hz contacts
+#: (aluminum, glass, acrylic; bench/identification_eval.py's `run_contact`) by deleting samples:
+#: one late first sample moved the fitted gain by 2-4 %, three by 5-10 %; 8 ms missing later in
+#: the contact changed it by < 0.2 %.
+TOUCH_GAP_MAX = 1.5
 
 
 class KnownObjectIn(BaseModel):
@@ -124,19 +126,6 @@ class PendingContact:
     contact_time_s: float
     captured_at: str
 
-    def warnings(self) -> list[str]:
-        c = self.captured
-        if not math.isfinite(c.period_s):
-            return []
-        gap = max((g for g in (c.touch_gap_s, c.max_gap_s) if math.isfinite(g)), default=c.period_s)
-        if gap <= GAP_WARN * c.period_s:
-            return []
-        return [
-            f"the samples around the touch have a {1e3 * gap:.1f} ms gap (period "
-            f"{1e3 * c.period_s:.1f} ms): the loop was late; touch this object again if the "
-            "fit's chi2 is high"
-        ]
-
     def as_dict(self) -> dict[str, Any]:
         c = self.captured
         return {
@@ -150,9 +139,7 @@ class PendingContact:
             "precontact_samples": int((~c.contact).sum()),
             "period_s": _finite(c.period_s, 6),
             "touch_gap_s": _finite(c.touch_gap_s, 6),
-            "max_gap_s": _finite(c.max_gap_s, 6),
             "captured_at": self.captured_at,
-            "warnings": self.warnings(),
         }
 
     def for_fit(self) -> CalibrationContact:
@@ -300,6 +287,17 @@ def capture_contact(
         raise _unprocessable(
             f"the last contact lasted {last.duration_s:.2f} s: a calibration contact needs at "
             f"least {MIN_CONTACT_S:g} s (hold the object about 1 s)"
+        )
+    if not math.isfinite(last.touch_gap_s):
+        raise _unprocessable(
+            "the last contact has no free samples before its touch: release, wait a second, "
+            "touch again"
+        )
+    if last.touch_gap_s > TOUCH_GAP_MAX * last.period_s:
+        raise _unprocessable(
+            f"the loop was late at the touch (first contact sample {1e3 * last.touch_gap_s:.1f} "
+            f"ms after the last free one, period {1e3 * last.period_s:.1f} ms): its instant is "
+            "uncertain; touch this object again"
         )
     if len(session.contacts) >= MAX_CONTACTS:
         raise _conflict(f"{MAX_CONTACTS} contacts are pending: fit them or discard them")

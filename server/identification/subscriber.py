@@ -61,9 +61,9 @@ class CapturedContact:
     temperature in C; flux as the board reports it, W.
 
     `period_s` is the median sample interval, `touch_gap_s` the interval from the last free
-    sample to the first contact sample, `max_gap_s` the longest interval in the first 0.25 s of
-    contact after that. A loop late around the touch leaves the touch instant uncertain by the
-    gap, and the fit is sensitive to it at the ms level (docs/identification.md).
+    sample to the first contact sample: a loop late at the touch makes the first contact sample
+    late, and the touch instant taken from it with it (the fit is sensitive to it at the ms
+    level; gaps later in the contact only remove samples).
     """
 
     seq: int
@@ -76,7 +76,6 @@ class CapturedContact:
     released: bool
     period_s: float = float("nan")
     touch_gap_s: float = float("nan")
-    max_gap_s: float = float("nan")
 
 
 class ContactRecorder:
@@ -97,6 +96,7 @@ class ContactRecorder:
         self._post: list[np.ndarray] = []
         self._first_t: float | None = None
         self._holding = False  # still touching after post_s: wait for the release
+        self._skipping = False  # a contact with a hole in it: wait for the release
         self._seq = 0
         self.last: CapturedContact | None = None
 
@@ -105,11 +105,14 @@ class ContactRecorder:
         return self._first_t is not None and not self._holding
 
     def abandon(self) -> None:
-        """A hole in the samples (dropped batch): forget the contact in progress."""
+        """A hole in the samples (dropped batch): forget the contact in progress, and the rest
+        of it up to its release (it would start without its touch)."""
         self._pre.clear()
         self._post = []
         self._first_t = None
         self._pre_rows = None
+        self._holding = False
+        self._skipping = True
 
     def feed(self, rows: np.ndarray) -> None:
         """Rows of (t_s, face_temp_c, flux_w, contact), in time order."""
@@ -125,6 +128,7 @@ class ContactRecorder:
                 self._free(seg)
 
     def _free(self, seg: np.ndarray) -> None:
+        self._skipping = False
         if self._first_t is not None:
             if not self._holding:
                 self._store(released=True)
@@ -137,6 +141,8 @@ class ContactRecorder:
             self._pre.popleft()
 
     def _touching(self, seg: np.ndarray) -> None:
+        if self._skipping:
+            return
         if self._first_t is None:
             self._first_t = float(seg[0, 0])
             pre = np.concatenate(list(self._pre)) if self._pre else np.zeros((0, 3))
@@ -165,9 +171,6 @@ class ContactRecorder:
         period = float(np.median(dt)) if dt.size else float("nan")
         n_pre = self._pre_rows.shape[0]
         touch_gap = float(dt[n_pre - 1]) if 0 < n_pre < t.size else float("nan")
-        # Intervals ending at contact samples 2.. up to 0.25 s in.
-        near = (t[1:] <= self._first_t + 0.25) & (np.arange(1, t.size) > n_pre)
-        max_gap = float(dt[near].max()) if near.any() else float("nan")
         self.last = CapturedContact(
             seq=self._seq,
             time_s=rows[:, 0].copy(),
@@ -179,7 +182,6 @@ class ContactRecorder:
             released=released,
             period_s=period,
             touch_gap_s=touch_gap,
-            max_gap_s=max_gap,
         )
 
 
@@ -304,13 +306,20 @@ class TelemetryIdentifier:
             model, self.identifier.classifier, self.identifier.window, self.identifier.rule
         )
 
+    def _apply(self, model: SensorModel) -> None:
+        """Swap `model` in; it stops being pending unless a newer one was set meanwhile."""
+        self._renew(model)
+        with self._model_lock:
+            if self._pending_model is model:
+                self._pending_model = None
+
     def _identify(self, batch: np.ndarray) -> list[dict[str, Any]]:
         """Feed the identifier, swapping in a pending model at the first moment out of contact
         (before the batch, or right after the release sample that ends the current contact)."""
         with self._model_lock:
-            pending, self._pending_model = self._pending_model, None
+            pending = self._pending_model
         if pending is not None and not self.identifier.in_contact:
-            self._renew(pending)
+            self._apply(pending)
             pending = None
         touching = batch[:, 3] > 0.5
         split = batch.shape[0]
@@ -319,12 +328,8 @@ class TelemetryIdentifier:
             split = int(free[0]) + 1 if free.size else split
         head, tail = batch[:split], batch[split:]
         events = self.identifier.feed_batch(head[:, 0], head[:, 1], head[:, 2], touching[:split])
-        if pending is not None:
-            if self.identifier.in_contact:  # no release in this batch: try again with the next
-                with self._model_lock:
-                    self._pending_model = self._pending_model or pending
-            else:
-                self._renew(pending)
+        if pending is not None and not self.identifier.in_contact:
+            self._apply(pending)
         if tail.shape[0]:
             events += self.identifier.feed_batch(
                 tail[:, 0], tail[:, 1], tail[:, 2], touching[split:]

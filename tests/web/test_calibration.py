@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -100,10 +101,32 @@ def touch_until_complete(page: Any, material: str, temp_c: float, n: int) -> Non
 
 
 def capture(page: Any, n_before: int) -> None:
+    """Press "Use last contact"; wait for the new list entry or the server's refusal."""
+    page.evaluate("document.querySelector('#cal-answer').textContent = ''")
     page.click("[data-testid=cal-capture]")
     page.wait_for_function(
-        f"document.querySelectorAll('[data-testid=cal-contacts] li').length === {n_before + 1}"
+        "document.querySelectorAll('[data-testid=cal-contacts] li').length === "
+        f"{n_before + 1} || document.querySelector('#cal-answer').textContent !== ''"
     )
+
+
+def last_contact(page: Any) -> int:
+    """The number of the last complete contact the panel shows (0: none yet)."""
+    text = page.text_content("#cal-last") or ""
+    match = re.match(r"last contact #(\d+),", text)
+    return int(match.group(1)) if match else 0
+
+
+def touch_and_capture(page: Any, material: str, temp_c: float, n_before: int) -> None:
+    """Touch until complete and capture; touched again (at most 3 times) when the server
+    refuses the contact because this shared machine's loop was late at the touch."""
+    for _ in range(3):
+        touch_until_complete(page, material, temp_c, last_contact(page) + 1)
+        capture(page, n_before)
+        if "late at the touch" not in answer(page):
+            assert "captured contact" in answer(page), answer(page)
+            return
+    raise AssertionError("the loop was late at every touch")
 
 
 def test_calibrate_station_from_the_console(context: Any, cal_server: Server) -> None:
@@ -124,12 +147,10 @@ def test_calibrate_station_from_the_console(context: Any, cal_server: Server) ->
     assert answer(page) == f"{code} {detail}"
 
     try:
-        touch_until_complete(page, "aluminum", 22.0, 1)
-        capture(page, 0)
-        assert "captured contact #1 as aluminum" in answer(page)
+        touch_and_capture(page, "aluminum", 22.0, 0)
+        assert re.search(r"captured contact #\d+ as aluminum", answer(page)), answer(page)
 
         # A custom object: a bad effusivity is refused (the field outlined), then accepted.
-        touch_until_complete(page, "glass", 42.0, 2)
         page.select_option("#cal-object", "__custom__")
         page.fill("#cal-name", "lab glass")
         page.fill("#cal-effusivity", "-5")
@@ -140,11 +161,10 @@ def test_calibrate_station_from_the_console(context: Any, cal_server: Server) ->
         )
         assert "field-error" in (page.get_attribute("#cal-effusivity", "class") or "")
         page.fill("#cal-effusivity", str(round(MATERIALS["glass"].effusivity)))
-        capture(page, 1)
+        touch_and_capture(page, "glass", 42.0, 1)
 
-        touch_until_complete(page, "acrylic", 15.0, 3)
         page.select_option("#cal-object", "acrylic")
-        capture(page, 2)
+        touch_and_capture(page, "acrylic", 15.0, 2)
         items = page.eval_on_selector_all(
             "[data-testid=cal-contacts] li", "els => els.map(e => e.dataset.name)"
         )

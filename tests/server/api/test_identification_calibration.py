@@ -21,17 +21,24 @@ import json
 import math
 import shutil
 import time
+import urllib.error
+import urllib.request
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from websockets.asyncio.client import connect
 
 from drivers.sim.assembly import PlantConfig
 from drivers.sim.materials import MATERIALS
 from server.identification.calibration import StationCalibration
-from tests.server.api.server_proc import Server
+from server.identification.estimator import SensorModel
+from server.identification.online import OnlineIdentifier
+from server.identification.subscriber import ContactRecorder, TelemetryIdentifier
+from tests.server.api.server_proc import TOKEN, Server
 from tests.server.api.wsclient import url
 
 STATION = "bench-a"
@@ -96,6 +103,33 @@ def capture(server: Server, label: dict[str, Any]) -> tuple[int, Any]:
     return server.request("POST", CONTACTS, label)
 
 
+def touch_and_capture(
+    server: Server, material: str, temp_c: float, label: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """A complete contact, labelled; touched again (at most 3 times) when the server refuses
+    it because this shared machine's loop was late at the touch."""
+    for _ in range(3):
+        complete_contact(server, material, temp_c)
+        status, body = capture(server, label or {"material": material})
+        if status == 422 and "late at the touch" in detail(body):
+            continue
+        assert status == 201, body
+        return body  # type: ignore[no-any-return]
+    raise AssertionError("the loop was late at every touch")
+
+
+def fit(server: Server) -> tuple[int, Any]:
+    """POST .../fit with a generous timeout (~1 s on a quiet machine, several when loaded)."""
+    req = urllib.request.Request(server.base + FIT, data=b"{}", method="POST")
+    req.add_header("Content-Type", "application/json")
+    req.add_header("Authorization", f"Bearer {TOKEN}")
+    try:
+        with urllib.request.urlopen(req, timeout=60) as resp:
+            return resp.status, json.loads(resp.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())
+
+
 def discard(server: Server) -> None:
     status, _ = server.request("DELETE", CONTACTS)
     assert status == 200
@@ -111,7 +145,7 @@ def test_nothing_to_capture_before_the_first_contact(server: Server) -> None:
     assert body["flux_gain"] == 1.0 and body["pending"] == [] and body["last_contact"] is None
     status, body = capture(server, {"material": "glass"})
     assert status == 409 and "no completed contact" in detail(body), body
-    status, body = server.request("POST", FIT)
+    status, body = fit(server)
     assert status == 409 and "at least 2 contacts" in detail(body), body
 
 
@@ -174,15 +208,13 @@ def test_a_contact_in_progress_or_too_short_is_refused(server: Server) -> None:
 
 def test_one_contact_cannot_be_fitted_nor_captured_twice(server: Server) -> None:
     discard(server)
-    seq = complete_contact(server, "glass", 40.0)
-    status, body = capture(server, {"material": "glass"})
-    assert status == 201, body
-    assert body["captured"]["seq"] == seq and body["captured"]["name"] == "glass"
+    body = touch_and_capture(server, "glass", 40.0)
+    assert body["captured"]["seq"] == last_seq(server) and body["captured"]["name"] == "glass"
     assert body["captured"]["effusivity"] == pytest.approx(MATERIALS["glass"].effusivity)
     assert body["captured"]["duration_s"] >= 1.0
     status, body = capture(server, {"material": "glass"})
     assert status == 409 and "already captured" in detail(body), body
-    status, body = server.request("POST", FIT)
+    status, body = fit(server)
     assert status == 409 and "have 1" in detail(body), body
     status, body = server.request("DELETE", CONTACTS)
     assert status == 200 and body["discarded"] == 1 and body["pending"] == []
@@ -202,7 +234,10 @@ def listen_for_identification(server: Server, material: str, temp_c: float) -> d
         raise AssertionError("no identification event")
 
     try:
-        return asyncio.run(run())
+        # In a thread of its own: a browser test earlier in the session (playwright's sync API)
+        # leaves an event loop running in this one.
+        with ThreadPoolExecutor(1) as pool:
+            return pool.submit(asyncio.run, run()).result()
     finally:
         release(server)
         time.sleep(1.0)
@@ -211,12 +246,10 @@ def listen_for_identification(server: Server, material: str, temp_c: float) -> d
 def test_calibrate_save_and_apply(server: Server) -> None:
     discard(server)
     for material, temp_c in (("aluminum", 22.0), ("glass", 42.0), ("acrylic", 15.0)):
-        complete_contact(server, material, temp_c)
-        status, body = capture(server, {"material": material})
-        assert status == 201, body
+        touch_and_capture(server, material, temp_c)
     assert [p["name"] for p in state(server)["pending"]] == ["aluminum", "glass", "acrylic"]
 
-    status, body = server.request("POST", FIT)
+    status, body = fit(server)
     assert status == 200, body
     fitted = body["fitted"]
     assert fitted["station"] == STATION and fitted["contacts"] == ["aluminum", "glass", "acrylic"]
@@ -253,11 +286,9 @@ def test_a_mislabelled_set_is_refused_and_nothing_changes(server: Server) -> Non
     before = path.read_bytes()
     live_before = state(server)["live_model"]
     discard(server)
-    complete_contact(server, "aluminum", 22.0)
-    assert capture(server, {"name": "cork tile?", "effusivity": 400.0})[0] == 201
-    complete_contact(server, "glass", 42.0)
-    assert capture(server, {"material": "aluminum"})[0] == 201
-    status, body = server.request("POST", FIT)
+    touch_and_capture(server, "aluminum", 22.0, {"name": "cork tile?", "effusivity": 400.0})
+    touch_and_capture(server, "glass", 42.0, {"material": "aluminum"})
+    status, body = fit(server)
     assert status == 422, body
     assert "nothing saved" in detail(body) and "search bound" in detail(body), body
     assert path.read_bytes() == before
@@ -276,3 +307,85 @@ def test_the_saved_calibration_is_used_after_a_restart(server: Server, tmp_path:
     assert got["calibrated"] is True and got["applied"] is True
     assert got["live_model"]["flux_gain"] == stored.model.flux_gain
     assert got["live_model"]["r_series_m2k_w"] == stored.model.r_series_m2k_w
+
+
+# ---- the subscriber's part of the step (no server): what a capture is made of ---------------
+
+RATE_HZ = 500.0
+LOOP_COLUMNS = ("t_s", "T_robot_c", "phi_slave_w", "contact")
+
+
+def rows(free_s: float, contact_s: float, after_s: float, drop_first: int = 0) -> np.ndarray:
+    """(t_s, face_temp_c, flux_w, contact) at 500 Hz: free, touching, free again."""
+    n0, n1, n2 = (round(x * RATE_HZ) for x in (free_s, contact_s, after_s))
+    t = np.arange(n0 + n1 + n2) / RATE_HZ
+    touching = np.r_[np.zeros(n0), np.ones(n1), np.zeros(n2)]
+    out = np.column_stack((t, 30.0 + 0.01 * np.sin(t), -0.05 * touching, touching))
+    return np.delete(out, range(n0, n0 + drop_first), axis=0)
+
+
+def feed(recorder: ContactRecorder, data: np.ndarray, size: int = 7) -> None:
+    for i in range(0, data.shape[0], size):
+        recorder.feed(data[i : i + size])
+
+
+def test_the_recorder_keeps_the_second_before_and_the_contact_to_its_release() -> None:
+    rec = ContactRecorder()
+    feed(rec, rows(2.0, 0.8, 0.5))
+    c = rec.last
+    assert c is not None and c.seq == 1 and c.released
+    assert c.first_contact_t_s == pytest.approx(2.0)
+    assert c.duration_s == pytest.approx(0.8 - 1 / RATE_HZ)
+    assert int(c.contact.sum()) == 400
+    pre = c.time_s[~c.contact]
+    assert pre.min() >= 1.0 - 1e-9 and pre.max() == pytest.approx(2.0 - 1 / RATE_HZ)
+    assert np.all(np.diff(c.time_s) > 0)
+    assert c.period_s == pytest.approx(1 / RATE_HZ) and c.touch_gap_s == pytest.approx(1 / RATE_HZ)
+
+
+def test_a_held_contact_is_complete_after_post_s_and_the_release_adds_nothing() -> None:
+    rec = ContactRecorder(post_s=1.2)
+    data = rows(1.5, 3.0, 0.5)
+    feed(rec, data[: round(2.0 * RATE_HZ)])  # 0.5 s into the contact
+    assert rec.last is None and rec.recording
+    feed(rec, data[round(2.0 * RATE_HZ) :])
+    c = rec.last
+    assert c is not None and c.seq == 1 and not c.released and not rec.recording
+    assert c.duration_s == pytest.approx(1.2, abs=1 / RATE_HZ)
+
+
+def test_a_late_first_contact_sample_shows_as_the_touch_gap() -> None:
+    rec = ContactRecorder()
+    feed(rec, rows(1.5, 0.8, 0.2, drop_first=2))
+    assert rec.last is not None
+    assert rec.last.touch_gap_s == pytest.approx(3 / RATE_HZ)
+    assert rec.last.period_s == pytest.approx(1 / RATE_HZ)
+
+
+def test_a_hole_in_the_samples_abandons_the_contact_in_progress() -> None:
+    rec = ContactRecorder()
+    data = rows(1.5, 0.8, 0.2)
+    feed(rec, data[:900])
+    rec.abandon()
+    feed(rec, data[900:])
+    assert rec.last is None
+
+
+def test_a_new_model_waits_for_the_contact_in_progress_to_end() -> None:
+    old, new = SensorModel(), SensorModel(flux_gain=1.1, r_series_m2k_w=4e-4)
+    ident = TelemetryIdentifier(LOOP_COLUMNS, lambda ev: None, OnlineIdentifier(old)).start()
+    data = rows(1.5, 0.8, 0.5)
+    try:
+        ident.offer(data[:800])  # 0.1 s into the contact
+        wait_until(lambda: ident.contacts.recording, 20)
+        ident.set_model(new)
+        assert ident.model == new and ident.model_pending
+        ident.offer(data[800:1000])
+        wait_until(lambda: ident.contacts.last is None and ident._queue.empty(), 20)
+        assert ident.identifier.model == old  # the contact keeps the model it began with
+        ident.offer(data[1000:])
+        wait_until(lambda: not ident.model_pending, 20)
+        assert ident.identifier.model == new and ident.model == new
+    finally:
+        ident.close()
+    assert ident.errors == 0

@@ -71,7 +71,6 @@ function renderPending(state) {
       "li",
       { dataset: { seq: p.seq, name: p.name } },
       `#${p.seq} ${p.name} · e = ${fmt(p.effusivity, 0)} · ${fmt(p.duration_s, 2)} s${p.released ? "" : " (held)"}`,
-      ...(p.warnings || []).map((w) => el("div", { class: "cal-warn" }, w)),
     ),
   );
   $("#cal-contacts").replaceChildren(...items);
@@ -146,8 +145,7 @@ export function initCalibration() {
     try {
       const r = await post(CAL_CONTACTS, label());
       render(r);
-      const warned = (r.captured.warnings || []).length ? " (see its warning)" : "";
-      showAnswer(answer, `captured contact #${r.captured.seq} as ${r.captured.name}${warned}`, form);
+      showAnswer(answer, `captured contact #${r.captured.seq} as ${r.captured.name}`, form);
     } catch (err) {
       showAnswer(answer, err, form);
     }
