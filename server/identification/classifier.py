@@ -26,11 +26,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from drivers.sim.materials import MATERIALS, Material
 from server.identification.estimator import EffusivityEstimate
 
 UNKNOWN = "unknown"
+
+FloatArray = NDArray[np.float64]
 
 #: Odds (best : other) under which another candidate counts as a look-alike of the best.
 LOOKALIKE_ODDS = 4.0
@@ -147,12 +150,11 @@ class Classifier:
         unknown_prior: float = 0.05,
         e_range: tuple[float, float] = (10.0, 1e5),
         bad_fit_chi2: float = 50.0,
-        max_relative_sd: float = 1.0,
+        min_lift: float = 2.0,
     ) -> None:
-        """`max_relative_sd`: an estimate looser than this (sd of log e; 1.0 = a factor 2.7) is
-        "unknown" outright: the posterior would be the prior, and naming its argmax would
-        present a coin toss as an answer (a contact with no contrast, or a face held at
-        constant temperature while T0 is unknown)."""
+        """`min_lift`: unless the data raise some candidate's probability to this multiple of
+        its prior, the answer is "unknown" (a contact with no contrast; a face held at one
+        temperature while T0 is unknown)."""
         self.library = tuple(library) if library is not None else catalogue_library()
         if not self.library:
             raise ValueError("empty candidate library")
@@ -160,11 +162,42 @@ class Classifier:
             raise ValueError("unknown_prior must be in (0, 1)")
         self.unknown_prior = unknown_prior
         self.bad_fit_chi2 = bad_fit_chi2
-        self.max_relative_sd = max_relative_sd
+        self.min_lift = min_lift
         self._log_w = np.array([-math.log(c.effusivity) for c in self.library])
         self._rel_sd = np.array([c.rel_sd for c in self.library])
         # "unknown": log-uniform in e over e_range, i.e. uniform in log w.
         self._log_grid = np.linspace(-math.log(e_range[1]), -math.log(e_range[0]), 800)
+
+    def _gaussian_evidence(self, est: EffusivityEstimate) -> tuple[FloatArray, float]:
+        """Evidence of each candidate and of "unknown" for a Gaussian posterior in log w (the
+        estimator's Laplace fit is in log w); a candidate's spread adds in quadrature."""
+        log_hat, s = math.log(est.w_mean), max(est.relative_uncertainty, 1e-6)
+        var = s**2 + self._rel_sd**2
+        like = np.exp(-0.5 * (self._log_w - log_hat) ** 2 / var) / np.sqrt(2 * math.pi * var)
+        g = np.exp(-0.5 * ((self._log_grid - log_hat) / s) ** 2) / (math.sqrt(2 * math.pi) * s)
+        like_unknown = float(np.trapezoid(g, self._log_grid)) / (
+            self._log_grid[-1] - self._log_grid[0]
+        )
+        return like, like_unknown
+
+    def _profile_evidence(
+        self, grid_log_e: FloatArray, dchi2: FloatArray
+    ) -> tuple[FloatArray, float]:
+        """The same from a profile likelihood exp(-dchi2/2) over log e (broad posteriors): each
+        candidate's spread by 3-point Gauss-Hermite, "unknown" as the likelihood's mean over its
+        log-uniform range. Relative likelihoods for both, so their ratio is what counts."""
+        lik = np.exp(-0.5 * np.asarray(dchi2))
+
+        def at(log_e: FloatArray) -> FloatArray:
+            return np.interp(log_e, grid_log_e, lik)
+
+        log_e, h = -self._log_w, math.sqrt(3.0) * self._rel_sd
+        like = (at(log_e - h) + 4.0 * at(log_e) + at(log_e + h)) / 6.0
+        unknown = at(-self._log_grid)
+        like_unknown = float(np.trapezoid(unknown, self._log_grid)) / (
+            self._log_grid[-1] - self._log_grid[0]
+        )
+        return like, like_unknown
 
     def classify_nothing(self) -> Classification:
         """The answer when a contact could not be fitted at all: "unknown" with certainty."""
@@ -176,28 +209,24 @@ class Classifier:
     def classify(self, est: EffusivityEstimate) -> Classification:
         if not (est.w_mean > 0 and math.isfinite(est.w_sd)):
             return self.classify_nothing()
-        # The estimator's posterior is Gaussian in log w (its Laplace fit is in log w), so the
-        # evidence is computed there; a candidate's catalogue spread adds in quadrature.
-        log_hat, s = math.log(est.w_mean), max(est.relative_uncertainty, 1e-6)
-        var = s**2 + self._rel_sd**2
-        like = np.exp(-0.5 * (self._log_w - log_hat) ** 2 / var) / np.sqrt(2 * math.pi * var)
-        g = np.exp(-0.5 * ((self._log_grid - log_hat) / s) ** 2) / (math.sqrt(2 * math.pi) * s)
-        like_unknown = float(np.trapezoid(g, self._log_grid)) / (
-            self._log_grid[-1] - self._log_grid[0]
-        )
+        if est.profile_log_e is not None and est.profile_dchi2 is not None:
+            like, like_unknown = self._profile_evidence(est.profile_log_e, est.profile_dchi2)
+        else:
+            like, like_unknown = self._gaussian_evidence(est)
         prior_m = (1.0 - self.unknown_prior) / len(self.library)
         joint = np.append(like * prior_m, like_unknown * self.unknown_prior)
-        if est.chi2_per_dof > self.bad_fit_chi2 or s > self.max_relative_sd:
-            # The contact does not look like a semi-infinite body at all, or says next to
-            # nothing about e: do not name anything.
-            joint = np.zeros_like(joint)
-            joint[-1] = 1.0
         total = float(joint.sum())
         post = (
             joint / total
-            if total > 0 and math.isfinite(total)
+            if total > 0 and math.isfinite(total) and est.chi2_per_dof <= self.bad_fit_chi2
+            # A bad fit: the contact does not look like a semi-infinite body at all.
             else np.append(np.zeros(len(self.library)), 1.0)
         )
+        if float(post[:-1].max()) < min(self.min_lift * prior_m, 0.5):
+            # The data hardly moved any candidate off its prior (no contrast; or a face held
+            # at one temperature with T0 unknown): naming the argmax would present a coin toss
+            # as an answer.
+            post = np.append(np.zeros(len(self.library)), 1.0)
         ranked = [
             Ranked(c.name, c.group, float(p), c.effusivity)
             for c, p in zip(self.library, post[:-1], strict=True)

@@ -66,6 +66,9 @@ class SensorModel:
     `layer_capacity_j_m2k`: heat capacity per area between thermopile and object (eq. 2b).
     `r_series_m2k_w`, `r_series_sd_m2k_w`: prior mean and spread of the resistance between the
     thermocouple's layer and the object's surface (the interface: 1e-4..3e-3 m^2 K/W, REFERENCES 1).
+    The prior is log-normal (`r_log_prior`): a resistance is positive and spreads by factors, and
+    a Gaussian one leaves R -> 0 open, where a face held at one temperature is "explained" as a
+    perfect sink at that temperature (any flux, no temperature change).
     `temp_prior_c`, `temp_prior_sd_c`: prior on the object's initial temperature (broad).
     `noise_floor_c`: model error added in quadrature to the measured noise, per binned point.
     `switch_delay_s`: how long after the touch the contact switch reports it (its debounce).
@@ -83,6 +86,13 @@ class SensorModel:
     noise_floor_c: float = 1e-3
     switch_delay_s: float = 2e-3
     rel_floor: float = 0.03
+
+    @property
+    def r_log_prior(self) -> tuple[float, float]:
+        """(median log R, sd of log R) of the R prior: centred on `r_series_m2k_w`, with the
+        log-normal's spread for that mean and sd, sqrt(log(1 + (sd/mean)^2))."""
+        mean = max(self.r_series_m2k_w, 1e-6)
+        return math.log(mean), math.sqrt(math.log1p((self.r_series_sd_m2k_w / mean) ** 2))
 
     def __post_init__(self) -> None:
         for name in ("area_m2", "flux_gain", "r_series_sd_m2k_w", "temp_prior_sd_c"):
@@ -154,6 +164,10 @@ class EffusivityEstimate:
     chi2_per_dof: float
     n_points: int
     after_s: float  # end of the data used, s after contact
+    #: For a broad posterior (sd(log e) > PROFILE_ABOVE), its profile: log e on a grid and
+    #: chi^2 minimised over R and T0 there, less its minimum (see `profile_log_e`). None else.
+    profile_log_e: FloatArray | None = None
+    profile_dchi2: FloatArray | None = None
 
     @property
     def effusivity(self) -> float:
@@ -408,7 +422,8 @@ class FitProblem:
     def _stack(self, resid: FloatArray, t0: FloatArray, r: FloatArray) -> FloatArray:
         mdl = self.model
         prior_t = (t0 - mdl.temp_prior_c) / mdl.temp_prior_sd_c
-        prior_r = (np.broadcast_to(r, t0.shape) - mdl.r_series_m2k_w) / mdl.r_series_sd_m2k_w
+        mu, sd = mdl.r_log_prior
+        prior_r = (np.log(np.maximum(np.broadcast_to(r, t0.shape), 1e-12)) - mu) / sd
         return np.column_stack((resid, prior_t, prior_r))
 
 
@@ -467,6 +482,50 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
     return x
 
 
+#: Above this sd(log e) the Gaussian (Laplace) posterior misleads: the likelihood is one-sided
+#: for a metal behind a dominant interface resistance (e "at least ~5,000") and flat where the
+#: face is held at one temperature with T0 unknown (only e (T_face - T0) is seen). The estimate
+#: then carries the profile likelihood of log e instead.
+PROFILE_ABOVE = 0.25
+
+#: The profile's grid: log e from 10 to 2e5 W s^0.5 m^-2 K^-1 in steps of 0.15 (16 %, narrower
+#: than any posterior that needs a profile).
+_PROFILE_LOG_E = np.arange(math.log(10.0), math.log(2e5) + 1e-9, 0.15)
+
+
+def profile_log_e(prob: FitProblem, r_start_m2k_w: float) -> tuple[FloatArray, FloatArray]:
+    """(log e grid, chi^2 less its minimum) with R and T0 minimised at each e (T0 in closed
+    form, R by a coarse grid then five vectorised parabolic steps in log R)."""
+    logw = -_PROFILE_LOG_E
+    n = logw.size
+
+    def cost(log_r: FloatArray) -> FloatArray:
+        _, res = prob.profile(np.exp(log_r), logw)
+        return np.asarray(np.sum(res**2, axis=1))
+
+    grid = np.linspace(_LO[0], _HI[0], 9)
+    costs = np.stack([cost(np.full(n, g)) for g in grid])
+    k = np.argmin(costs, axis=0)
+    x, best = grid[k], costs[k, np.arange(n)]
+    # Where the coarse grid's best is next to the fit's R, start there instead.
+    x0 = np.full(n, math.log(max(r_start_m2k_w, 1e-5)))
+    c0 = cost(x0)
+    x, best = np.where(c0 < best, x0, x), np.minimum(c0, best)
+    step = 0.5 * (grid[1] - grid[0])
+    for _ in range(5):
+        lo_x, hi_x = np.maximum(x - step, _LO[0]), np.minimum(x + step, _HI[0])
+        c_lo, c_hi = cost(lo_x), cost(hi_x)
+        curv = c_lo - 2.0 * best + c_hi
+        move = np.where(curv > 0, 0.5 * step * (c_lo - c_hi) / np.where(curv > 0, curv, 1.0), 0.0)
+        xn = np.clip(x + np.clip(move, -step, step), _LO[0], _HI[0])
+        cn = cost(xn)
+        for cand_x, cand_c in ((lo_x, c_lo), (hi_x, c_hi), (xn, cn)):
+            better = cand_c < best
+            x, best = np.where(better, cand_x, x), np.where(better, cand_c, best)
+        step *= 0.5
+    return _PROFILE_LOG_E.copy(), best - float(best.min())
+
+
 def estimate(
     time_s: ArrayLike,
     face_temp_c: ArrayLike,
@@ -477,17 +536,28 @@ def estimate(
     noise: Noise | None = None,
     start: tuple[float, float] | None = None,
     history_end_s: float | None = None,
+    with_profile: bool = False,
 ) -> EffusivityEstimate:
     """Posterior of w = 1/e, T0 and R from one contact (samples should start >= 0.1 s before it).
 
     `flux_w` is the slave's reported flux (W, drivers.base sign: into the object); `noise` per
     sample, e.g. `Noise.from_precontact` (default 0.02 C, 5 W/m^2); `start` an optional first
     guess (R, e), e.g. the previous estimate of the same contact, which skips the grid;
-    `history_end_s` see `bin_contact`.
+    `history_end_s` see `bin_contact`; `with_profile` adds the profile likelihood when the
+    posterior is broad (PROFILE_ABOVE; ~50-150 ms more).
     """
     with _BLAS.limit(limits=1, user_api="blas"):
         return _estimate(
-            time_s, face_temp_c, flux_w, contact_time_s, model, window, noise, start, history_end_s
+            time_s,
+            face_temp_c,
+            flux_w,
+            contact_time_s,
+            model,
+            window,
+            noise,
+            start,
+            history_end_s,
+            with_profile,
         )
 
 
@@ -501,6 +571,7 @@ def _estimate(
     noise: Noise | None,
     start: tuple[float, float] | None,
     history_end_s: float | None,
+    with_profile: bool = False,
 ) -> EffusivityEstimate:
     model = model or SensorModel()
     window = window or Window()
@@ -541,6 +612,10 @@ def _estimate(
     w_mean = math.exp(logw)
     y_t, y_c = prob.predict(np.array([r_hat]), np.array([logw]))
     pred = y_t[0] * t0[0] + y_c[0]
+    grid = dchi2 = None
+    if with_profile and not sd(1) <= PROFILE_ABOVE:
+        grid, dchi2 = profile_log_e(prob, r_hat)
+        dchi2 = dchi2 / inflate  # the same allowance for a fit worse than the noise
     return EffusivityEstimate(
         w_mean=w_mean,
         w_sd=w_mean * min(math.hypot(sd(1), model.rel_floor), 50.0),
@@ -551,4 +626,6 @@ def _estimate(
         chi2_per_dof=chi2,
         n_points=n_fit,
         after_s=float(data.bin_tau_s[-1]),
+        profile_log_e=grid,
+        profile_dchi2=dchi2,
     )

@@ -37,6 +37,7 @@ import numpy as np
 
 from server.identification.classifier import UNKNOWN, Classification, Classifier
 from server.identification.estimator import (
+    PROFILE_ABOVE,
     EffusivityEstimate,
     IdentificationError,
     Noise,
@@ -250,7 +251,7 @@ class OnlineIdentifier:
         self._pre.clear()
         return event
 
-    def _estimate(self, after_s: float) -> EffusivityEstimate | None:
+    def _estimate(self, after_s: float, final: bool) -> EffusivityEstimate | None:
         assert self._contact_t is not None
         pre_t, pre_temp, pre_flux = self._pre_arrays
         t = np.concatenate((pre_t, self._post_t))
@@ -265,6 +266,22 @@ class OnlineIdentifier:
             est = self._fit(t, temp, flux, self._contact_t, after_s, start)
         else:
             est = self._marginal_over_timing(t, temp, flux, after_s, start)
+        if final and est is not None and not est.relative_uncertainty <= PROFILE_ABOVE:
+            # Broad: the classifier needs the profile likelihood, not the Gaussian (estimator).
+            # Only for the answer: a broad posterior never decides early anyway.
+            wide = self._fit(
+                t,
+                temp,
+                flux,
+                self._contact_t,
+                after_s,
+                (est.r_series_m2k_w, est.effusivity),
+                profile=True,
+            )
+            if wide is not None and wide.profile_log_e is not None:
+                est = replace(
+                    est, profile_log_e=wide.profile_log_e, profile_dchi2=wide.profile_dchi2
+                )
         self._last_est = est
         return est
 
@@ -346,6 +363,7 @@ class OnlineIdentifier:
         start: tuple[float, float] | None,
         skip_s: float | None = None,
         history_end: float | None = None,
+        profile: bool = False,
     ) -> EffusivityEstimate | None:
         window = Window(
             skip_s=self.window.skip_s if skip_s is None else skip_s,
@@ -366,13 +384,14 @@ class OnlineIdentifier:
                 self._noise,
                 start,
                 history_end,
+                profile,
             )
         except IdentificationError:
             return None
 
     def _check(self, after_s: float, final: bool) -> dict[str, Any] | None:
         assert self._contact_t is not None
-        est = self._estimate(after_s)
+        est = self._estimate(after_s, final)
         if est is None:
             if not final:
                 return None

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drivers.sim.materials import MATERIALS
@@ -71,9 +74,9 @@ def test_an_uninformative_posterior_commits_to_nothing() -> None:
     r = Classifier().classify(posterior(500.0, 5.0))
     assert r.best.name == UNKNOWN
     assert r.lookalikes == ()
-    # Just inside the limit the candidates are ranked, but none is a confident answer.
-    r = Classifier().classify(posterior(500.0, 0.9))
-    assert r.best.name != UNKNOWN and r.best.probability < 0.3
+    # Broad but informative: e is "about 30,000, give or take 60 %": a metal, not which.
+    r = Classifier().classify(posterior(30000.0, 0.6))
+    assert r.best_group == "metal" and r.best.probability < 0.6
 
 
 def test_lookalikes_are_what_the_estimate_cannot_separate() -> None:
@@ -111,3 +114,17 @@ def test_lab_library_from_json(tmp_path: Path) -> None:
         library_from_json(path)
     with pytest.raises(ValueError, match="effusivity"):
         Candidate("bad", "foam", -1.0)
+
+
+def test_a_one_sided_profile_names_the_group_not_the_member() -> None:
+    # A metal behind a dominant interface resistance: the likelihood is flat for e above
+    # ~8,000 and falls off below (chi^2 +25 at e = 2,500), which no Gaussian in log e describes.
+    grid = np.arange(math.log(10.0), math.log(2e5), 0.15)
+    dchi2 = np.where(grid > math.log(8000.0), 0.0, 25.0 * ((math.log(8000.0) - grid) / 1.16) ** 2)
+    est = replace(posterior(60000.0, 5.0), profile_log_e=grid, profile_dchi2=dchi2)
+    r = Classifier().classify(est)
+    assert r.best_group == "metal" and r.groups["metal"] > 0.85
+    assert r.best.probability < 0.5  # copper, aluminum, stainless: the data cannot say which
+    assert set(r.lookalikes) | {r.best.name} == {"copper", "aluminum", "stainless_steel"}
+    # The same posterior as a Gaussian is uninformative: "unknown".
+    assert Classifier().classify(posterior(60000.0, 5.0)).best.name == UNKNOWN

@@ -105,23 +105,38 @@ def test_feed_batch_equals_feeding_one_by_one() -> None:
     assert batch == one
 
 
-def held_face_contact(seed: int):  # type: ignore[no-untyped-def]
+#: The analytic contacts report the touch with no switch delay.
+BARE_NOW = SensorModel(layer_capacity_j_m2k=0.0, switch_delay_s=0.0)
+
+
+def held_face_contact(seed: int, contact_time_s: float = 0.0):  # type: ignore[no-untyped-def]
     """Acrylic (e 570) at 18 C touched by a face held at 31 C behind 1e-3 m^2 K/W, 100 Hz, the
     simulator's 0.02 C thermocouple noise: the flux is h dT erfcx(b sqrt t) (synth.py) and
     depends on e and T0 almost only through e (31 - T0)."""
-    return analytic_contact(570.0, 18.0, 31.0, 1e-3, rate_hz=100.0, noise_c=0.02, seed=seed)
+    return analytic_contact(
+        570.0,
+        18.0,
+        31.0,
+        1e-3,
+        rate_hz=100.0,
+        noise_c=0.02,
+        seed=seed,
+        contact_time_s=contact_time_s,
+    )
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_declared_object_temperature_resolves_what_the_transient_cannot(seed: int) -> None:
     c = held_face_contact(seed)
-    ((_, unknown_t0),) = run(OnlineIdentifier(BARE), c)
-    # T0 unknown: e and T0 trade against each other; the identifier must not name anything.
-    assert unknown_t0["uncertainty"] > 1.0
-    assert unknown_t0["best"] == "unknown"
+    ((_, unknown_t0),) = run(OnlineIdentifier(BARE_NOW), c)
+    # T0 unknown: e and T0 trade against each other. The identifier must say so: a broad
+    # estimate, no candidate above a coin toss, many look-alikes.
+    assert unknown_t0["uncertainty"] > 0.4
+    assert unknown_t0["candidates"][0]["probability"] < 0.45
+    assert len(unknown_t0["lookalikes"]) >= 2
     assert unknown_t0["object_temp_declared_c"] is None
 
-    ident = OnlineIdentifier(BARE)
+    ident = OnlineIdentifier(BARE_NOW)
     ident.set_object_temperature(ObjectTemperature(18.0, 0.1))
     ((_, known),) = run(ident, c)
     assert known["effusivity"] == pytest.approx(570.0, rel=0.05)
@@ -131,18 +146,13 @@ def test_a_declared_object_temperature_resolves_what_the_transient_cannot(seed: 
 
     # Declared 3 K too warm: the transient fixes e (31 - T0), so e comes out 13/10 too high.
     ident.set_object_temperature(ObjectTemperature(21.0, 0.1))
-    ((_, wrong),) = run(
-        ident,
-        analytic_contact(
-            570.0, 18.0, 31.0, 1e-3, rate_hz=100.0, noise_c=0.02, seed=seed, contact_time_s=5.0
-        ),
-    )
+    ((_, wrong),) = run(ident, held_face_contact(seed, contact_time_s=5.0))
     assert wrong["effusivity"] == pytest.approx(570.0 * 13.0 / 10.0, rel=0.05)
 
 
 def test_a_declaration_applies_from_the_next_contact_on() -> None:
     c = held_face_contact(3)
-    ident = OnlineIdentifier(BARE)
+    ident = OnlineIdentifier(BARE_NOW)
     events = []
     for t, temp, flux, on in zip(c.time_s, c.face_temp_c, c.flux_w, c.contact, strict=True):
         if t > c.contact_time_s + 0.1:  # mid-contact: too late for this one
