@@ -96,7 +96,7 @@ class KnownObjectIn(BaseModel):
         if self.material is not None:
             if self.name is not None or self.effusivity is not None:
                 raise _field_error(
-                    None, "give either a material, or a name and an effusivity, not both"
+                    "material", "give either a material, or a name and an effusivity, not both"
                 )
             if self.material not in MATERIALS:
                 raise _field_error(
@@ -105,16 +105,22 @@ class KnownObjectIn(BaseModel):
                 )
             return self.material, MATERIALS[self.material].effusivity
         if self.name is None or self.effusivity is None:
-            raise _field_error(None, "give a material, or both a name and an effusivity")
+            missing = (
+                "material"
+                if self.name is None and self.effusivity is None
+                else ("name" if self.name is None else "effusivity")
+            )
+            raise _field_error(missing, "give a material, or both a name and an effusivity")
         if not (math.isfinite(self.effusivity) and self.effusivity > 0):
             raise _field_error("effusivity", "must be a positive finite number (W s^0.5 m^-2 K^-1)")
         return self.name, self.effusivity
 
 
-def _field_error(field: str | None, message: str) -> HTTPException:
-    """A 422 in FastAPI's own list form (the console names the field from `loc`)."""
-    loc = ["body", field] if field is not None else ["body"]
-    return HTTPException(422, detail=[{"loc": loc, "msg": message, "type": "value_error"}])
+def _field_error(field: str, message: str) -> HTTPException:
+    """A 422 in FastAPI's own list form, naming the field (the console outlines its input)."""
+    return HTTPException(
+        422, detail=[{"loc": ["body", field], "msg": message, "type": "value_error"}]
+    )
 
 
 @dataclass(frozen=True, slots=True)

@@ -169,22 +169,22 @@ def test_every_endpoint_needs_the_experimenter(server: Server) -> None:
         ({"name": "tile", "effusivity": math.inf}, "effusivity", "positive finite"),
         ({"name": "tile", "effusivity": math.nan}, "effusivity", "positive finite"),
         ({"name": "tile", "effusivity": "lots"}, "effusivity", "number"),
-        ({"name": "tile"}, None, "both a name and an effusivity"),
-        ({}, None, "give a material"),
-        ({"material": "glass", "effusivity": 1500.0}, None, "not both"),
+        ({"name": "tile"}, "effusivity", "both a name and an effusivity"),
+        ({}, "material", "give a material"),
+        ({"effusivity": 1500.0}, "name", "give a material"),
+        ({"material": "glass", "effusivity": 1500.0}, "material", "not both"),
         ({"material": "glass", "colour": "blue"}, "colour", "xtra"),
         ({"name": "", "effusivity": 1500.0}, "name", "at least 1"),
     ],
 )
 def test_bad_labels_are_422_naming_the_field(
-    server: Server, label: dict[str, Any], field: str | None, words: str
+    server: Server, label: dict[str, Any], field: str, words: str
 ) -> None:
     status, body = capture(server, label)
     assert status == 422, body
     (err,) = body["detail"]
     assert words in err["msg"], err
-    if field is not None:
-        assert err["loc"][-1] == field, err
+    assert err["loc"] == ["body", field], err  # the field named, for the console
     assert state(server)["pending"] == []
 
 
@@ -283,7 +283,7 @@ def test_calibrate_save_and_apply(server: Server) -> None:
 
 def test_a_mislabelled_set_is_refused_and_nothing_changes(server: Server) -> None:
     path = server.data_dir / "identification" / f"{STATION}.json"
-    before = path.read_bytes()
+    before = path.read_bytes() if path.exists() else None  # (run alone: no calibration yet)
     live_before = state(server)["live_model"]
     discard(server)
     touch_and_capture(server, "aluminum", 22.0, {"name": "cork tile?", "effusivity": 400.0})
@@ -291,7 +291,7 @@ def test_a_mislabelled_set_is_refused_and_nothing_changes(server: Server) -> Non
     status, body = fit(server)
     assert status == 422, body
     assert "nothing saved" in detail(body) and "search bound" in detail(body), body
-    assert path.read_bytes() == before
+    assert (path.read_bytes() if path.exists() else None) == before
     got = state(server)
     assert got["live_model"] == live_before and len(got["pending"]) == 2  # kept, to discard
     discard(server)
