@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 from websockets.asyncio.client import connect
 
 from drivers.sim.assembly import PlantConfig
@@ -38,6 +39,7 @@ from server.identification.calibration import StationCalibration
 from server.identification.estimator import SensorModel
 from server.identification.online import OnlineIdentifier
 from server.identification.subscriber import ContactRecorder, TelemetryIdentifier
+from server.settings import Settings
 from tests.server.api.server_proc import TOKEN, Server
 from tests.server.api.wsclient import url
 
@@ -389,3 +391,10 @@ def test_a_new_model_waits_for_the_contact_in_progress_to_end() -> None:
     finally:
         ident.close()
     assert ident.errors == 0
+
+
+@pytest.mark.parametrize("bad", ["", "../etc", "a b", "x" * 65, "lab/2"])
+def test_the_station_setting_must_be_a_file_name(bad: str) -> None:
+    with pytest.raises(ValidationError, match="use 1-64 letters"):
+        Settings(station=bad)
+    assert Settings(station="lab-2.b_3").station == "lab-2.b_3"
