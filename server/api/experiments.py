@@ -67,9 +67,10 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         runtime = getattr(app.state, "runtime", None)
         recorder = getattr(app.state, "recorder", None)
         settings = getattr(app.state, "settings", None)
+        identifier = getattr(app.state, "identifier", None)
         service = ExperimentService(
             factory,
-            lambda: RuntimeStation(runtime, recorder),
+            lambda: RuntimeStation(runtime, recorder, identifier=identifier),
             metrics_fn=trial_transparency,
             default_coupling=getattr(settings, "coupling", None) or "flux-temperature",
         )

@@ -408,6 +408,9 @@ class SessionRunner:
             op = effect.op
             if op == "present":
                 stim = effect.args["stimulus"]
+                # The object's temperature, when the protocol states it, is the material
+                # identifier's prior of T0 (docs/identification.md): never its material.
+                await self.station.declare_object_temperature(stim.temp_c)
                 if stim.type == "virtual":
                     touching = await self.station.present(stim)
                     self._presented = True
@@ -418,6 +421,7 @@ class SessionRunner:
                 if self._presented:
                     self._presented = False
                     await self.station.withdraw()
+                await self.station.declare_object_temperature(None)
             elif op == "instruct":
                 self.instruction = str(effect.args["text"])
                 self.awaiting_confirm = bool(effect.args.get("confirm"))

@@ -4,7 +4,9 @@
 (the simulated slave touches it), drive the display for a method-of-limits ramp, switch the
 coupling for a block, record a trial's samples, and go safe. `RuntimeStation` implements it over
 `server.runtime.service.Runtime` (commands to the control process) and
-`server.storage.recorder.Recorder`, both duck-typed here so this package stays below the API.
+`server.storage.recorder.Recorder`, both duck-typed here so this package stays below the API,
+and tells the material identifier (server.identification.subscriber, duck-typed too) the
+temperature of the object a trial presents.
 
 Runtime commands used (docs/interfaces.md, "Experiment station"):
     touch {material: name | {name, conductivity, density, specific_heat}, object_temp_c}
@@ -35,6 +37,11 @@ class Station(Protocol):
         ...
 
     async def withdraw(self) -> None: ...
+    async def declare_object_temperature(self, temp_c: float | None) -> None:
+        """The next object's temperature (C) for the identifier's T0 prior, or None (unknown).
+        Never raises: identification is optional."""
+        ...
+
     async def set_display(self, temp_c: float) -> None: ...
     async def release_display(self) -> None: ...
     async def set_coupling(self, coupling: str) -> None: ...
@@ -60,9 +67,16 @@ def material_payload(stimulus: VirtualStimulus) -> str | dict[str, Any]:
 class RuntimeStation:
     """`Station` over the runtime's command channel and the recorder."""
 
-    def __init__(self, runtime: Any, recorder: Any | None = None, timeout_s: float = 5.0) -> None:
+    def __init__(
+        self,
+        runtime: Any,
+        recorder: Any | None = None,
+        timeout_s: float = 5.0,
+        identifier: Any | None = None,
+    ) -> None:
         self.runtime = runtime
         self.recorder = recorder
+        self.identifier = identifier
         # The loop applies a command at its next tick; the wait covers a starved host (a loaded
         # machine can hold a process off the CPU for seconds), not the loop's own latency.
         self.timeout_s = timeout_s
@@ -94,6 +108,15 @@ class RuntimeStation:
 
     async def withdraw(self) -> None:
         await self._command("release")
+
+    async def declare_object_temperature(self, temp_c: float | None) -> None:
+        declare = getattr(self.identifier, "declare_object_temperature", None)
+        if declare is None:
+            return
+        try:
+            declare(temp_c)
+        except Exception as exc:  # a bad value or a closed identifier must not stop a trial
+            log.warning("object temperature %r not declared to the identifier: %s", temp_c, exc)
 
     async def set_display(self, temp_c: float) -> None:
         await self._command("display_setpoint", temp_c=float(temp_c))

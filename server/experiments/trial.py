@@ -42,7 +42,8 @@ class TrialError(Exception):
 class Effect:
     """Something the runner must do. `op` is one of:
 
-    present {stimulus}; withdraw {}; instruct {text}; prompt {}; clear_prompt {};
+    present {stimulus} (virtual: touch it; physical: it is in place); withdraw {};
+    instruct {text}; prompt {}; clear_prompt {};
     display {temp_c}; display_release {} (hand the display back to the coupling).
     """
 
@@ -141,7 +142,9 @@ class TrialMachine:
             raise TrialError(f"nothing to confirm while {self.state.value}")
         if self.stimulus.type != "physical":
             return []
-        return self._wait_contact(now_ns, "experimenter confirmed", present=False)
+        # "present" for a physical object: it is in place (the runner touches nothing, but
+        # tells the identifier its stated temperature).
+        return self._wait_contact(now_ns, "experimenter confirmed", present=True)
 
     def contact(self, touching: bool, now_ns: int) -> list[Effect]:
         if touching and self.state is TrialState.WAITING_CONTACT:

@@ -85,6 +85,9 @@ class StubStation:
     async def withdraw(self) -> None:
         await self._do("withdraw")
 
+    async def declare_object_temperature(self, temp_c: float | None) -> None:
+        await self._do("declare", temp_c)
+
     async def set_display(self, temp_c: float) -> None:
         await self._do("display", temp_c)
 
@@ -314,5 +317,51 @@ def test_method_of_limits_drives_the_display_and_stores_the_stop(tmp_path: Path)
             assert [b.name for b in blocks] == ["b1", "b2"]
             assert [t.block_id for t in trials] == [b.id for b in blocks]
             assert all(b.started_at and b.ended_at for b in blocks)
+
+    asyncio.run(scenario())
+
+
+def test_each_presented_object_declares_its_temperature_to_the_identifier(
+    tmp_path: Path,
+) -> None:
+    definition = {
+        **PHYS,
+        "conditions": [
+            {
+                "name": "c",
+                "target": {"type": "physical", "label": "copper block", "temp_c": 18.5},
+                "foils": [{"type": "physical", "label": "oak block"}],  # temperature not stated
+                "repetitions": 1,
+            }
+        ],
+    }
+
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        _factory, runner = setup(tmp_path, definition, station, clock)
+        await runner.start()
+        await through_intervals(runner, clock, physical=True)
+        declared = [arg for op, arg in station.calls if op == "declare"]
+        # Each interval declares its object's temperature (or None: unknown) and clears it
+        # at the withdraw; the copper block's 18.5 C is among them, the oak block's None too.
+        assert 18.5 in declared
+        assert declared.count(None) >= 2
+        assert declared[-1] is None  # nothing stays declared once the objects are withdrawn
+        await runner.close()
+
+    asyncio.run(scenario())
+
+
+def test_a_virtual_object_declares_its_simulated_temperature_before_the_touch(
+    tmp_path: Path,
+) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        _factory, runner = setup(tmp_path, VIRT, station, clock)
+        await runner.start()
+        ops = [op for op, _ in station.calls]
+        k = ops.index("present")
+        assert station.calls[k - 1] == ("declare", 23.0)  # VirtualStimulus's default temp_c
+        await runner.close()
 
     asyncio.run(scenario())

@@ -97,7 +97,7 @@ def test_physical_needs_confirm_and_skip_withdraws() -> None:
     assert effects[0].args["confirm"] and "block" in effects[0].args["text"]
     m.contact(True, 1)  # contact before the confirm does not start the window
     assert m.state is S.PREPARING
-    m.confirm(2)
+    assert ops(m.confirm(2)) == ["present"]  # in place: the runner declares its temperature
     m.contact(True, 3)
     assert m.state is S.STIMULUS
     assert ops(m.skip(4)) == ["withdraw"]
