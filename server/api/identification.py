@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import threading
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from typing import Annotated, Any
@@ -161,10 +162,14 @@ def _finite(x: float, digits: int) -> float | None:
 
 @dataclass
 class CalibrationSession:
-    """The contacts captured so far (in memory, one per app), and the fit-in-progress guard."""
+    """The contacts captured so far (in memory, one per app), and the fit-in-progress guard.
+
+    `lock` guards both: the sync routes run in the server's thread pool, the fit on the loop.
+    """
 
     contacts: list[PendingContact] = field(default_factory=list)
     fitting: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 def get_identifier(request: Request) -> TelemetryIdentifier:
@@ -274,6 +279,20 @@ def capture_contact(
     _: Experimenter,
 ) -> dict[str, Any]:
     name, effusivity = body.label()
+    with session.lock:
+        pending = _capture(name, effusivity, body.material, ident, session)
+        session.contacts.append(pending)
+    return {"captured": pending.as_dict(), **_state(settings, ident, session)}
+
+
+def _capture(
+    name: str,
+    effusivity: float,
+    material: str | None,
+    ident: TelemetryIdentifier,
+    session: CalibrationSession,
+) -> PendingContact:
+    """The last completed contact, labelled, or the reason it cannot be (under the lock)."""
     if session.fitting:
         raise _conflict("a fit is running: capture after it ends")
     if ident.contacts.recording:
@@ -307,16 +326,14 @@ def capture_contact(
         )
     if len(session.contacts) >= MAX_CONTACTS:
         raise _conflict(f"{MAX_CONTACTS} contacts are pending: fit them or discard them")
-    pending = PendingContact(
+    return PendingContact(
         captured=last,
         name=name,
         effusivity=float(effusivity),
-        material=body.material,
+        material=material,
         contact_time_s=last.first_contact_t_s - ident.model.switch_delay_s,
         captured_at=datetime.now(UTC).isoformat(timespec="seconds"),
     )
-    session.contacts.append(pending)
-    return {"captured": pending.as_dict(), **_state(settings, ident, session)}
 
 
 @router.delete(
@@ -325,10 +342,11 @@ def capture_contact(
 def discard_contacts(
     settings: SettingsDep, ident: IdentifierDep, session: SessionDep, _: Experimenter
 ) -> dict[str, Any]:
-    if session.fitting:
-        raise _conflict("a fit is running: wait for it to end")
-    n = len(session.contacts)
-    session.contacts.clear()
+    with session.lock:
+        if session.fitting:
+            raise _conflict("a fit is running: wait for it to end")
+        n = len(session.contacts)
+        session.contacts.clear()
     return {"discarded": n, **_state(settings, ident, session)}
 
 
@@ -368,18 +386,22 @@ def _fit_and_save(
 async def fit(
     settings: SettingsDep, ident: IdentifierDep, session: SessionDep, _: Experimenter
 ) -> dict[str, Any]:
-    if session.fitting:
-        raise _conflict("a fit is already running")
-    contacts = list(session.contacts)
-    if len(contacts) < MIN_CONTACTS:
-        raise _conflict(
-            f"need at least {MIN_CONTACTS} contacts with known objects to fit "
-            f"(have {len(contacts)}): best far apart in effusivity, e.g. a metal, a glass "
-            "and a polymer"
-        )
-    session.fitting = True
+    with session.lock:
+        if session.fitting:
+            raise _conflict("a fit is already running")
+        contacts = list(session.contacts)
+        if len(contacts) < MIN_CONTACTS:
+            raise _conflict(
+                f"need at least {MIN_CONTACTS} contacts with known objects to fit "
+                f"(have {len(contacts)}): best far apart in effusivity, e.g. a metal, a glass "
+                "and a polymer"
+            )
+        session.fitting = True
     try:
         cal = await asyncio.to_thread(_fit_and_save, settings, contacts, ident)
+        ident.set_model(cal.model)
+        with session.lock:
+            session.contacts.clear()
     except CalibrationError as exc:
         raise _unprocessable(f"calibration failed, nothing saved: {exc}") from exc
     except OSError as exc:
@@ -387,9 +409,8 @@ async def fit(
             status.HTTP_500_INTERNAL_SERVER_ERROR, f"could not save the calibration: {exc}"
         ) from exc
     finally:
-        session.fitting = False
-    ident.set_model(cal.model)
-    session.contacts.clear()
+        with session.lock:
+            session.fitting = False
     warnings = []
     if cal.chi2_per_point is not None and cal.chi2_per_point > CHI2_WARN:
         warnings.append(
