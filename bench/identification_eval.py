@@ -281,7 +281,13 @@ def _evaluate(args: tuple[Case, SensorModel, Classifier, float | None]) -> dict[
     return evaluate_case(*args)
 
 
-def plots(results: list[dict[str, Any]], outdir: Path, min_contrast: float) -> None:
+def plots(
+    results: list[dict[str, Any]],
+    outdir: Path,
+    min_contrast: float,
+    prefix: str = "",
+    note: str = "",
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -316,9 +322,11 @@ def plots(results: list[dict[str, Any]], outdir: Path, min_contrast: float) -> N
     ax.set_ylabel("touched")
     ax.set_title(
         f"Machine identification, {len(strong)} simulated contacts (|dT| >= {min_contrast:g} K)"
+        f"\n{note}",
+        fontsize=10,
     )
     fig.tight_layout()
-    fig.savefig(outdir / "identification_confusion.png", dpi=110)
+    fig.savefig(outdir / f"{prefix}identification_confusion.png", dpi=110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
@@ -347,9 +355,9 @@ def plots(results: list[dict[str, Any]], outdir: Path, min_contrast: float) -> N
     ax.set_xlabel("catalogue effusivity, W s^0.5 m^-2 K^-1")
     ax.set_ylabel("estimated at decision")
     ax.legend(fontsize=8)
-    ax.set_title("Estimated vs true effusivity")
+    ax.set_title(f"Estimated vs true effusivity\n{note}", fontsize=10)
     fig.tight_layout()
-    fig.savefig(outdir / "identification_effusivity.png", dpi=110)
+    fig.savefig(outdir / f"{prefix}identification_effusivity.png", dpi=110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6.5, 3.5))
@@ -358,7 +366,7 @@ def plots(results: list[dict[str, Any]], outdir: Path, min_contrast: float) -> N
     ax.set_xlabel("time from touch to the identification event, s")
     ax.set_ylabel("contacts")
     fig.tight_layout()
-    fig.savefig(outdir / "identification_decision_time.png", dpi=110)
+    fig.savefig(outdir / f"{prefix}identification_decision_time.png", dpi=110)
     plt.close(fig)
 
 
@@ -383,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         default="handbook",
         help="candidate spread: handbook values (8 %%) or a lab's calibrated objects (2 %%)",
     )
+    ap.add_argument("--plot-prefix", default="", help="prefix of the PNG file names")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes")
     args = ap.parse_args(argv)
     if args.from_json:
@@ -457,7 +466,10 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace) -> None:
     if args.json and not args.from_json:
         args.json.write_text(json.dumps({"summary": s, "contacts": results}, indent=1))
     if args.plots:
-        plots(results, args.plots, args.min_contrast)
+        note = f"{args.library} library, object temperature " + (
+            "unknown" if args.object_temp_sd is None else f"declared +- {args.object_temp_sd:g} K"
+        )
+        plots(results, args.plots, args.min_contrast, args.plot_prefix, note)
         print(f"plots in {args.plots}")
 
 
