@@ -39,7 +39,7 @@ import numpy as np
 
 from server.identification.calibration import CalibrationError, load_calibration
 from server.identification.estimator import SensorModel
-from server.identification.online import OnlineIdentifier
+from server.identification.online import ObjectTemperature, OnlineIdentifier
 
 log = logging.getLogger("teletherm.identification")
 
@@ -231,6 +231,7 @@ class TelemetryIdentifier:
         self.contacts = ContactRecorder()
         self._model_lock = threading.Lock()
         self._pending_model: SensorModel | None = None
+        self._declared: ObjectTemperature | None = self.identifier.object_temperature
         self.dropped_batches = 0
         self.events_published = 0
         self.errors = 0
@@ -264,6 +265,16 @@ class TelemetryIdentifier:
         between contacts, so a contact in progress keeps the model it began with)."""
         with self._model_lock:
             self._pending_model = model
+
+    def declare_object_temperature(self, temp_c: float | None, sd_c: float = 0.3) -> None:
+        """The temperature (C, +- `sd_c` K) of the objects touched from the next contact on, as
+        the identifier's prior of T0 (`OnlineIdentifier.set_object_temperature`), or None to
+        forget it. Any thread; kept across the identifier's renewals (a model swap, a gap).
+        Raises ValueError for a temperature outside -20..80 C (`ObjectTemperature`)."""
+        declared = None if temp_c is None else ObjectTemperature(float(temp_c), sd_c)
+        with self._model_lock:
+            self._declared = declared
+            self.identifier.set_object_temperature(declared)
 
     def last_contact(self) -> CapturedContact | None:
         """The most recent completed contact's samples (any thread)."""
@@ -302,9 +313,12 @@ class TelemetryIdentifier:
                     log.exception("publishing an identification event failed")
 
     def _renew(self, model: SensorModel) -> None:
-        self.identifier = OnlineIdentifier(
+        new = OnlineIdentifier(
             model, self.identifier.classifier, self.identifier.window, self.identifier.rule
         )
+        with self._model_lock:  # a declaration made meanwhile is not lost
+            new.set_object_temperature(self._declared)
+            self.identifier = new
 
     def _apply(self, model: SensorModel) -> None:
         """Swap `model` in; it stops being pending unless a newer one was set meanwhile."""

@@ -398,3 +398,28 @@ def test_the_station_setting_must_be_a_file_name(bad: str) -> None:
     with pytest.raises(ValidationError, match="use 1-64 letters"):
         Settings(station=bad)
     assert Settings(station="lab-2.b_3").station == "lab-2.b_3"
+
+
+def test_a_declared_object_temperature_survives_the_model_swap() -> None:
+    """The experiments runner declares each presented object's temperature (the T0 prior);
+    swapping in a calibration between contacts must not forget it."""
+    events: list[dict[str, Any]] = []
+    ident = TelemetryIdentifier(LOOP_COLUMNS, events.append, OnlineIdentifier()).start()
+    first, second = rows(1.5, 0.8, 0.5), rows(1.5, 0.8, 0.5)
+    second[:, 0] += first[-1, 0] + 1 / RATE_HZ
+    try:
+        ident.declare_object_temperature(18.0)
+        ident.set_model(SensorModel(flux_gain=1.1))
+        ident.offer(first)
+        wait_until(lambda: len(events) == 1 and not ident.model_pending, 20)
+        assert ident.identifier.model.flux_gain == 1.1  # renewed...
+        ident.offer(second)
+        wait_until(lambda: len(events) == 2, 20)
+        ident.declare_object_temperature(None)
+        assert ident.identifier.object_temperature is None
+    finally:
+        ident.close()
+    # ...and both contacts used the declared prior.
+    assert [e["object_temp_declared_c"] for e in events] == [18.0, 18.0], events
+    with pytest.raises(ValueError, match=r"-20\.\.80 C"):
+        ident.declare_object_temperature(150.0)
