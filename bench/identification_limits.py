@@ -1,4 +1,4 @@
-"""What the contact transient can tell at all: the Bayes bound on material identification.
+"""What the contact transient can tell: the Cramer-Rao accuracy of material identification.
 
 For each contact the bench draws (bench/identification_eval.py: the catalogue x object and finger
 temperatures x contact resistances x schemes x loop rates), this runs the same simulated touch with
@@ -10,15 +10,17 @@ every sample its own data point, and the estimator's priors (T0 25 +- 12 C, R fr
 calibration). The inverse gives sd(log e), the Cramer-Rao bound (with priors: the Bayesian one, Van
 Trees 1968, sec. 2.4.3).
 
-It is optimistic on purpose: the touch instant is taken as known exactly (the real identifier knows
-it only to within a sample period) and the model as exact. From sd(log e) = s, an identifier that
-gets an unbiased Gaussian estimate x ~ N(log e_true, s^2) and decides optimally (Bayes, uniform
-prior over the catalogue, each object exactly its catalogue value) names the material right with
-probability P(x nearer log e_true than any other catalogue value), and the group right with
-P(argmax_g sum_{m in g} N(x; log e_m, s^2) = true group). Averaged over the contacts these are
-upper bounds on any identifier's accuracy on the same contacts: no cleverness in the estimator
-can beat them, only more information (a faster loop, more contrast, a known object temperature,
-an excitation that moves the face temperature).
+The touch instant is taken as known exactly (the real identifier knows it only to within a sample
+period) and the model as exact. From sd(log e) = s, an identifier that gets an unbiased Gaussian
+estimate x ~ N(log e_true, s^2) and decides optimally (Bayes, uniform prior over the catalogue,
+each object exactly its catalogue value) names the material right with probability P(x nearer
+log e_true than any other catalogue value), and the group right with
+P(argmax_g sum_{m in g} N(x; log e_m, s^2) = true group). Averaged over the contacts these are the
+accuracies of an efficient estimator on the same contacts. They are not strict bounds: where the
+likelihood is far from Gaussian (T0 trading with e) a prior-informed, non-Gaussian posterior does
+a few points better on some contacts, worse on others; measured accuracies land within ~5 points
+of them (docs/identification.md). What they show is where the information is: which rates,
+schemes and declarations make a target reachable.
 
     .venv/bin/python bench/identification_limits.py --per-material 16 --seed 1
     .venv/bin/python bench/identification_limits.py --per-material 16 --object-temp-sd 0.5
@@ -78,7 +80,7 @@ _GROUP_OF = np.array([OBJECT_GROUPS.index(m.group) for m in OBJECTS])
 
 
 def fisher_sd_log_e(case: Case, model: SensorModel, temp_sd_c: float | None) -> float:
-    """sd(log e) bound for one contact (inf when the contact carries no information)."""
+    """sd(log e), the Cramer-Rao bound, for one contact (inf when the contact carries no information)."""
     out = run_contact(case, None, record=True, noise_free=True)
     t, temp, flux, _ = (np.array(c, dtype=float) for c in zip(*out["rows"], strict=True))
     touch = float(out["touch_s"])
@@ -161,16 +163,17 @@ def main(argv: list[str] | None = None) -> int:
         else f"T0 known +- {args.object_temp_sd:g} K"
     )
     print(
-        f"Bayes bound, {len(strong)} contacts with |dT| >= {args.min_contrast:g} K of {len(rows)},"
+        f"Cramer-Rao accuracy, {len(strong)} contacts with |dT| >= {args.min_contrast:g} K"
+        f" of {len(rows)},"
         f" {hint}, data to {WINDOW_S} s, touch instant exact ({time.perf_counter() - t0:.0f} s)"
     )
 
     def mean(rs: list[dict[str, Any]], key: str) -> float:
         return float(np.mean([r[key] for r in rs])) if rs else math.nan
 
-    print(f"  group accuracy <= {mean(strong, 'p_group'):.3f}")
-    print(f"  individual non-metals <= {mean(non_metal, 'p_material'):.3f}")
-    print(f"  individual, all <= {mean(strong, 'p_material'):.3f}")
+    print(f"  group accuracy ~ {mean(strong, 'p_group'):.3f}")
+    print(f"  individual non-metals ~ {mean(non_metal, 'p_material'):.3f}")
+    print(f"  individual, all ~ {mean(strong, 'p_material'):.3f}")
     for title, key in (("rate", "rate_hz"), ("scheme", "scheme")):
         cells: dict[Any, list[dict[str, Any]]] = defaultdict(list)
         for r in strong:
@@ -182,15 +185,15 @@ def main(argv: list[str] | None = None) -> int:
             nm = [r for r in rs if MATERIALS[r["case"].material].group != "metal"]
             label = f"{k:g} Hz" if key == "rate_hz" else str(k)
             print(
-                f"    {label:24s} n={len(rs):3d} group <= {mean(rs, 'p_group'):.3f}"
-                f"  non-metals <= {mean(nm, 'p_material'):.3f}"
+                f"    {label:24s} n={len(rs):3d} group ~ {mean(rs, 'p_group'):.3f}"
+                f"  non-metals ~ {mean(nm, 'p_material'):.3f}"
                 f"  median sd(log e) {np.median([r['sd'] for r in rs]) * 100:.1f} %"
             )
     by_group: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in strong:
         by_group[MATERIALS[r["case"].material].group].append(r)
     print(
-        "  group accuracy bound by group: "
+        "  group accuracy by group: "
         + ", ".join(f"{g} {mean(by_group[g], 'p_group'):.2f}" for g in OBJECT_GROUPS)
     )
 
@@ -202,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         )
 
     print(
-        "  P(effusivity within 20 %) bound by group: "
+        "  P(effusivity within 20 %) by group: "
         + ", ".join(f"{g} {within_20(by_group[g]):.2f}" for g in OBJECT_GROUPS)
     )
     print(
