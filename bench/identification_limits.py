@@ -80,7 +80,7 @@ _GROUP_OF = np.array([OBJECT_GROUPS.index(m.group) for m in OBJECTS])
 
 
 def fisher_sd_log_e(case: Case, model: SensorModel, temp_sd_c: float | None) -> float:
-    """sd(log e), the Cramer-Rao bound, for one contact (inf when the contact carries no information)."""
+    """sd(log e), the Cramer-Rao bound, of one contact (inf: the contact carries no information)."""
     out = run_contact(case, None, record=True, noise_free=True)
     t, temp, flux, _ = (np.array(c, dtype=float) for c in zip(*out["rows"], strict=True))
     touch = float(out["touch_s"])
