@@ -108,6 +108,7 @@ def run_contact(
     dt = 1.0 / case.rate_hz
     n_pre, n_post = round(PRE_S * case.rate_hz), round(POST_S * case.rate_hz)
     event, t_event, touch_s = None, math.nan, math.nan
+    ident_cpu_s = 0.0  # CPU time spent inside the identifier (all its checks and fits)
     rows: list[tuple[float, float, float, bool]] = []
     for k in range(n_pre + n_post):
         now = k * dt
@@ -124,13 +125,21 @@ def run_contact(
         if record:
             rows.append((now, slave.face_temp_c, slave.flux_w, slave.contact))
         if ident is not None and event is None:
+            cpu0 = time.process_time()
             event = ident.feed(now, slave.face_temp_c, slave.flux_w, slave.contact)
+            ident_cpu_s += time.process_time() - cpu0
             if event is not None:
                 t_event = now
                 if not record:
                     break
     board.close()
-    return {"event": event, "decision_s": t_event - touch_s, "rows": rows, "touch_s": touch_s}
+    return {
+        "event": event,
+        "decision_s": t_event - touch_s,
+        "rows": rows,
+        "touch_s": touch_s,
+        "ident_cpu_s": ident_cpu_s,
+    }
 
 
 def calibrate(rng: np.random.Generator) -> StationCalibration:
@@ -233,6 +242,14 @@ def summarise(results: list[dict[str, Any]], min_contrast: float) -> dict[str, A
             g: float(np.median([abs(x - 1) for x in v])) if v else math.nan
             for g, v in sorted(ratios.items())
         },
+        "ident_cpu_s": {
+            str(int(rate)): float(
+                np.median([r["ident_cpu_s"] for r in results if r["rate_hz"] == rate])
+            )
+            for rate in RATES
+            if all("ident_cpu_s" in r for r in results)
+            and any(r["rate_hz"] == rate for r in results)
+        },
         "decision_s": {
             "median": float(np.median(decision)) if decision else math.nan,
             "p90": float(np.percentile(decision, 90)) if decision else math.nan,
@@ -274,6 +291,7 @@ def evaluate_case(
         "group_ok": ev["group"] == mat.group,
         "lookalikes": ev.get("lookalikes", []),
         "decision_s": out["decision_s"],
+        "ident_cpu_s": out["ident_cpu_s"],
     }
 
 
@@ -457,6 +475,10 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace) -> None:
     print(
         f"time to decision: median {d['median']:.2f} s, p90 {d['p90']:.2f} s, max {d['max']:.2f} s,"
         f" no event {d['no_event']}"
+    )
+    print(
+        "identifier CPU per contact, median: "
+        + ", ".join(f"{k} Hz {v:.3f} s" for k, v in s["ident_cpu_s"].items())
     )
     confusions = Counter((r["material"], r["best"]) for r in results if not r["material_ok"])
     print(
