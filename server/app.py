@@ -42,6 +42,7 @@ ROUTERS: tuple[str, ...] = (
     "server.api.recording",
     "server.api.materials",
     "server.api.identification",
+    "server.api.identification_objects",
     "server.api.telemetry",
     "server.api.experiments",
     "server.api.subject",

@@ -83,7 +83,10 @@ class Settings(BaseSettings):
     def _station_name(cls, value: str) -> str:
         # The one declaration of a valid name is the calibration store's (a file name).
         from server.identification.calibration import CalibrationError, check_station
+        from server.identification.library import LIBRARY_FILE, RESERVED_STATION
 
+        if value == RESERVED_STATION:  # its calibration file would be the lab's object library
+            raise ValueError(f"station name {value!r} is reserved ({LIBRARY_FILE})")
         try:
             return check_station(value)
         except CalibrationError as exc:

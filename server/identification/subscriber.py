@@ -18,8 +18,13 @@ can be swapped in from any thread (`set_model`): the worker applies it between c
 the middle of one, so every contact is identified with one model from start to end.
 
 The station's calibration, when `<data_dir>/identification/<station>.json` exists, sets the
-sensor model; otherwise the defaults apply (`estimator.SensorModel`). Imports: the standard
-library, numpy and this package.
+sensor model; otherwise the defaults apply (`estimator.SensorModel`). The lab's own object
+library, when `<data_dir>/identification/library.json` exists and is usable, replaces the
+handbook catalogue as the classifier's candidates (`server.identification.library`; a corrupt
+file is logged and ignored); `set_classifier` swaps a new one in between contacts, like
+`set_model`. The experimenter's (or the experiments runner's) declared object temperature, the
+prior of T0, is kept across every such renewal. Imports: the standard library, numpy and this
+package.
 """
 
 from __future__ import annotations
@@ -38,7 +43,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from server.identification.calibration import CalibrationError, load_calibration
+from server.identification.classifier import Classifier
 from server.identification.estimator import SensorModel
+from server.identification.library import LibraryError, classifier_for, load_library
 from server.identification.online import ObjectTemperature, OnlineIdentifier
 
 log = logging.getLogger("teletherm.identification")
@@ -218,7 +225,10 @@ class TelemetryIdentifier:
         publish: Publish,
         identifier: OnlineIdentifier | None = None,
         max_batches: int = 2000,
+        library_source: str = "handbook",
     ) -> None:
+        """`library_source`: where `identifier`'s classifier candidates come from ("handbook"
+        or "lab"), as `library_source` reports it."""
         missing = [c for c in COLUMNS if c not in columns]
         if missing:
             raise ValueError(f"sample columns lack {', '.join(missing)}: cannot identify")
@@ -231,7 +241,11 @@ class TelemetryIdentifier:
         self.contacts = ContactRecorder()
         self._model_lock = threading.Lock()
         self._pending_model: SensorModel | None = None
+        self._pending_classifier: Classifier | None = None
+        self._library_source = library_source
         self._declared: ObjectTemperature | None = self.identifier.object_temperature
+        #: The last identification event published (any thread may read it; replaced whole).
+        self.last_event: dict[str, Any] | None = None
         self.dropped_batches = 0
         self.events_published = 0
         self.errors = 0
@@ -265,6 +279,31 @@ class TelemetryIdentifier:
         between contacts, so a contact in progress keeps the model it began with)."""
         with self._model_lock:
             self._pending_model = model
+
+    @property
+    def classifier(self) -> Classifier:
+        """The classifier the next contact will be classified with (a pending swap included)."""
+        with self._model_lock:
+            return self._pending_classifier or self.identifier.classifier
+
+    @property
+    def library_source(self) -> str:
+        """Where `classifier`'s candidates come from: "handbook" or "lab"."""
+        with self._model_lock:
+            return self._library_source
+
+    def set_classifier(self, classifier: Classifier, source: str) -> None:
+        """Classify from the next contact on with `classifier` (its candidates from `source`,
+        "handbook" or "lab"); thread-safe, applied between contacts like `set_model`."""
+        with self._model_lock:
+            self._pending_classifier = classifier
+            self._library_source = source
+
+    @property
+    def object_temperature(self) -> ObjectTemperature | None:
+        """The declared temperature of the objects touched next (None: not declared)."""
+        with self._model_lock:
+            return self._declared
 
     def declare_object_temperature(self, temp_c: float | None, sd_c: float = 0.3) -> None:
         """The temperature (C, +- `sd_c` K) of the objects touched from the next contact on, as
@@ -305,6 +344,7 @@ class TelemetryIdentifier:
                 log.exception("identification failed on a sample batch")
                 continue
             for event in events:
+                self.last_event = event
                 try:
                     self._publish(event)
                     self.events_published += 1
@@ -320,35 +360,57 @@ class TelemetryIdentifier:
             new.set_object_temperature(self._declared)
             self.identifier = new
 
-    def _apply(self, model: SensorModel) -> None:
-        """Swap `model` in; it stops being pending unless a newer one was set meanwhile."""
-        self._renew(model)
+    def _apply(self) -> None:
+        """Swap the pending model and classifier in (out of contact only); each stops being
+        pending unless a newer one was set meanwhile."""
+        with self._model_lock:
+            model, classifier = self._pending_model, self._pending_classifier
+        if classifier is not None:
+            self.identifier.classifier = classifier  # before a renewal, which copies it
+        self._renew(model or self.identifier.model)
         with self._model_lock:
             if self._pending_model is model:
                 self._pending_model = None
+            if self._pending_classifier is classifier:
+                self._pending_classifier = None
+
+    def _has_pending(self) -> bool:
+        with self._model_lock:
+            return self._pending_model is not None or self._pending_classifier is not None
 
     def _identify(self, batch: np.ndarray) -> list[dict[str, Any]]:
-        """Feed the identifier, swapping in a pending model at the first moment out of contact
-        (before the batch, or right after the release sample that ends the current contact)."""
-        with self._model_lock:
-            pending = self._pending_model
-        if pending is not None and not self.identifier.in_contact:
-            self._apply(pending)
-            pending = None
+        """Feed the identifier, swapping in a pending model or classifier at the first moment
+        out of contact (before the batch, or right after the release sample that ends the
+        current contact)."""
+        pending = self._has_pending()
+        if pending and not self.identifier.in_contact:
+            self._apply()
+            pending = False
         touching = batch[:, 3] > 0.5
         split = batch.shape[0]
-        if pending is not None:
+        if pending:
             free = np.flatnonzero(~touching)
             split = int(free[0]) + 1 if free.size else split
         head, tail = batch[:split], batch[split:]
         events = self.identifier.feed_batch(head[:, 0], head[:, 1], head[:, 2], touching[:split])
-        if pending is not None and not self.identifier.in_contact:
-            self._apply(pending)
+        if pending and not self.identifier.in_contact:
+            self._apply()
         if tail.shape[0]:
             events += self.identifier.feed_batch(
                 tail[:, 0], tail[:, 1], tail[:, 2], touching[split:]
             )
         return events
+
+
+def lab_classifier(data_dir: Path | None) -> tuple[Classifier, str]:
+    """(classifier, source): over the lab's library when its file is usable, else over the
+    handbook catalogue (a corrupt file is logged, and left as it is)."""
+    try:
+        lab = load_library(data_dir)
+    except LibraryError as exc:
+        log.error("lab object library unusable, using the handbook catalogue: %s", exc)
+        lab = None
+    return classifier_for(lab), "lab" if lab else "handbook"
 
 
 def attach(
@@ -365,8 +427,12 @@ def attach(
         with contextlib.suppress(RuntimeError):
             aloop.call_soon_threadsafe(target, event)
 
+    classifier, source = lab_classifier(data_dir)
     ident = TelemetryIdentifier(
-        runtime.columns, publish, OnlineIdentifier(station_model(data_dir, station))
+        runtime.columns,
+        publish,
+        OnlineIdentifier(station_model(data_dir, station), classifier),
+        library_source=source,
     )
     runtime.sample_listeners.append(ident.offer)
     return ident.start()
