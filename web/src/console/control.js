@@ -2,10 +2,15 @@
  * The control panels: coupling scheme and gains, neutral setpoint, safety limits, and (in
  * simulation) touch/release of a material at a temperature. Every change is sent to the server
  * and its answer shown under the form — a 422 names the refused field and outlines its input.
+ *
+ * The touch form's "declare this temperature to the identifier" (on by default) PUTs the object's
+ * temperature as the identifier's T0 prior before touching (objects.js), as a lab that conditions
+ * its objects would; unticked, the identifier's declaration is left as it is.
  */
 import { api, get, post } from "../lib/api.js";
 import { $, el, showAnswer } from "../lib/dom.js";
 import { EP } from "../lib/endpoints.js";
+import { declaredSd, declareTemperature } from "./objects.js";
 
 const SCHEMES = ["none", "flux-flux", "flux-temperature", "temperature-temperature", "temperature-flux"];
 
@@ -149,9 +154,11 @@ export function initControls() {
     ev.preventDefault();
     const form = ev.currentTarget;
     const body = { material: $("#material").value, object_temp_c: Number($("#object-temp").value) };
+    const declare = $("#touch-declare")?.checked;
     try {
+      if (declare) await declareTemperature(body.object_temp_c, declaredSd());
       await post(EP.touch, body);
-      showAnswer($("#touch-answer"), `touching ${body.material} at ${body.object_temp_c} °C`, form);
+      showAnswer($("#touch-answer"), `touching ${body.material} at ${body.object_temp_c} °C${declare ? " (declared)" : ""}`, form);
     } catch (err) {
       showAnswer($("#touch-answer"), err, form);
     }

@@ -4,19 +4,25 @@
  * On each contact the server sends, on the experimenter's /ws/telemetry only, one frame
  *   {type: "identification", candidates: [{name, group, probability, effusivity}...] (best first,
  *    "unknown" among them), best, group, group_probability, effusivity, effusivity_low,
- *    effusivity_high, uncertainty (sd(e)/e), object_temp_c, after_s, contact_t_s}
+ *    effusivity_high, uncertainty (sd(e)/e), object_temp_c, after_s, contact_t_s, lookalikes,
+ *    object_temp_declared_c, object_temp_declared_sd_c}
  * (docs/interfaces.md "Material identification"). This panel shows the top candidates as
  * probability bars, the effusivity estimate with its uncertainty, and how long after contact the
- * decision came; "unknown" when nothing in the library fits. The subject's page never loads
- * this module and never opens the telemetry socket.
+ * decision came; "unknown" when nothing in the library fits; the look-alikes (candidates this
+ * contact cannot tell from the best: "cannot tell apart from: oak, PVC"); and whether the
+ * object's temperature was declared (the prior of T0) or unknown (then e and T0 trade off, and
+ * the estimate is looser). The subject's page never loads this module and never opens the
+ * telemetry socket.
  *
  * A `contact` event (`{type: "event", event: "contact", contact: true}`) clears the panel to
  * "identifying…" so an old answer is never mistaken for the current contact's.
  *
- * Below it, "Calibrate station" (calibrate.js): label contacts with known objects, fit, save.
+ * Below it, the object temperature declaration and the object library (objects.js), and
+ * "Calibrate station" (calibrate.js): label contacts with known objects, fit, save.
  */
 import { $, el, fmt } from "../lib/dom.js";
 import { initCalibration } from "./calibrate.js";
+import { initObjects } from "./objects.js";
 
 /** Candidates shown as bars (the server sends at most 6). */
 const TOP_N = 5;
@@ -64,6 +70,24 @@ function effusivityLine(ev) {
   return `e = ${fmt(e, 0)}${sd != null ? ` ± ${fmt(sd, 0)}` : ""} ${E_UNIT}${range}`;
 }
 
+/** "cannot tell apart from: oak, PVC", or nothing when the best stands alone. */
+function lookalikesLine(ev) {
+  const names = (ev.lookalikes || []).map(label);
+  return el("div", { class: "id-lookalikes", "data-testid": "id-lookalikes", dataset: { names: (ev.lookalikes || []).join(",") } }, names.length ? `cannot tell apart from: ${names.join(", ")}` : "");
+}
+
+/** Which prior of the object's temperature (T0) this contact was identified with. */
+function t0Line(ev) {
+  const declared = ev.object_temp_declared_c != null;
+  return el(
+    "div",
+    { class: declared ? "mono" : "muted", "data-testid": "id-t0", dataset: { declared: String(declared) } },
+    declared
+      ? `T0 declared ${Number(ev.object_temp_declared_c).toFixed(1)} ± ${Number(ev.object_temp_declared_sd_c).toFixed(1)} °C`
+      : "object temperature unknown: e and T0 trade off",
+  );
+}
+
 export function renderIdentification(root, ev) {
   const unknown = ev.best === "unknown";
   const top = (ev.candidates || [])[0];
@@ -75,6 +99,8 @@ export function renderIdentification(root, ev) {
     el("div", { class: "id-head" }, headline, group),
     bars(ev.candidates),
     el("div", { class: "mono", "data-testid": "id-effusivity" }, effusivityLine(ev)),
+    unknown ? null : lookalikesLine(ev),
+    t0Line(ev),
     el(
       "div",
       { class: "muted mono", "data-testid": "id-after" },
@@ -102,6 +128,7 @@ export function initIdentification() {
   let contactT = -Infinity;
   let undecided = null;
   if (!root) return;
+  initObjects();
   initCalibration();
   document.addEventListener("teletherm:event", (e) => {
     const ev = e.detail || {};

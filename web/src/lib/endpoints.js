@@ -13,6 +13,10 @@ export const EP = {
   touch: "/api/sim/touch",
   release: "/api/sim/release",
   materials: "/api/sim/materials",
+  // material identification (issue 9): the declared object temperature, the lab's library
+  objectTemp: "/api/identification/object-temperature",
+  library: "/api/identification/library",
+  libraryObject: (name) => `/api/identification/library/${encodeURIComponent(name)}`,
   telemetry: "/ws/telemetry",
   // experiments (issue 6)
   subjects: "/api/subjects",
