@@ -83,8 +83,13 @@ def make_event(
     contact_t_s: float,
     max_candidates: int = 6,
     object_temp: ObjectTemperature | None = None,
+    face_temp_c: float | None = None,
 ) -> dict[str, Any]:
-    """The telemetry event for one decided contact (JSON-safe: no inf or NaN)."""
+    """The telemetry event for one decided contact (JSON-safe: no inf or NaN).
+
+    `face_temp_c`: the finger's face temperature just before the touch; with the object's
+    estimated temperature it gives `contrast_k`, the temperature difference that drove the
+    transient (under ~5 K little heat flows and little can be told: docs/identification.md)."""
 
     def finite(x: float, digits: int) -> float | None:
         return round(x, digits) if math.isfinite(x) else None
@@ -102,6 +107,7 @@ def make_event(
         "effusivity_high": None,
         "uncertainty": None,
         "object_temp_c": None,
+        "contrast_k": None,
         "after_s": None,
         "lookalikes": list(result.lookalikes),
         # The prior of T0 this contact used: the declared temperature, or null (none declared).
@@ -116,6 +122,7 @@ def make_event(
             effusivity_high=finite(hi, 1),
             uncertainty=finite(est.relative_uncertainty, 4),
             object_temp_c=finite(est.temp_c, 3),
+            contrast_k=None if face_temp_c is None else finite(abs(face_temp_c - est.temp_c), 2),
             after_s=round(est.after_s, 4),
         )
     return event
@@ -412,6 +419,12 @@ class OnlineIdentifier:
         if not (final or (stable and confident)):
             return None
         self._decided = True
+        pre_temp = self._pre_arrays[1]
         return make_event(
-            est, result, self._contact_t, self.rule.max_candidates, self._contact_declared
+            est,
+            result,
+            self._contact_t,
+            self.rule.max_candidates,
+            self._contact_declared,
+            float(pre_temp[-1]) if pre_temp.size else None,
         )

@@ -100,6 +100,8 @@ def test_far_apart_materials_are_named_within_a_second(material: str, object_c: 
         assert event["best"] == material
     assert event["object_temp_declared_c"] == pytest.approx(object_c + 0.1)
     assert abs(event["object_temp_c"] - object_c) < 1.0
+    # The finger sat at ~32 C before the touch: the contrast that drove the transient.
+    assert event["contrast_k"] == pytest.approx(abs(32.0 - object_c), abs=1.0)
 
 
 def test_declaring_the_temperature_sharpens_an_open_loop_oak() -> None:
