@@ -80,9 +80,12 @@ def test_declare_touch_and_see_the_declared_t0_and_lookalikes(
     _cleanup(server)
     page.wait_for_selector("#material option[value=oak]", state="attached")
     try:
+        # (The shared server's earlier console touches declared their temperatures.)
+        page.click("[data-testid=declare-forget]")
         page.wait_for_function(
             "document.querySelector('[data-testid=declare-state]').dataset.declared === 'false'"
         )
+        assert server.request("GET", DECL)["declared"] is False
         # Declared from the panel: the server holds it, the line says so.
         page.fill("#decl-temp", "12")
         page.fill("#decl-sd", "0.3")
