@@ -81,7 +81,7 @@ function t0Line(ev) {
   const declared = ev.object_temp_declared_c != null;
   return el(
     "div",
-    { class: declared ? "mono" : "muted", "data-testid": "id-t0", dataset: { declared: String(declared) } },
+    { class: declared ? "mono" : "mono muted", "data-testid": "id-t0", dataset: { declared: String(declared) } },
     declared
       ? `T0 declared ${Number(ev.object_temp_declared_c).toFixed(1)} ± ${Number(ev.object_temp_declared_sd_c).toFixed(1)} °C`
       : "object temperature unknown: e and T0 trade off",
