@@ -366,8 +366,10 @@ class TelemetryIdentifier:
         with self._model_lock:
             model, classifier = self._pending_model, self._pending_classifier
         if classifier is not None:
+            # Classification only: the pre-contact noise the identifier holds stays valid.
             self.identifier.classifier = classifier  # before a renewal, which copies it
-        self._renew(model or self.identifier.model)
+        if model is not None:
+            self._renew(model)
         with self._model_lock:
             if self._pending_model is model:
                 self._pending_model = None
