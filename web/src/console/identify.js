@@ -5,7 +5,7 @@
  *   {type: "identification", candidates: [{name, group, probability, effusivity}...] (best first,
  *    "unknown" among them), best, group, group_probability, effusivity, effusivity_low,
  *    effusivity_high, uncertainty (sd(e)/e), object_temp_c, after_s, contact_t_s, lookalikes,
- *    object_temp_declared_c, object_temp_declared_sd_c}
+ *    object_temp_declared_c, object_temp_declared_sd_c, contrast_k}
  * (docs/interfaces.md "Material identification"). This panel shows the top candidates as
  * probability bars, the effusivity estimate with its uncertainty, and how long after contact the
  * decision came; "unknown" when nothing in the library fits; the look-alikes (candidates this
@@ -106,6 +106,8 @@ export function renderIdentification(root, ev) {
       { class: "muted mono", "data-testid": "id-after" },
       ev.after_s != null ? `decided ${fmt(ev.after_s, 2)} s after contact` : "decided at contact end",
       ev.object_temp_c != null ? ` · object ≈ ${fmt(ev.object_temp_c, 1)} °C` : "",
+      // The finger-object difference that drove the transient (under ~5 K little can be told).
+      ev.contrast_k != null ? ` · contrast ${fmt(ev.contrast_k, 1)} K` : "",
     ),
   );
   root.dataset.state = "decided";
