@@ -36,7 +36,7 @@ def _touch(page: Any, material: str, temp_c: float, declare: bool) -> dict[str, 
     """Release, touch `material` at `temp_c` from the console, wait for the panel's decision."""
     page.click("[data-testid=release]")
     page.wait_for_function("document.querySelector('#touch-answer').textContent === 'released'")
-    page.wait_for_timeout(500)  # the previous contact's frame, if any, has gone by
+    page.wait_for_timeout(1000)  # the previous contact's frame, if any, has gone by
     page.select_option("#material", material)
     page.fill("#object-temp", str(temp_c))
     page.set_checked("[data-testid=touch-declare]", declare)
@@ -48,14 +48,25 @@ def _touch(page: Any, material: str, temp_c: float, declare: bool) -> dict[str, 
     page.wait_for_function(
         "document.querySelector('#id-body').dataset.state === 'decided'", timeout=30_000
     )
-    lookalikes = page.get_attribute("[data-testid=id-lookalikes]", "data-names")
-    return {
+    # (No look-alike line when the answer is "unknown".)
+    lookalikes = page.eval_on_selector_all(
+        "[data-testid=id-lookalikes]", "els => els.map(e => [e.dataset.names, e.textContent])"
+    )
+    names, text = lookalikes[0] if lookalikes else ("", "")
+    got = {
         "best": page.get_attribute("#id-body", "data-best"),
         "t0": page.text_content("[data-testid=id-t0]") or "",
         "t0_declared": page.get_attribute("[data-testid=id-t0]", "data-declared"),
-        "lookalikes": [n for n in (lookalikes or "").split(",") if n],
-        "lookalikes_text": page.text_content("[data-testid=id-lookalikes]") or "",
+        "lookalikes": [n for n in (names or "").split(",") if n],
+        "lookalikes_text": text,
+        "effusivity": page.text_content("[data-testid=id-effusivity]") or "",
+        "after": page.text_content("[data-testid=id-after]") or "",
     }
+    # Let go at once: a finger left on a cold object cools, and the next contact's contrast
+    # (the finger-object difference that drives the transient) with it.
+    page.click("[data-testid=release]")
+    page.wait_for_function("document.querySelector('#touch-answer').textContent === 'released'")
+    return got
 
 
 def _cleanup(server: Server) -> None:
