@@ -33,8 +33,13 @@ from pydantic import ValidationError
 from websockets.asyncio.client import connect
 
 from drivers.sim.materials import MATERIALS
-from server.identification.classifier import CALIBRATED_REL_SD, Candidate, Classifier
-from server.identification.library import library_from_json
+from server.identification.classifier import (
+    CALIBRATED_REL_SD,
+    Candidate,
+    Classifier,
+    library_from_json,
+)
+from server.identification.library import LibraryError, load_library, save_library
 from server.identification.online import OnlineIdentifier
 from server.identification.subscriber import TelemetryIdentifier
 from server.settings import Settings
@@ -335,3 +340,38 @@ def test_a_new_classifier_waits_for_the_contact_in_progress_to_end() -> None:
     finally:
         ident.close()
     assert ident.errors == 0
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("[]", "empty"),
+        ("not json", "not a candidate library"),
+        ('[{"name": "a", "group": "wood"}]', "not a candidate library"),
+        ('[{"name": "a", "group": "wood", "effusivity": -1}]', "effusivity must be positive"),
+        ('[{"name": "a", "group": "liquid", "effusivity": 400}]', "not one of metal"),
+        ('[{"name": "unknown", "group": "wood", "effusivity": 400}]', "own answer"),
+        (
+            '[{"name": "a", "group": "wood", "effusivity": 400},'
+            ' {"name": "a", "group": "foam", "effusivity": 90}]',
+            "appears twice",
+        ),
+    ],
+)
+def test_an_unusable_library_file_says_why(tmp_path: Path, text: str, words: str) -> None:
+    path = tmp_path / "identification" / "library.json"
+    path.parent.mkdir()
+    path.write_text(text)
+    with pytest.raises(LibraryError, match=words) as err:
+        load_library(tmp_path)
+    assert str(path) in str(err.value)
+    assert path.read_text() == text
+
+
+def test_the_library_file_round_trips_and_empties_to_nothing(tmp_path: Path) -> None:
+    assert load_library(tmp_path) is None and load_library(None) is None
+    lab = (Candidate("lab oak", "wood", 470.0, 0.03), Candidate("tile", "stone_glass", 1500.0))
+    save_library(tmp_path, lab)
+    assert load_library(tmp_path) == lab
+    assert save_library(tmp_path, ()) is None
+    assert not (tmp_path / "identification" / "library.json").exists()
