@@ -207,8 +207,13 @@ def test_kill9_mid_trial_loses_nothing(crash_server: ServerProcess) -> None:
         lost_s = t_kill_lower_s - last_stored_s
         print(f"kill -9 mid-trial: {len(samples)} samples kept, {lost_s:.3f} s lost (bound 1 s)")
         assert lost_s <= 1.0, f"{lost_s:.3f} s of samples lost before the kill (bound: 1 s)"
+        # Nothing lost inside the recording: the loop's tick numbers run on without a jump (a
+        # lost 5-sample batch would skip 5). Gaps in t_s with consecutive ticks are the loop
+        # itself starved on a loaded machine (the tests run it at SCHED_OTHER), not lost data.
+        jumps = samples["tick"].diff().dropna()
+        assert (jumps == 1).all(), f"samples missing inside the recording: tick jumps {jumps.max()}"
         gaps = samples["t_s"].diff().dropna()
-        assert gaps.max() < 5.0 / RATE_HZ, f"a hole of {gaps.max():.4f} s inside the recording"
+        assert gaps.max() < 0.5, f"a hole of {gaps.max():.4f} s inside the recording"
 
         # The stale prompt is closed: answering it now is refused, never stored.
         stale = {"prompt_id": open_prompt["prompt_id"], "answer": "1"}

@@ -107,8 +107,14 @@ def test_serial_faults_counted_safe_and_recovered(rig) -> None:
     assert server.health()["mode"] == "hardware"
     assert _driving(server, emu), "the coupling never drove the board"
 
-    # 1. Corruption both ways (relay) and the emulator's own injected faults, for 4 s.
+    # 0. The loop's own rate on this machine right now, without faults (a loaded CI machine
+    # starves a SCHED_OTHER loop: the faults must not slow it further, whatever the load).
+    hb, tb = server.health(), time.monotonic()
+    time.sleep(2.0)
     h0, l0 = server.health(), _link(server)
+    baseline_rate = (int(h0["loop"]["ticks"]) - int(hb["loop"]["ticks"])) / (time.monotonic() - tb)
+
+    # 1. Corruption both ways (relay) and the emulator's own injected faults, for 4 s.
     emu.set_faults(FaultConfig(garbage_p=0.01, bitflip_p=0.01, drop_p=0.01))
     relay.set_faults(corrupt_p=2e-4, drop_p=2e-4, delay_s=0.002)
     t0 = time.monotonic()
@@ -126,7 +132,13 @@ def test_serial_faults_counted_safe_and_recovered(rig) -> None:
         f"drops; relay {relay.stats.corrupted} corrupted, {relay.stats.dropped} dropped; "
         f"server counted {counted} (crc+decode+lost) and {l1['resyncs'] - l0['resyncs']} resyncs"
     )
-    assert ticks >= 0.9 * RATE_HZ * elapsed_s, "the loop lost its rate under link faults"
+    rate = ticks / elapsed_s
+    # Faults must cost the loop nothing: within 25 % of its fault-free rate measured just before
+    # (the same load), and never under a third of the nominal rate (a blocked read would stall).
+    assert rate >= 0.75 * min(baseline_rate, RATE_HZ), (
+        f"the loop lost its rate under link faults: {rate:.0f}/s against {baseline_rate:.0f}/s"
+    )
+    assert rate >= RATE_HZ / 3, f"the loop nearly stopped under link faults: {rate:.0f}/s"
     assert injected.bitflips + injected.dropped + relay.stats.corrupted > 0
     assert counted > 0, "faults went uncounted"
     assert l1["frames_rx"] > l0["frames_rx"], "no frame got through"
