@@ -49,7 +49,11 @@ def _wait_ticks(server: ServerProcess, n: int, timeout_s: float = 10.0) -> None:
 def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server) -> None:
     server, flag = slow_server
     _wait_ticks(server, 500)
+    # This machine's own miss rate now (a loaded CI machine starves a SCHED_OTHER loop).
+    b0 = _loop(server)
+    time.sleep(1.0)
     before = _loop(server)
+    base_missed = before["missed_deadlines"] - b0["missed_deadlines"]
     flag.write_text("once 0.2")
     end = time.monotonic() + 10
     while flag.exists() and time.monotonic() < end:
@@ -71,7 +75,7 @@ def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server
     time.sleep(1.0)
     t_ticks1 = _loop(server)
     later_missed = t_ticks1["missed_deadlines"] - t_ticks0["missed_deadlines"]
-    assert later_missed < 0.1 * t_ticks1["rate_hz"], later_missed
+    assert later_missed < base_missed + 0.1 * t_ticks1["rate_hz"], (later_missed, base_missed)
     assert server.health()["safety"]["state"] == "ok", "one slow tick is not a fault"
 
     # Persistent overrun: every tick 4 ms late at 1 kHz for 2 s.
