@@ -44,7 +44,7 @@ pytestmark = pytest.mark.browser
 CAL = "/api/identification/calibration"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture  # per test: a rerun after a failure must start from an uncalibrated station
 def cal_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     if not (DIST / "console.html").exists():
         pytest.skip("web/dist is not built: run `make web`")

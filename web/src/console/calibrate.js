@@ -22,6 +22,7 @@ const CUSTOM = "__custom__";
 /** After a touch, when the server holds the contact as complete (its recorder keeps 1.2 s). */
 const HELD_COMPLETE_MS = 1400;
 const AFTER_RELEASE_MS = 300;
+const POLL_IN_CONTACT_MS = 500;
 
 /** 4.9e-4 -> "4.9×10⁻⁴" (resistances are small numbers). */
 function sci(x, digits = 1) {
@@ -126,7 +127,11 @@ export function initCalibration() {
 
   const refresh = async () => {
     try {
-      render(await get(CAL));
+      const state = await get(CAL);
+      render(state);
+      // The server marks a contact complete once its identifier worker has seen 1.2 s of it;
+      // that worker may lag the contact event (a final fit, a loaded machine): ask again.
+      if (state.contact_in_progress) refreshSoon(POLL_IN_CONTACT_MS);
     } catch (err) {
       showAnswer(answer, err);
     }
