@@ -72,8 +72,10 @@ class SensorModel:
     `temp_prior_c`, `temp_prior_sd_c`: prior on the object's initial temperature (broad).
     `noise_floor_c`: model error added in quadrature to the measured noise, per binned point.
     `switch_delay_s`: how long after the touch the contact switch reports it (its debounce).
-    `rel_floor`: relative error of e the model itself carries, added in quadrature to the fit's:
-    on noise-free simulator data the fit is within 1.5 % (tests and docs/identification.md).
+    `rel_floor`: relative error of e the model itself carries, added in quadrature to the fit's.
+    1 %: on noise-free simulator contacts the fit is typically within 0.3-0.8 %; with it the
+    reported uncertainty is calibrated on the bench's held-out contacts (median |log(e_hat/e)| /
+    sd = 0.57-0.64, a Gaussian's 0.67; with 3 % it was 0.41-0.43, twice too cautious).
     """
 
     area_m2: float = 15e-3 * 15e-3
@@ -85,7 +87,7 @@ class SensorModel:
     temp_prior_sd_c: float = 12.0
     noise_floor_c: float = 1e-3
     switch_delay_s: float = 2e-3
-    rel_floor: float = 0.03
+    rel_floor: float = 0.01
 
     @property
     def r_log_prior(self) -> tuple[float, float]:
