@@ -13,16 +13,14 @@ Storage: one JSON file per station in `<data_dir>/identification/<station>.json`
 atomically (temp file + rename), so a crash never leaves half a calibration. A database table can
 replace it later without changing `StationCalibration`.
 
-Imports: numpy, scipy.optimize, the estimator.
+Imports: numpy, scipy.optimize, the estimator, `files` (atomic writes).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
@@ -41,6 +39,7 @@ from server.identification.estimator import (
     Window,
     bin_contact,
 )
+from server.identification.files import write_atomically
 
 _STATION = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
@@ -193,19 +192,7 @@ def calibration_path(data_dir: Path, station: str) -> Path:
 
 def save_calibration(data_dir: Path, cal: StationCalibration) -> Path:
     """Write atomically; returns the file's path."""
-    path = calibration_path(data_dir, cal.station)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".cal-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(cal.to_json())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_atomically(calibration_path(data_dir, cal.station), cal.to_json(), ".cal-")
 
 
 def load_calibration(data_dir: Path, station: str) -> StationCalibration | None:

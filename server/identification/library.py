@@ -15,15 +15,13 @@ Writes are atomic (a temp file in the same directory, fsync, rename); saving an 
 removes the file (back to the handbook).
 
 It sits beside the station calibrations (`<station>.json`, server.identification.calibration),
-so "library" is not a station name (server.settings refuses it). Imports: the standard library
-and the classifier.
+so "library" is not a station name (server.settings refuses it). Imports: the standard library,
+the classifier and `files` (atomic writes).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,6 +33,7 @@ from server.identification.classifier import (
     Classifier,
     library_from_json,
 )
+from server.identification.files import write_atomically
 
 LIBRARY_FILE = "library.json"
 #: The station name that would collide with the library file.
@@ -95,19 +94,8 @@ def save_library(data_dir: Path, candidates: Sequence[Candidate]) -> Path | None
     if not rows:
         path.unlink(missing_ok=True)
         return None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".library-", suffix=".json")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump([candidate_dict(c) for c in rows], fh, indent=1)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    text = json.dumps([candidate_dict(c) for c in rows], indent=1) + "\n"
+    return write_atomically(path, text, ".library-")
 
 
 def classifier_for(candidates: Sequence[Candidate] | None) -> Classifier:
