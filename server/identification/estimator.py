@@ -44,6 +44,8 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import solve_triangular
 from threadpoolctl import ThreadpoolController
 
+from server.identification.profile import PROFILE_ABOVE, profile_log_e
+
 FloatArray = NDArray[np.float64]
 
 
@@ -484,50 +486,6 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
     return x
 
 
-#: Above this sd(log e) the Gaussian (Laplace) posterior misleads: the likelihood is one-sided
-#: for a metal behind a dominant interface resistance (e "at least ~5,000") and flat where the
-#: face is held at one temperature with T0 unknown (only e (T_face - T0) is seen). The estimate
-#: then carries the profile likelihood of log e instead.
-PROFILE_ABOVE = 0.25
-
-#: The profile's grid: log e from 10 to 2e5 W s^0.5 m^-2 K^-1 in steps of 0.15 (16 %, narrower
-#: than any posterior that needs a profile).
-_PROFILE_LOG_E = np.arange(math.log(10.0), math.log(2e5) + 1e-9, 0.15)
-
-
-def profile_log_e(prob: FitProblem, r_start_m2k_w: float) -> tuple[FloatArray, FloatArray]:
-    """(log e grid, chi^2 less its minimum) with R and T0 minimised at each e (T0 in closed
-    form, R by a coarse grid then five vectorised parabolic steps in log R)."""
-    logw = -_PROFILE_LOG_E
-    n = logw.size
-
-    def cost(log_r: FloatArray) -> FloatArray:
-        _, res = prob.profile(np.exp(log_r), logw)
-        return np.asarray(np.sum(res**2, axis=1))
-
-    grid = np.linspace(_LO[0], _HI[0], 9)
-    costs = np.stack([cost(np.full(n, g)) for g in grid])
-    k = np.argmin(costs, axis=0)
-    x, best = grid[k], costs[k, np.arange(n)]
-    # Where the coarse grid's best is next to the fit's R, start there instead.
-    x0 = np.full(n, math.log(max(r_start_m2k_w, 1e-5)))
-    c0 = cost(x0)
-    x, best = np.where(c0 < best, x0, x), np.minimum(c0, best)
-    step = 0.5 * (grid[1] - grid[0])
-    for _ in range(5):
-        lo_x, hi_x = np.maximum(x - step, _LO[0]), np.minimum(x + step, _HI[0])
-        c_lo, c_hi = cost(lo_x), cost(hi_x)
-        curv = c_lo - 2.0 * best + c_hi
-        move = np.where(curv > 0, 0.5 * step * (c_lo - c_hi) / np.where(curv > 0, curv, 1.0), 0.0)
-        xn = np.clip(x + np.clip(move, -step, step), _LO[0], _HI[0])
-        cn = cost(xn)
-        for cand_x, cand_c in ((lo_x, c_lo), (hi_x, c_hi), (xn, cn)):
-            better = cand_c < best
-            x, best = np.where(better, cand_x, x), np.where(better, cand_c, best)
-        step *= 0.5
-    return _PROFILE_LOG_E.copy(), best - float(best.min())
-
-
 def estimate(
     time_s: ArrayLike,
     face_temp_c: ArrayLike,
@@ -616,7 +574,7 @@ def _estimate(
     pred = y_t[0] * t0[0] + y_c[0]
     grid = dchi2 = None
     if with_profile and not sd(1) <= PROFILE_ABOVE:
-        grid, dchi2 = profile_log_e(prob, r_hat)
+        grid, dchi2 = profile_log_e(prob.profile, r_hat, (float(_LO[0]), float(_HI[0])))
         dchi2 = dchi2 / inflate  # the same allowance for a fit worse than the noise
     return EffusivityEstimate(
         w_mean=w_mean,
