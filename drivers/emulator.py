@@ -1,16 +1,18 @@
 """A virtual Peltier board on a pseudo-terminal, serving the board protocol from any Board.
 
 The emulator is what a host sees when no hardware is attached: it opens one pty per virtual
-board, answers Hello, Command, Heartbeat and Config exactly as docs/protocol.md prescribes,
-streams Telemetry at the configured rate, and runs the firmware-side watchdog (drive off and
-a FaultReport when no valid Command arrived within the watchdog time, default 100 ms).
+board and moves bytes between it and a `drivers.protocol.board_firmware.BoardFirmware` (the
+sans-I/O board: Hello, Command, Heartbeat and Config exactly as docs/protocol.md prescribes,
+Telemetry at the configured rate, the watchdog). This module is only the I/O shell: the pty,
+the select loop, the UART-like whole-frame TX buffer, scheduled stalls and unplugs.
 Behind it sits any `drivers.base.Board` — normally `drivers.sim.board.SimBoard` — so the
 serial driver is tested through the same code path as real hardware (STYLE principle 5).
 
 Layouts: ``"one"`` — one two-channel board (the seed's Fig. 8: one I/O board for both sides);
 ``"two"`` — two one-channel boards, ``master`` and ``slave``, sharing one backend.
 
-Fault injection (`FaultConfig`, per port) for tests and demos: garbage bursts and bit flips
+Fault injection (`FaultConfig`, per port; `FaultInjector` wraps the byte stream between the
+firmware and the pty) for tests and demos: garbage bursts and bit flips
 in the telemetry stream, dropped telemetry frames, bit flips in what the host sends, link
 stalls, and unplug/replug (the pty is closed and a new one opened; with `link_dir` a stable
 symlink follows it, as udev's /dev/serial/by-id does for a USB adapter). Everything injected
@@ -32,81 +34,88 @@ import select
 import threading
 import time
 import tty
-from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
-from drivers.base import Board, ChannelReading, DriveCommand, DriveMode, Fault, Side
-from drivers.emulator_faults import FaultConfig, PortStats, flip_bit
-from drivers.protocol.codec import Decoder, encode_frame
-from drivers.protocol.messages import (
-    ALL_SENSORS,
-    BOARD_CHANNEL,
-    PROTOCOL_VERSION,
-    ChannelInfo,
-    Command,
-    Config,
-    ConfigAck,
-    FaultReport,
-    Heartbeat,
-    HeartbeatAck,
-    Hello,
-    Identity,
-    Message,
-    Nack,
-    NackReason,
-    Telemetry,
-    TelemetryChannel,
-    f32,
-)
+from drivers.base import Board, ChannelReading, DriveCommand, Side
+from drivers.emulator_faults import FaultConfig, FaultInjector, PortStats
+from drivers.protocol.board_firmware import BoardFirmware, is_telemetry
+from drivers.protocol.messages import ChannelInfo, Telemetry
 
 __all__ = ["Emulator", "FaultConfig", "PortStats"]
 
 Layout = Literal["one", "two"]
 DEFAULT_WATCHDOG_MS = 100
-MIN_WATCHDOG_MS = 10
-MAX_WATCHDOG_MS = 1000
-MAX_RATE_HZ = 2000
+MIN_WATCHDOG_MS = BoardFirmware.MIN_WATCHDOG_MS
+MAX_WATCHDOG_MS = BoardFirmware.MAX_WATCHDOG_MS
+MAX_RATE_HZ = BoardFirmware.MAX_RATE_HZ
 KEEP_SENT = 4096  # telemetry frames remembered per port for tests
-_BOARD_BITS = Fault.WATCHDOG | Fault.DRIVE_DISABLED
-_WIRE_MASK = 0xFFFF & ~int(Fault.LINK)  # a board never reports LINK
 _HOST_GONE_S = 1.0
 
 
 class _Port:
-    """One virtual board: a pty, its sides of the backend, its watchdog and its faults."""
+    """One virtual board: a pty around a `BoardFirmware`, with its faults and its schedule."""
 
     def __init__(self, emu: Emulator, name: str, sides: tuple[Side, ...], index: int) -> None:
         self.emu = emu
         self.name = name
         self.sides = sides
         self.board_id = f"{emu.board_id_prefix}-{name}"[:16]
-        self.faults = FaultConfig()
         self.stats = PortStats()
-        self.rng = random.Random(emu.seed * 1000 + index)
+        self.injector = FaultInjector(random.Random(emu.seed * 1000 + index), self.stats)
+        self.fw: BoardFirmware | None = None  # built at start(), when the backend has limits
         self.master_fd = -1
         self.slave_fd = -1
         self.pts = ""
-        self.decoder = Decoder()
-        self.tx_seq = 0
-        self.cmd_seq = 0
-        self.rate_hz = emu.rate_hz
-        self.watchdog_s = emu.watchdog_s
-        self.streaming = False
-        self.armed = False  # a Command has been received since power-up
-        self.tripped = False
-        self.last_cmd_s = 0.0
-        self.drive: dict[Side, DriveCommand] = {s: DriveCommand.off() for s in sides}
-        self.next_due_s = 0.0
         self.stalled_until_s = 0.0
         self.down_until_s = 0.0  # unplugged until then
         self.next_stall_s = math.inf
         self.next_disconnect_s = math.inf
-        self.pending: list[Message] = []  # control messages held back by a stalled link
+        self.pending: list[bytes] = []  # control frames held back by a stalled link
         self.tx_rest = b""  # tail of a frame the pty did not take at once
         self.blocked_since_s = math.inf
-        self.sent: OrderedDict[int, Telemetry] = OrderedDict()
+
+    @property
+    def faults(self) -> FaultConfig:
+        return self.injector.config
+
+    @faults.setter
+    def faults(self, config: FaultConfig) -> None:
+        self.injector.config = config
+
+    def boot(self) -> None:
+        """Power-up: the firmware, with the backend's true limits."""
+        channels = []
+        for side in self.sides:
+            lim = self.emu.limits(side)
+            info = ChannelInfo(
+                side, lim.max_current_a, lim.max_voltage_v, lim.min_temp_c, lim.max_temp_c
+            )
+            channels.append(info)
+        self.fw = self.emu.firmware(
+            board_id=self.board_id,
+            channels=tuple(channels),
+            rate_hz=self.emu.rate_hz,
+            watchdog_s=self.emu.watchdog_s,
+            keep_sent=KEEP_SENT,
+        )
+
+    @property
+    def firmware(self) -> BoardFirmware:
+        assert self.fw is not None, "the emulator is not started"
+        return self.fw
+
+    def counters(self) -> PortStats:
+        """The shell's counters merged with the firmware's."""
+        out = replace(self.stats)
+        if self.fw is not None:
+            fs = self.fw.stats
+            out.frames_rx, out.commands_rx, out.nacks = fs.frames_rx, fs.commands_rx, fs.nacks
+            out.watchdog_trips, out.late_ticks = fs.watchdog_trips, fs.late_ticks
+            out.telemetry_tx = fs.telemetry_tx
+            out.rx_errors = self.fw.decoder.stats.errors
+        return out
 
     # -- pty lifecycle ------------------------------------------------------------------
     def open_pty(self) -> None:
@@ -114,8 +123,7 @@ class _Port:
         tty.setraw(self.slave_fd)  # no echo, no line editing: the slave is a raw byte pipe
         os.set_blocking(self.master_fd, False)
         self.pts = os.ttyname(self.slave_fd)
-        self.decoder.reset()
-        self.streaming = False
+        self.firmware.reset_link()
         self.tx_rest = b""
         self.blocked_since_s = math.inf
         if self.emu.link_dir is not None:
@@ -153,155 +161,44 @@ class _Port:
             if exc.errno not in (errno.EAGAIN, errno.EIO):
                 raise
             return
-        if data and self.faults.rx_bitflip_p and self.rng.random() < self.faults.rx_bitflip_p:
-            data = flip_bit(data, self.rng)
-            self.stats.rx_bitflips += 1
-        errors_before = self.decoder.stats.errors
-        for frame in self.decoder.feed(data):
-            self.stats.frames_rx += 1
-            self.handle(frame.seq, frame.message, now_s)
-        self.stats.rx_errors += self.decoder.stats.errors - errors_before
+        self.firmware.receive_data(self.injector.incoming(data), now_s)
+        self.after_firmware(now_s)
 
-    def handle(self, seq: int, msg: Message, now_s: float) -> None:
-        if isinstance(msg, Hello):
-            self.streaming = True
-            self.send(self.identity(), now_s)
-        elif isinstance(msg, Command):
-            if len(msg.channels) != len(self.sides):
-                self.nack(msg, seq, NackReason.WRONG_CHANNEL_COUNT, now_s)
-                return
-            self.stats.commands_rx += 1
-            self.streaming = True
-            self.armed = True
-            self.tripped = False
-            self.last_cmd_s = now_s
-            self.cmd_seq = seq
-            for side, sp in zip(self.sides, msg.channels, strict=True):
-                self.drive[side] = self.clip(side, DriveCommand(sp.mode, sp.value))
-            self.emu.backend_command(self.drive)
-        elif isinstance(msg, Heartbeat):
-            self.streaming = True
-            self.send(HeartbeatAck(msg.token, self.emu.board_time_us(now_s)), now_s)
-        elif isinstance(msg, Config):
-            ok = 1 <= msg.telemetry_rate_hz <= MAX_RATE_HZ and (
-                MIN_WATCHDOG_MS <= msg.watchdog_ms <= MAX_WATCHDOG_MS
-            )
-            if ok:
-                self.rate_hz = float(msg.telemetry_rate_hz)
-                self.watchdog_s = msg.watchdog_ms / 1000.0
-            self.send(ConfigAck(ok, round(self.rate_hz), round(self.watchdog_s * 1000.0)), now_s)
-        else:  # a board-to-host message sent to the board
-            self.nack(msg, seq, NackReason.UNKNOWN_TYPE, now_s)
+    def watchdog(self, now_s: float) -> None:
+        self.firmware.tick(now_s)
+        self.after_firmware(now_s)
 
-    def nack(self, msg: Message, seq: int, reason: NackReason, now_s: float) -> None:
-        self.stats.nacks += 1
-        self.send(Nack(int(msg.TYPE), seq, reason), now_s)
-
-    def clip(self, side: Side, cmd: DriveCommand) -> DriveCommand:
-        """The firmware's own limit: setpoints beyond the declared maximum are clipped."""
-        limits = self.emu.limits(side)
-        bound = {
-            DriveMode.OFF: 0.0,
-            DriveMode.CURRENT: limits.max_current_a,
-            DriveMode.VOLTAGE: limits.max_voltage_v,
-            DriveMode.PWM: 1.0,
-        }[cmd.mode]
-        return DriveCommand(cmd.mode, min(bound, max(-bound, cmd.value)))
-
-    def identity(self) -> Identity:
-        limits = [(side, self.emu.limits(side)) for side in self.sides]
-        channels = [
-            ChannelInfo(s, lim.max_current_a, lim.max_voltage_v, lim.min_temp_c, lim.max_temp_c)
-            for s, lim in limits
-        ]
-        return Identity(
-            PROTOCOL_VERSION,
-            self.board_id,
-            "teletherm-emu 1",
-            True,
-            ALL_SENSORS,
-            round(self.rate_hz),
-            round(self.watchdog_s * 1000.0),
-            tuple(channels),
-        )
+    def after_firmware(self, now_s: float) -> None:
+        """Apply a drive change to the backend and write what the firmware queued."""
+        drive = self.firmware.pop_drive()
+        if drive is not None:
+            self.emu.backend_command(drive)
+        for frame in self.firmware.data_to_send():
+            if is_telemetry(frame):
+                wire = self.injector.outgoing(frame)
+                if wire is not None:
+                    self.write(wire, now_s, telemetry=True)
+            else:
+                self.send(frame, now_s)
 
     # -- board -> host ------------------------------------------------------------------
-    def watchdog(self, now_s: float) -> None:
-        """Drive off and a FaultReport when no valid Command arrived within the watchdog time."""
-        if self.armed and not self.tripped and now_s - self.last_cmd_s > self.watchdog_s:
-            self.tripped = True
-            self.stats.watchdog_trips += 1
-            self.drive = {s: DriveCommand.off() for s in self.sides}
-            self.emu.backend_command(self.drive)
-            since_ms = round((now_s - self.last_cmd_s) * 1000.0)
-            report = FaultReport(
-                self.emu.board_time_us(now_s),
-                BOARD_CHANNEL,
-                int(Fault.WATCHDOG | Fault.DRIVE_DISABLED),
-                int(Fault.WATCHDOG | Fault.DRIVE_DISABLED),
-                since_ms,
-            )
-            self.send(report, now_s)
-
     def tick(self, now_s: float, readings: Mapping[Side, ChannelReading] | None) -> None:
-        """Telemetry, when due (after the watchdog ran, so it reports the drive in force)."""
-        if readings is None or not self.streaming or now_s < self.next_due_s:
+        """Telemetry, when due (after the watchdog ran, so it reports the drive in force).
+        A stalled link builds no frame (the period passes unused)."""
+        if readings is None or not self.firmware.telemetry_slot(now_s):
             return
-        period = 1.0 / self.rate_hz
-        if now_s - self.next_due_s > 2.0 * period:
-            self.stats.late_ticks += 1
-        self.next_due_s = max(self.next_due_s + period, now_s - period)
         if not self.is_up(now_s):
             return
-        self.send_telemetry(now_s, readings)
+        self.firmware.send_telemetry(now_s, readings)
+        self.after_firmware(now_s)
 
-    def board_faults(self, side: Side) -> int:
-        bits = Fault.NONE
-        if self.tripped:
-            bits |= Fault.WATCHDOG
-        if self.tripped or not self.drive[side].enabled:
-            bits |= Fault.DRIVE_DISABLED
-        return int(bits)
-
-    def send_telemetry(self, now_s: float, readings: Mapping[Side, ChannelReading]) -> None:
-        channels = []
-        for side in self.sides:
-            r = readings[side]
-            faults = (int(r.faults) | self.board_faults(side)) & _WIRE_MASK
-            values = (r.face_temp_c, r.plate_temp_c, r.flux_w, r.current_a, r.voltage_v)
-            # rounded as the wire carries them, so `sent` holds exactly what arrives
-            face, plate, flux, cur, volt = (f32(v) for v in values)
-            channels.append(TelemetryChannel(face, plate, flux, cur, volt, faults, r.contact))
-        msg = Telemetry(self.emu.board_time_us(now_s), self.cmd_seq, tuple(channels))
-        seq = self.tx_seq
-        self.tx_seq = (self.tx_seq + 1) & 0xFFFF
-        wire = encode_frame(msg, seq)
-        self.sent[seq] = msg
-        if len(self.sent) > KEEP_SENT:
-            self.sent.popitem(last=False)
-        self.stats.telemetry_tx += 1
-        f, rng = self.faults, self.rng
-        if f.drop_p and rng.random() < f.drop_p:
-            self.stats.dropped += 1
-            return
-        if f.bitflip_p and rng.random() < f.bitflip_p:
-            wire = flip_bit(wire, rng)
-            self.stats.bitflips += 1
-        if f.garbage_p and rng.random() < f.garbage_p:
-            burst = bytes([rng.randrange(1, 256)]) + rng.randbytes(rng.randrange(16))
-            wire = burst + wire
-            self.stats.garbage_bursts += 1
-        self.write(wire, now_s, telemetry=True)
-
-    def send(self, msg: Message, now_s: float) -> None:
-        """A control message (never subject to injected faults; held back while stalled)."""
+    def send(self, frame: bytes, now_s: float) -> None:
+        """A control frame (never subject to injected faults; held back while stalled)."""
         if not self.is_up(now_s):
             if self.master_fd >= 0:
-                self.pending.append(msg)
+                self.pending.append(frame)
             return
-        wire = encode_frame(msg, self.tx_seq)
-        self.tx_seq = (self.tx_seq + 1) & 0xFFFF
-        self.write(wire, now_s)
+        self.write(frame, now_s)
 
     def write(self, wire: bytes, now_s: float, *, telemetry: bool = False) -> None:
         """Whole frames only, as a UART driver's TX buffer does: the tail of a partly written
@@ -347,12 +244,12 @@ class _Port:
     def note_blocked(self, now_s: float) -> None:
         self.blocked_since_s = min(self.blocked_since_s, now_s)
         if now_s - self.blocked_since_s > _HOST_GONE_S:
-            self.streaming = False  # nobody reads: stop until the host speaks again
+            self.firmware.stop_streaming()  # nobody reads: stop until the host speaks again
 
     def flush_pending(self, now_s: float) -> None:
         pending, self.pending = self.pending, []
-        for msg in pending:
-            self.send(msg, now_s)
+        for frame in pending:
+            self.send(frame, now_s)
 
     # -- scheduled faults ---------------------------------------------------------------
     def schedule(self, now_s: float) -> None:
@@ -404,6 +301,7 @@ class Emulator:
     seed: int = 0
     board_id_prefix: str = "emu"
     on_path: Callable[[str, str], None] | None = None
+    firmware: type[BoardFirmware] = BoardFirmware  # a subclass makes a defective board
     clock: Callable[[], float] = time.monotonic
     _ports: dict[str, _Port] = field(default_factory=dict, init=False, repr=False)
     _lock: threading.RLock = field(default_factory=threading.RLock, init=False, repr=False)
@@ -447,6 +345,7 @@ class Emulator:
         self._board.connect()
         self._t0 = self.clock()
         for port in self._ports.values():
+            port.boot()
             port.open_pty()
             port.schedule(0.0)
         self._thread = threading.Thread(target=self._run, name="board-emulator", daemon=True)
@@ -480,8 +379,8 @@ class Emulator:
     def settings(self, name: str) -> tuple[float, float]:
         """(telemetry rate Hz, watchdog s) in force on board `name` (a host may Config them)."""
         with self._lock:
-            port = self._targets(name)[0]
-            return port.rate_hz, port.watchdog_s
+            fw = self._targets(name)[0].firmware
+            return fw.rate_hz, fw.watchdog_s
 
     def fault_config(self, name: str) -> FaultConfig:
         with self._lock:
@@ -515,17 +414,17 @@ class Emulator:
 
     def stats(self, name: str) -> PortStats:
         with self._lock:
-            return replace(self._ports[name].stats)
+            return self._ports[name].counters()
 
     def sent_telemetry(self, name: str) -> dict[int, Telemetry]:
         """The last telemetry frames built for port `name`, by sequence number (pre-fault)."""
         with self._lock:
-            return dict(self._ports[name].sent)
+            return dict(self._ports[name].firmware.sent)
 
     def drive(self, name: str) -> dict[Side, DriveCommand]:
         """The drive the virtual board is applying now (off after a watchdog trip)."""
         with self._lock:
-            return dict(self._ports[name].drive)
+            return dict(self._ports[name].firmware.drive)
 
     # -- internals ----------------------------------------------------------------------
     def _targets(self, name: str | None) -> list[_Port]:
@@ -537,9 +436,6 @@ class Emulator:
 
     def _now(self) -> float:
         return self.clock() - self._t0
-
-    def board_time_us(self, now_s: float) -> int:
-        return int(now_s * 1e6) & 0xFFFFFFFF
 
     def limits(self, side: Side) -> Any:
         return self._board.info.limits[side]
@@ -563,7 +459,8 @@ class Emulator:
         ports = list(self._ports.values())
         while not self._stop.is_set():
             now = self._now()
-            due = min(p.next_due_s if p.streaming else now + 0.01 for p in ports)
+            fws = [p.firmware for p in ports]
+            due = min(fw.next_due_s if fw.streaming else now + 0.01 for fw in fws)
             timeout = min(max(due - now, 0.0), 0.01)
             fds = {p.master_fd: p for p in ports if p.is_up(now)}
             readable: list[int] = []
@@ -584,7 +481,7 @@ class Emulator:
                     port.scheduled_faults(now)
                     port.watchdog(now)
                 readings: Mapping[Side, ChannelReading] | None = None
-                if any(p.streaming and now >= p.next_due_s for p in ports):
+                if any(fw.streaming and now >= fw.next_due_s for fw in fws):
                     readings = self._board.read(now)
                 for port in ports:
                     port.tick(now, readings)

@@ -1,4 +1,5 @@
-"""What the board emulator injects and counts: fault settings and per-board counters.
+"""What the board emulator injects and counts: fault settings, per-board counters, and the
+byte-stream wrapper that injects them (`FaultInjector`).
 
 `FaultConfig` says which faults a virtual board injects (probabilities per frame, or periods in
 seconds); `PortStats` counts what it did and injected, so a test can check that the host
@@ -61,3 +62,41 @@ def flip_bit(data: bytes, rng: random.Random) -> bytes:
     bit = rng.randrange(len(flipped) * 8)
     flipped[bit // 8] ^= 1 << (bit % 8)
     return bytes(flipped)
+
+
+class FaultInjector:
+    """Fault injection as a wrapper of the byte stream, between the firmware and the pty.
+
+    `incoming(data)` may flip one bit of a chunk the host sent; `outgoing(frame)` may drop a
+    telemetry frame, flip one of its bits or put a garbage burst before it (control frames
+    pass untouched, so a test can tell the host's counting from a lost answer). Everything
+    injected is counted in `stats`. The firmware never knows: its sequence numbers are used up
+    whether or not the frame reaches the wire, as on a noisy cable.
+    """
+
+    def __init__(self, rng: random.Random, stats: PortStats) -> None:
+        self.rng = rng
+        self.stats = stats
+        self.config = FaultConfig()
+
+    def incoming(self, data: bytes) -> bytes:
+        p = self.config.rx_bitflip_p
+        if data and p and self.rng.random() < p:
+            self.stats.rx_bitflips += 1
+            return flip_bit(data, self.rng)
+        return data
+
+    def outgoing(self, frame: bytes) -> bytes | None:
+        """One encoded telemetry frame as it reaches the wire, or None when dropped."""
+        f, rng = self.config, self.rng
+        if f.drop_p and rng.random() < f.drop_p:
+            self.stats.dropped += 1
+            return None
+        if f.bitflip_p and rng.random() < f.bitflip_p:
+            frame = flip_bit(frame, rng)
+            self.stats.bitflips += 1
+        if f.garbage_p and rng.random() < f.garbage_p:
+            burst = bytes([rng.randrange(1, 256)]) + rng.randbytes(rng.randrange(16))
+            frame = burst + frame
+            self.stats.garbage_bursts += 1
+        return frame
