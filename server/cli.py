@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from server import __version__
+from server.commands.errors import UsageError
 
 #: (subcommand module, one-line summary) in the order `--help` lists them.
 COMMANDS: tuple[tuple[str, str], ...] = (
@@ -22,10 +23,6 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("board_emulator", "serve the board protocol on pseudo-terminals, backed by the simulator"),
     ("db", "manage the database schema (Alembic migrations)"),
 )
-
-
-class UsageError(Exception):
-    """A bad command-line value: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -45,13 +45,13 @@ from server.experiments.report import session_report, trial_transparency
 from server.experiments.runner import RunnerError
 from server.experiments.service import JOIN_TTL, ExperimentService, new_join_code
 from server.experiments.station import RuntimeStation
+from server.states import SessionState
 from server.storage import archive, export
 from server.storage.models import (
     Event,
     ExperimentSession,
     Protocol,
     Response,
-    SessionState,
     Subject,
     Trial,
     utcnow,

@@ -71,7 +71,8 @@ def _message(
     if channel is not None:
         raw = channel.message
     else:
-        from server.storage.models import ExperimentSession, SessionState
+        from server.states import SessionState
+        from server.storage.models import ExperimentSession
 
         with service.factory() as db:
             row = db.get(ExperimentSession, session_id)

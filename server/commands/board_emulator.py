@@ -40,7 +40,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from server.cli import UsageError
+from server.commands.errors import UsageError
 
 FAULT_KEYS = {
     "garbage": "garbage_p",

@@ -36,7 +36,7 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.cli import UsageError
+    from server.commands.errors import UsageError
     from server.storage import db
 
     action = getattr(args, "db_action", None)

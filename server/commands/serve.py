@@ -38,7 +38,7 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from server.cli import UsageError
+    from server.commands.errors import UsageError
 
     try:
         from server.settings import Settings
@@ -67,7 +67,7 @@ def check_writable(url: str) -> None:
     import os
     from pathlib import Path
 
-    from server.cli import UsageError
+    from server.commands.errors import UsageError
 
     if not url.startswith("sqlite:///"):
         return
@@ -172,7 +172,7 @@ def serve(settings: Any) -> int:
     try:
         sock = listening_socket(settings.host, settings.port)
     except OSError as exc:
-        from server.cli import UsageError
+        from server.commands.errors import UsageError
 
         raise UsageError(f"cannot listen on {settings.host}:{settings.port}: {exc}") from exc
     with sock:

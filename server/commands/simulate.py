@@ -1,8 +1,9 @@
 """`teletherm simulate`: run the thermal teleoperator headless, faster than real time.
 
 Flags, CSV columns and JSON keys are a public interface (issue 2 section 3); the runner is
-server.simulation. Every bad value is one line naming it, exit status 2 (server.cli.UsageError),
-checked before anything runs or any file is written, so a typo loses nothing.
+server.simulation. Every bad value is one line naming it, exit status 2
+(server.commands.errors.UsageError), checked before anything runs or any file is written, so a
+typo loses nothing.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from server.cli import UsageError
+from server.commands.errors import UsageError
 
 D = {
     "coupling": "none",

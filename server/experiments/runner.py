@@ -35,16 +35,8 @@ from server.experiments.plan import PlannedTrial
 from server.experiments.protocols import ExperimentProtocol, ProtocolStatus
 from server.experiments.station import Station, StationError
 from server.experiments.trial import Effect, TrialError, TrialMachine
-from server.storage.models import (
-    Block,
-    Event,
-    ExperimentSession,
-    Response,
-    SessionState,
-    Trial,
-    TrialState,
-    utcnow,
-)
+from server.states import SessionState, TrialState
+from server.storage.models import Block, Event, ExperimentSession, Response, Trial, utcnow
 
 log = logging.getLogger("teletherm.experiments")
 MetricsFn = Callable[[sessionmaker[Session], int], dict[str, Any]]

@@ -27,7 +27,8 @@ from server.experiments.hub import SubjectChannel
 from server.experiments.protocols import ExperimentProtocol
 from server.experiments.runner import MetricsFn, RunnerError, SessionRunner
 from server.experiments.station import Station
-from server.storage.models import ExperimentSession, Protocol, SessionState, utcnow
+from server.states import SessionState
+from server.storage.models import ExperimentSession, Protocol, utcnow
 
 log = logging.getLogger("teletherm.experiments")
 JOIN_ALPHABET = "23456789ABCDEFGHJKMNPQRSTUVWXYZ"

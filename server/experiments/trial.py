@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from server.experiments.plan import PlannedTrial
-from server.storage.models import TERMINAL_TRIAL_STATES, TrialState
+from server.states import TERMINAL_TRIAL_STATES, TrialState
 
 NS = 1_000_000_000
 

@@ -6,14 +6,15 @@ models with the migration head. Conventions:
 - Wall-clock times are timezone-aware UTC (`UTCDateTime`: stored naive-UTC, returned aware), so
   SQLite and PostgreSQL agree. Event times also carry the host's monotonic clock in integer
   nanoseconds (`mono_ns`), which orders events within one server run exactly.
-- States are short strings (the enums below); the state machines in `server.experiments` are the
-  only writers of trial/session states, the recorder (`server.storage.recorder`) of recordings.
+- States are short strings. Session and trial states are declared in `server.states` (the state
+  machines in `server.experiments` are their only writers; start-up recovery closes open ones);
+  a recording's (`RecordingState`, below) are the recorder's (`server.storage.recorder`).
 - Free-form data (subject metadata, planned stimuli, gains, metrics) is JSON.
 - Samples are stored compactly as chunks (docs/interfaces.md "Stored samples"): each
   `sample_chunks.data` is float64 little-endian, column-major — all of column 0, then column 1...
   — with the column names in `columns` (comma-separated).
 
-This module imports only SQLAlchemy and the standard library.
+This module imports only SQLAlchemy, the standard library and `server.states`.
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ from sqlalchemy import (
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
+
+from server.states import SessionState, TrialState
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -86,37 +89,9 @@ class Base(DeclarativeBase):
     }
 
 
-class SessionState(StrEnum):
-    CREATED = "created"
-    RUNNING = "running"
-    PAUSED = "paused"
-    COMPLETE = "complete"
-    ABORTED = "aborted"
-    INTERRUPTED = "interrupted"  # left running by a crash; marked at the next start
-
-
-class TrialState(StrEnum):
-    """The trial state machine's states (server.experiments.trial)."""
-
-    PLANNED = "planned"
-    PREPARING = "preparing"  # stimulus being set up (object placed / virtual material chosen)
-    WAITING_CONTACT = "waiting_contact"
-    STIMULUS = "stimulus"  # contact made; the stimulus window runs
-    RESPONSE = "response"  # prompt shown, waiting for the subject
-    INTER_TRIAL = "inter_trial"
-    COMPLETE = "complete"
-    SKIPPED = "skipped"
-    ABORTED = "aborted"
-    INTERRUPTED = "interrupted"
-
-
-TERMINAL_TRIAL_STATES = frozenset(
-    {TrialState.COMPLETE, TrialState.SKIPPED, TrialState.ABORTED, TrialState.INTERRUPTED}
-)
-LIVE_SESSION_STATES = frozenset({SessionState.RUNNING, SessionState.PAUSED})
-
-
 class RecordingState(StrEnum):
+    """A recording's lifecycle; the recorder (server.storage.recorder) is its only writer."""
+
     RECORDING = "recording"
     COMPLETE = "complete"
     INTERRUPTED = "interrupted"

@@ -15,18 +15,8 @@ from typing import Any
 from sqlalchemy import CursorResult, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from server.storage.models import (
-    LIVE_SESSION_STATES,
-    TERMINAL_TRIAL_STATES,
-    Event,
-    ExperimentSession,
-    Recording,
-    RecordingState,
-    SessionState,
-    Trial,
-    TrialState,
-    utcnow,
-)
+from server.states import LIVE_SESSION_STATES, TERMINAL_TRIAL_STATES, SessionState, TrialState
+from server.storage.models import Event, ExperimentSession, Recording, RecordingState, Trial, utcnow
 
 
 def mark_interrupted(factory: sessionmaker[Session]) -> dict[str, int]:

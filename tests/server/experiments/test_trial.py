@@ -9,7 +9,7 @@ import pytest
 from server.experiments.definitions import load_definition
 from server.experiments.protocols import ExperimentProtocol
 from server.experiments.trial import NS, TrialError, TrialMachine
-from server.storage.models import TrialState as S
+from server.states import TrialState as S
 
 
 def plan(definition: dict, **timing: float):  # type: ignore[no-untyped-def]

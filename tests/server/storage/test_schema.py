@@ -179,7 +179,7 @@ def test_cli_upgrade_current_downgrade(tmp_path: Path, capsys: pytest.CaptureFix
         parser = argparse.ArgumentParser()
         db_command.register(parser.add_subparsers())
         ns = parser.parse_args(["db", "--data-dir", str(tmp_path), *args])
-        from server.cli import UsageError
+        from server.commands.errors import UsageError
 
         try:
             rc = ns.func(ns)
