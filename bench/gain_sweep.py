@@ -22,7 +22,7 @@ What it does (deterministic: fixed seeds, no wall clock in the results):
    rms_temperature_error_c / 1 C + rms_flux_error_w / 1 W. Where no point has that margin, among
    the points stable for every material, the one with the most stable grid neighbours (each
    loop's gain halved or doubled alone), then the lowest score.
-3. `--verify` runs `server.simulation.run_scenario` (SimBoard + make_controller + Supervisor,
+3. `--verify` runs `server.control.offline.run_scenario` (SimBoard + make_controller + Supervisor,
    exactly as `teletherm simulate`) for every coupling and material with the shipped defaults
    and prints stable / safety events / errors for each.
 
@@ -285,7 +285,7 @@ def slave_name(loop: str) -> str:
 
 
 def verify_one(args: tuple[str, str]) -> str:
-    from server.simulation import Scenario, run_scenario
+    from server.control.offline import Scenario, run_scenario
 
     coupling, material = args
     sc = Scenario(

@@ -6,8 +6,8 @@ the CPU figure much less; compare figures taken in one run). Figures:
 
 - step: `Plant.step` once per 1 ms tick for a 120 s run (the path a closed loop uses), drive off
   and drive on; and with the sample recorded (`truth_vector`) each tick;
-- simulate none: `run_scenario` of the Fig. 5 scenario for 120 s (`teletherm simulate` without the
-  CLI): the open-loop path, solved in closed form per contact segment, sensors included;
+- simulate none: `run_scenario` of the Fig. 5 scenario (`teletherm simulate` without the CLI):
+  the live loop's tick with both drives off;
 - board: `SimBoard.read` + `command` per tick (what the runtime's loop calls, no controller);
 - closed loop: `run_scenario` with a coupling (needs server.control.schemes), 10 s;
 - batch: `BatchPlant.step` over S scenarios: scenario-steps per second and the aggregate realtime
@@ -36,7 +36,7 @@ from drivers.sim.batch import BatchPlant
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS
 from drivers.sim.plant import Plant, PlantConfig
-from server.simulation import Scenario, run_scenario
+from server.control.offline import Scenario, run_scenario
 
 FIG5 = PlantConfig(finger_temp_c=37, display_temp_c=25, robot_temp_c=17, object_temp_c=15)
 
@@ -123,10 +123,14 @@ def main() -> None:
         robot_temp_c=17,
         object_temp_c=15,
         contact_at_s=0.0,
-        duration_s=run_s,
+        duration_s=5.0,
     )
-    wall = median_wall(lambda: run_scenario(scenario), repeat)
-    line(f"simulate --coupling none (Fig. 5), {run_s:g} s, closed form", wall, run_s)
+    wall = median_wall(lambda: run_scenario(scenario), max(1, repeat // 2))
+    line(
+        f"simulate --coupling none (Fig. 5), {scenario.duration_s:g} s, ControlLoop",
+        wall,
+        scenario.duration_s,
+    )
     board_s = 5.0 if quick else 20.0
     wall = bench_board(board_s, repeat)
     line(f"SimBoard.read + command per tick, {board_s:g} s", wall, board_s)

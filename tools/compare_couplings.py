@@ -4,7 +4,7 @@
 
 Runs `none` and the four schemes against aluminum, pine and nylon (the seed's three materials,
 section III) and more (copper, stainless steel, glass, cork), each exactly as `teletherm simulate`
-does it (server.simulation.run_scenario: SimBoard + make_controller with the default gains +
+does it (server.control.offline.run_scenario: SimBoard + make_controller with the default gains +
 Supervisor): finger 34 C, display and robot 32 C, object 22 C, ambient 25 C, contact at 1 s,
 release at 9 s. Writes the tables between the GENERATED markers of docs/couplings.md and the plots
 to docs/img/couplings_*.png; the prose around them is written by hand from what this prints.
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from drivers.sim.materials import MATERIALS
-from server.simulation import Scenario, run_scenario
+from server.control.offline import Scenario, run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,9 +1,10 @@
 """`teletherm simulate`: run the thermal teleoperator headless, faster than real time.
 
 Flags, CSV columns and JSON keys are a public interface (issue 2 section 3); the runner is
-server.simulation. Every bad value is one line naming it, exit status 2
-(server.commands.errors.UsageError), checked before anything runs or any file is written, so a
-typo loses nothing.
+server.control.offline (the real ControlLoop on a SimBoard); the plot is drawn here, with
+matplotlib imported only when --plot asks for one. Every bad value is one line naming it, exit
+status 2 (server.commands.errors.UsageError), checked before anything runs or any file is
+written, so a typo loses nothing.
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from server.commands.errors import UsageError
+
+if TYPE_CHECKING:
+    from server.control.offline import SimulationResult
 
 D = {
     "coupling": "none",
@@ -210,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         # The simulator's matrices are small (~50 x 50): OpenBLAS threads only add overhead, and
         # on a shared machine they contend for the cores (measured 2-3x slower).
         os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from server.simulation import Scenario, ScenarioError, plot, run_scenario
+    from server.control.offline import Scenario, ScenarioError, run_scenario
 
     scenario = Scenario(
         coupling=str(args.coupling),
@@ -231,10 +235,6 @@ def run(args: argparse.Namespace) -> int:
     bar = _ProgressBar()
     try:
         scenario.validate()
-        if scenario.coupling != "none":
-            from server.simulation import load_control
-
-            load_control(scenario.coupling, scenario.rate_hz)  # refuse before running
         result = run_scenario(scenario, progress=bar)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
@@ -250,6 +250,45 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(summary, out, png)
     return 0
+
+
+def plot(result: SimulationResult, path: str | Path, title: str | None = None) -> None:
+    """A PNG like the seed's Figs. 5-6: master and slave temperatures, both fluxes, contact
+    shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from server.control.metrics import contact_windows
+
+    c = result.columns
+    t = c["t_s"]
+    fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True, constrained_layout=True)
+    ax_m, ax_s, ax_f = axes
+    ax_m.plot(t, c["T_finger_c"], color="tab:red", label="finger skin surface (true)")
+    ax_m.plot(t, c["T_display_c"], color="tab:orange", label="display face (sensed)")
+    ax_m.set_ylabel("master  [°C]")
+    ax_s.plot(t, c["T_robot_c"], color="tab:blue", label="robot finger face (sensed)")
+    ax_s.plot(t, c["T_object_c"], color="tab:cyan", label="object surface (true)")
+    ax_s.set_ylabel("slave  [°C]")
+    ax_f.plot(t, c["phi_master_w"], color="tab:red", label="φm finger → display (sensed)")
+    ax_f.plot(t, c["phi_slave_w"], color="tab:blue", label="φs robot → object (sensed)")
+    ax_f.set_ylabel("heat flux  [W]")
+    ax_f.set_xlabel("time  [s]")
+    for a, b in contact_windows(c["contact"]):
+        for ax in axes:
+            ax.axvspan(t[a], t[b - 1], color="0.9", zorder=0)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    s = result.scenario
+    fig.suptitle(
+        title
+        or f"coupling {s.coupling}, {s.material} at {s.object_temp_c:g} °C (shaded: slave contact)"
+    )
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _print_summary(s: dict[str, Any], out: Path | None, png: Path | None) -> None:

@@ -11,8 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.sim.board import SimBoard
 from server.cli import main
-from server.simulation import COLUMNS, Scenario, run_scenario
+from server.control.hold import DisplayHold
+from server.control.limits import SafetyLimits
+from server.control.loop import ControlLoop
+from server.control.offline import COLUMNS, Scenario, run_scenario
+from server.control.supervisor import Supervisor
 
 FIG5 = [
     "--finger-temp",
@@ -190,14 +195,7 @@ def test_release_ends_the_contact_window() -> None:
     assert r.metrics["contact_windows"] == 1
 
 
-def test_a_coupling_runs_the_closed_loop_or_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
-    try:
-        import server.control.schemes
-        import server.control.supervisor  # noqa: F401
-    except ImportError:
-        assert main(["simulate", "--coupling", "temperature-temperature"]) == 2
-        assert "not available" in capsys.readouterr().err
-        return
+def test_a_coupling_runs_the_closed_loop(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(
         [
             "simulate",
@@ -219,10 +217,34 @@ def test_a_coupling_runs_the_closed_loop_or_is_refused(capsys: pytest.CaptureFix
     assert set(summary) >= JSON_KEYS
 
 
-def test_missing_controllers_are_refused_not_faked(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-) -> None:
-    monkeypatch.setitem(sys.modules, "server.control.schemes", None)  # import raises ImportError
-    assert main(["simulate", "--coupling", "flux-flux"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "flux-flux" in err
+def test_each_tick_is_the_control_loops_own() -> None:
+    # The simulator steps the live loop's ControlLoop: a display hold set between two ticks (as
+    # the runtime's display_setpoint command does) replaces the coupling's master command and
+    # still passes the supervisor, exactly as under `teletherm serve`.
+    held_c = 30.0
+
+    def hold(k: int, loop: ControlLoop, board: SimBoard) -> None:
+        if k == 0:
+            assert loop.overrun is not None  # the persistence rule is part of each tick
+            loop.master_override = DisplayHold(held_c, 1000.0)
+
+    s = Scenario(coupling="flux-flux", contact_at_s=None, duration_s=3.0)
+    held = run_scenario(s, on_tick=hold).columns
+    free = run_scenario(s).columns
+    last = held["t_s"] > 2.5
+    assert abs(float(np.mean(held["T_display_c"][last])) - held_c) < 0.2
+    assert abs(float(np.mean(free["T_display_c"][last])) - held_c) > 1.0  # neutral is 32 C
+
+
+def test_a_supervisor_trip_is_counted_and_drives_off() -> None:
+    # The supervisor of the real loop acts here: a display limit above the start temperature
+    # (32 C) trips at the first tick; the event is counted and the slave's drive is off.
+    limits = SafetyLimits(display_min_c=33.0, neutral_c=34.0)
+    r = run_scenario(
+        Scenario(coupling="temperature-temperature", duration_s=0.5),
+        supervisor=Supervisor(limits, rate_hz=1000.0),
+    )
+    summary = r.summary()
+    assert summary["safety_events"] >= 1
+    assert r.safety_events[0]["cause"] == "display_under_temp"
+    assert np.all(r.columns["i_slave_a"] == 0.0)

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import pytest
 
+from server.control.offline import Scenario, run_scenario
 from server.control.schemes import COUPLINGS
-from server.simulation import Scenario, run_scenario
 
 
 @pytest.mark.slow

@@ -1,27 +1,27 @@
-"""The headless closed-loop runner behind `teletherm simulate`: one sample per control tick.
+"""The offline simulator behind `teletherm simulate`: the real `ControlLoop` on a `SimBoard`.
 
 A `Scenario` says what happens (initial temperatures, the object, when contact is made and broken,
 the coupling, the loop rate); `run_scenario` runs it faster than real time and returns a
 `SimulationResult` with the sample columns, the transparency metrics and the summary that
 `--json` prints.
 
-Two paths, the same physics (drivers.sim.plant.Plant):
-- `coupling="none"`, the seed's "no control law" (Fig. 5): both drives off, so nothing depends on
-  the readings; each stretch between contact events is solved in closed form at every tick's time
-  (`Plant.run_held`), and the sensed columns (with the sensors' noise and resolution) are computed
-  from the true ones afterwards, in numpy.
-- any coupling: each tick is exactly the runtime's (docs/interfaces.md): read both sides of a
-  `SimBoard` -> `Supervisor.check` -> `controller.update` -> `Supervisor.filter` -> command. The
-  controllers and the supervisor come from server.control.schemes / supervisor.
+Each tick is `ControlLoop.tick` itself (server.control.loop), the one the control process runs
+under `teletherm serve`: read the `SimBoard` -> `Supervisor.check` (and the loop's overrun rule)
+-> `controller.update` (-> `master_override`, a display hold, when set) -> `Supervisor.filter` ->
+command. The parts are built as the control process builds them (`build_loop`), so a scheme,
+a rendering mode or a supervisor change is judged here on exactly the code the live loop runs.
+The only differences are the clock and what is kept: tick k runs at t = k / rate_hz and is never
+late (the overrun rule sees lateness 0), and each sample also keeps the plant's ground truth.
+`coupling="none"` goes through the same loop (both drives off unless the supervisor acts).
 
-Sample k is taken at t = k / rate_hz, before the tick's command; the CSV columns are `COLUMNS`.
+Sample k is taken at t = k / rate_hz, before the tick's command reaches the plant; the CSV
+columns are `COLUMNS` (`i_*_a`: the current the tick's command drives).
 
-Imports drivers, numpy and server.control only (no web, database or serial).
+Imports drivers (base, sim), numpy and server.control only (no web, database or serial).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -31,11 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import DriveCommand, Side
+from drivers.base import Side
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS, Material
-from drivers.sim.plant import OUTPUTS, Plant, PlantConfig
+from drivers.sim.plant import Plant, PlantConfig
+from server.control.loop import Controller, ControlLoop, SupervisorLike
 from server.control.metrics import transparency
+from server.control.schemes import COUPLINGS, make_controller
+from server.control.supervisor import Supervisor
 
 #: The CSV columns, in order: the issue's ten first, then extras (docs/interfaces.md).
 COLUMNS: tuple[str, ...] = (
@@ -57,13 +60,7 @@ COLUMNS: tuple[str, ...] = (
     "phi_slave_true_w",
 )
 
-COUPLING_CHOICES: tuple[str, ...] = (
-    "none",
-    "flux-flux",
-    "flux-temperature",
-    "temperature-temperature",
-    "temperature-flux",
-)
+COUPLING_CHOICES: tuple[str, ...] = ("none", *COUPLINGS)
 
 #: What the model covers (flag, low, high, unit). Outside it the physics is not trusted.
 RANGES: dict[str, tuple[float, float]] = {
@@ -89,7 +86,6 @@ FLAGS: dict[str, str] = {
     "coupling": "--coupling",
 }
 MAX_STEPS = 4_000_000  # ~1 GB of samples at most
-_HELD_CHUNK = 100_000
 
 
 class ScenarioError(ValueError):
@@ -239,14 +235,23 @@ def _json_safe(value: Any) -> Any:
 Progress = Callable[[int, int], None]
 
 
-def run_scenario(scenario: Scenario, progress: Progress | None = None) -> SimulationResult:
-    """Run a scenario (validated first). `progress(done, total)` is called every ~1 % of ticks."""
+def run_scenario(
+    scenario: Scenario,
+    progress: Progress | None = None,
+    *,
+    controller: Controller | None = None,
+    supervisor: SupervisorLike | None = None,
+    on_tick: TickHook | None = None,
+) -> SimulationResult:
+    """Run a scenario (validated first) through the real `ControlLoop`.
+
+    `progress(done, total)` is called every ~1 % of ticks. `controller` / `supervisor` replace
+    the scenario's defaults (`build_loop`); `on_tick` runs before every tick (`TickHook`).
+    """
     scenario.validate()
     start = time.perf_counter()
-    if scenario.coupling == "none":
-        columns, events = _run_open_loop(scenario, progress)
-    else:
-        columns, events = _run_closed_loop(scenario, progress)
+    loop, board = build_loop(scenario, controller, supervisor)
+    columns, events = _run_loop(scenario, loop, board, progress, on_tick)
     wall = time.perf_counter() - start
     metrics = transparency(
         columns["t_s"],
@@ -271,87 +276,52 @@ def _event_ticks(s: Scenario) -> tuple[int | None, int | None]:
     return tick(s.contact_at_s), tick(s.release_at_s)
 
 
-def _run_open_loop(
-    s: Scenario, progress: Progress | None
-) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
-    """Drives off: each stretch between contact events in closed form, sensors added after."""
+def build_loop(
+    s: Scenario,
+    controller: Controller | None = None,
+    supervisor: SupervisorLike | None = None,
+) -> tuple[ControlLoop, SimBoard]:
+    """The scenario's loop, built as the control process builds it (server.runtime.parts): a
+    `SimBoard` over the scenario's `Plant`, the coupling's controller with its default gains and
+    a `Supervisor` with the default limits, in a `ControlLoop` at the scenario's rate. A
+    `controller` or `supervisor` given replaces the default one (a rendering mode under test).
+    The board is connected."""
     plant = Plant(s.plant_config(), seed=s.seed)
-    n_steps, dt = s.steps, 1.0 / s.rate_hz
-    touch_k, release_k = _event_ticks(s)
-    truth = np.empty((n_steps, len(OUTPUTS)))
-    # Segments between contact events, each solved in closed form (Plant.run_held).
-    cuts = sorted({0, n_steps, *(k for k in (touch_k, release_k) if k is not None)})
-    for k0, k1 in itertools.pairwise(cuts):
-        if k0 == touch_k:
-            plant.touch(s.object_material, s.object_temp_c)
-        elif k0 == release_k:
-            plant.release()
-        for j0 in range(k0, k1, _HELD_CHUNK):  # in pieces, for the progress bar
-            j1 = min(k1, j0 + _HELD_CHUNK)
-            truth[j0:j1] = plant.run_held(dt, j1 - j0, 0.0, 0.0)
-            if progress is not None:
-                progress(j1, n_steps)
-    y = {name: truth[:, i] for i, name in enumerate(OUTPUTS)}
-    cfg = plant.config
-    tc, fs = cfg.thermocouple, cfg.flux_sensor
-    rng = np.random.default_rng(s.seed)
-    noise = rng.standard_normal((6, n_steps))
-    t = np.arange(n_steps, dtype=np.float64) * dt
-    switch = np.zeros(n_steps, dtype=bool)
-    if touch_k is not None:
-        # The pressure switch follows the true contact after its debounce (sensors.py).
-        debounce = cfg.contact_switch.debounce_s - 1e-12
-        switch = t >= t[touch_k] + debounce
-        if release_k is not None:
-            switch &= t < t[release_k] + debounce
-    alpha = cfg.module.seebeck_v_per_k
-    columns = {
-        "t_s": t,
-        "T_finger_c": y["T_finger_c"],
-        "T_display_c": tc.measure_array(y["T_display_c"], noise[0]),
-        "T_robot_c": tc.measure_array(y["T_robot_c"], noise[1]),
-        "T_object_c": y["T_object_c"],
-        "phi_master_w": fs.measure_array(y["flux_sensor_master_w"], noise[2]),
-        "phi_slave_w": fs.measure_array(y["flux_sensor_slave_w"], noise[3]),
-        "i_master_a": np.zeros(n_steps),
-        "i_slave_a": np.zeros(n_steps),
-        "contact": switch.astype(np.float64),
-        "T_display_plate_c": tc.measure_array(y["T_display_plate_c"], noise[4]),
-        "T_robot_plate_c": tc.measure_array(y["T_robot_plate_c"], noise[5]),
-        "v_master_v": alpha * (y["T_display_plate_c"] - y["T_display_face_c"]),
-        "v_slave_v": alpha * (y["T_robot_plate_c"] - y["T_robot_face_c"]),
-        "phi_master_true_w": y["phi_master_w"],
-        "phi_slave_true_w": y["phi_slave_w"],
-    }
-    return columns, []
+    board = SimBoard(plant, step_s=1.0 / s.rate_hz)
+    if controller is None:
+        controller = make_controller(s.coupling, rate_hz=s.rate_hz)
+    if supervisor is None:
+        supervisor = Supervisor(rate_hz=s.rate_hz)
+    loop = ControlLoop([board], controller, supervisor, rate_hz=s.rate_hz)
+    board.connect()
+    return loop, board
 
 
-def load_control(coupling: str, rate_hz: float) -> tuple[Any, Any]:
-    """(controller, supervisor) for a coupling, from server.control; ScenarioError if missing."""
-    try:
-        from server.control.schemes import make_controller
-        from server.control.supervisor import Supervisor
-    except ImportError as exc:
-        raise ScenarioError(
-            f"--coupling {coupling}: the controllers are not available yet ({exc})"
-        ) from exc
-    return make_controller(coupling, rate_hz=rate_hz), Supervisor(rate_hz=rate_hz)
+#: Called before tick k as `hook(k, loop, board)`: touch, release, hold the display, change
+#: gains... whatever the runtime's commands do between two ticks (docs/interfaces.md).
+TickHook = Callable[[int, ControlLoop, SimBoard], None]
 
 
-def _run_closed_loop(
-    s: Scenario, progress: Progress | None
+def _run_loop(
+    s: Scenario,
+    loop: ControlLoop,
+    board: SimBoard,
+    progress: Progress | None,
+    on_tick: TickHook | None,
 ) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
-    """Each tick as the runtime does it: read -> check -> update -> filter -> command."""
-    controller, supervisor = load_control(s.coupling, s.rate_hz)
-    plant = Plant(s.plant_config(), seed=s.seed)
+    """Tick k at t = k / rate_hz, never late: the scenario's contact events, then `loop.tick`."""
+    plant = board.plant
     dt = 1.0 / s.rate_hz
-    board = SimBoard(plant, step_s=dt)
     n_steps = s.steps
     touch_k, release_k = _event_ticks(s)
     rows = np.empty((n_steps, len(COLUMNS)))
     events: list[dict[str, Any]] = []
     report = max(1, n_steps // 100)
-    board.connect()
+    sup = loop.supervisor
+    pop_events = sup.pop_events if isinstance(sup, Supervisor) else None
+    last = loop.last_commands
+    current_for = board.current_for
+    truth = plant.truth_vector
     try:
         for k in range(n_steps):
             now = k * dt
@@ -359,75 +329,36 @@ def _run_closed_loop(
                 board.touch(s.object_material, s.object_temp_c)
             elif k == release_k:
                 board.release()
-            readings = board.read(now)
-            master, slave = readings[Side.MASTER], readings[Side.SLAVE]
-            supervisor.check(now, readings)
-            cmd_m, cmd_s = controller.update(master, slave)
-            safe = supervisor.filter(now, readings, {Side.MASTER: cmd_m, Side.SLAVE: cmd_s})
-            board.command(safe)
-            for event in supervisor.pop_events():
-                events.append(event.as_dict())
-            truth = plant.truth_vector()
+            if on_tick is not None:
+                on_tick(k, loop, board)
+            row = loop.tick(now, now, 0.0)
+            if pop_events is not None:
+                for event in pop_events():
+                    events.append(event.as_dict())
+            y = truth()
             rows[k] = (
                 now,
-                truth[0],
-                master.face_temp_c,
-                slave.face_temp_c,
-                truth[3],
-                master.flux_w,
-                slave.flux_w,
-                board.current_for(Side.MASTER, safe.get(Side.MASTER, DriveCommand.off())),
-                board.current_for(Side.SLAVE, safe.get(Side.SLAVE, DriveCommand.off())),
-                1.0 if slave.contact else 0.0,
-                master.plate_temp_c,
-                slave.plate_temp_c,
-                master.voltage_v,
-                slave.voltage_v,
-                truth[4],
-                truth[5],
+                y[0],
+                row[1],
+                row[2],
+                y[3],
+                row[3],
+                row[4],
+                current_for(Side.MASTER, last[Side.MASTER]),
+                current_for(Side.SLAVE, last[Side.SLAVE]),
+                row[7],
+                row[8],
+                row[9],
+                row[10],
+                row[11],
+                y[4],
+                y[5],
             )
             if progress is not None and k % report == 0:
                 progress(k, n_steps)
     finally:
-        board.safe_off()
+        loop.safe_off()
         board.close()
+    if progress is not None:
+        progress(n_steps, n_steps)
     return {name: rows[:, i].copy() for i, name in enumerate(COLUMNS)}, events
-
-
-def plot(result: SimulationResult, path: str | Path, title: str | None = None) -> None:
-    """A PNG like the seed's Figs. 5-6: master and slave temperatures, both fluxes, contact
-    shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from server.control.metrics import contact_windows
-
-    c = result.columns
-    t = c["t_s"]
-    fig, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True, constrained_layout=True)
-    ax_m, ax_s, ax_f = axes
-    ax_m.plot(t, c["T_finger_c"], color="tab:red", label="finger skin surface (true)")
-    ax_m.plot(t, c["T_display_c"], color="tab:orange", label="display face (sensed)")
-    ax_m.set_ylabel("master  [°C]")
-    ax_s.plot(t, c["T_robot_c"], color="tab:blue", label="robot finger face (sensed)")
-    ax_s.plot(t, c["T_object_c"], color="tab:cyan", label="object surface (true)")
-    ax_s.set_ylabel("slave  [°C]")
-    ax_f.plot(t, c["phi_master_w"], color="tab:red", label="φm finger → display (sensed)")
-    ax_f.plot(t, c["phi_slave_w"], color="tab:blue", label="φs robot → object (sensed)")
-    ax_f.set_ylabel("heat flux  [W]")
-    ax_f.set_xlabel("time  [s]")
-    for a, b in contact_windows(c["contact"]):
-        for ax in axes:
-            ax.axvspan(t[a], t[b - 1], color="0.9", zorder=0)
-    for ax in axes:
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    s = result.scenario
-    fig.suptitle(
-        title
-        or f"coupling {s.coupling}, {s.material} at {s.object_temp_c:g} °C (shaded: slave contact)"
-    )
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
