@@ -28,6 +28,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
+from server.experiments.quest import DEFAULT_DIM, Quest, QuestError
+from server.experiments.staircase import Staircase
 from server.experiments.stimuli import (
     EFFUSIVITY_MAX,
     EFFUSIVITY_MIN,
@@ -65,7 +67,9 @@ class DefinitionError(ValueError):
 
 
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # No NaN or infinity anywhere in a definition: no protocol needs one, and a NaN step or
+    # level would pass every `<`/`>` check and reach the station.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Choice(_Model):
@@ -164,6 +168,38 @@ class IdentificationDefinition(_Base):
     items: list[IdentificationItem] = Field(min_length=2)
 
 
+#: The range each varied parameter may take (a virtual stimulus's own validation, stimuli.py).
+PARAMETER_RANGES: dict[str, tuple[float, float]] = {
+    "effusivity": (EFFUSIVITY_MIN, EFFUSIVITY_MAX),
+    "temp_c": (OBJECT_TEMP_MIN_C, OBJECT_TEMP_MAX_C),
+}
+#: The most grid points a QUEST posterior may have (PsychoPy's default is 501): a tiny `grain`
+#: over a wide `range` would otherwise allocate without bound at the session's start.
+QUEST_MAX_GRID = 100_001
+
+
+def _fill_bounds(data: Any, key: str) -> Any:
+    """Adaptive handlers whose `min_val`/`max_val` are not given are bounded by the varied
+    parameter's range, written into the definition, so that no level can step out of it
+    (issue 14 item 7: effusivity 100 in steps of 50 reached 0 and killed the session) and the
+    stored protocol says where its levels are clipped. Raw data in, raw data out (a `before`
+    validator: anything malformed is left for the field validation to name)."""
+    if not isinstance(data, dict) or not isinstance(data.get(key), list):
+        return data
+    bounds = PARAMETER_RANGES.get(data.get("parameter", "effusivity"))
+    if bounds is None:
+        return data
+    filled = []
+    for item in data[key]:
+        if isinstance(item, dict):
+            item = dict(item)
+            for name, bound in zip(("min_val", "max_val"), bounds, strict=True):
+                if item.get(name) is None:
+                    item[name] = bound
+        filled.append(item)
+    return {**data, key: filled}
+
+
 class _Levels(_Base):
     parameter: Literal["effusivity", "temp_c"] = "effusivity"
     template: VirtualStimulus  # the varied stimulus; `parameter` is set per trial
@@ -171,11 +207,7 @@ class _Levels(_Base):
     correct_if: Literal["higher", "lower"] = "higher"  # which interval is right in 2AFC
 
     def _check_range(self, values: list[float]) -> None:
-        lo, hi = (
-            (EFFUSIVITY_MIN, EFFUSIVITY_MAX)
-            if self.parameter == "effusivity"
-            else (OBJECT_TEMP_MIN_C, OBJECT_TEMP_MAX_C)
-        )
+        lo, hi = PARAMETER_RANGES[self.parameter]
         bad = [v for v in values if not lo <= v <= hi]
         if bad:
             raise ValueError(f"{self.parameter} values {bad} outside [{lo}, {hi}]")
@@ -192,11 +224,14 @@ class ConstantStimuliDefinition(_Levels):
         return self
 
 
+PositiveStep = Annotated[float, Field(gt=0)]
+
+
 class StairSpec(_Model):
     name: str = Field(min_length=1, max_length=64)
     start_val: float
-    step_sizes: list[float] = Field(default_factory=lambda: [4.0], min_length=1)
-    step_sizes_up: list[float] | None = None
+    step_sizes: list[PositiveStep] = Field(default_factory=lambda: [4.0], min_length=1)
+    step_sizes_up: list[PositiveStep] | None = Field(default=None, min_length=1)
     step_type: Literal["lin", "log", "db"] = "lin"
     n_up: int = Field(default=1, ge=1, le=10)
     n_down: int = Field(default=2, ge=1, le=10)
@@ -205,16 +240,46 @@ class StairSpec(_Model):
     stop: Literal["any", "all"] = "any"
     max_trials: int = Field(default=200, ge=1, le=2000)
     apply_initial_rule: bool = True
+    # Levels are clipped to [min_val, max_val]; not given, the parameter's range (_fill_bounds).
     min_val: float | None = None
     max_val: float | None = None
     threshold_reversals: int = Field(
         default=6, ge=1, le=200
     )  # threshold = mean of the last k reversals
 
+    def handler(self) -> Staircase:
+        """The staircase this spec runs (ValueError when the values cannot run)."""
+        return Staircase(
+            start_val=self.start_val,
+            step_sizes=list(self.step_sizes),
+            step_sizes_up=None if self.step_sizes_up is None else list(self.step_sizes_up),
+            n_up=self.n_up,
+            n_down=self.n_down,
+            step_type=self.step_type,
+            n_reversals=self.n_reversals,
+            n_trials=self.n_trials,
+            stop=self.stop,
+            max_trials=self.max_trials,
+            apply_initial_rule=self.apply_initial_rule,
+            min_val=self.min_val,
+            max_val=self.max_val,
+            name=self.name,
+        )
+
+
+def _check_bounds(kind: str, name: str, lo: float | None, hi: float | None) -> None:
+    if lo is not None and hi is not None and lo > hi:
+        raise ValueError(f"{kind} {name!r}: min_val {lo:g} is above max_val {hi:g}")
+
 
 class StaircaseDefinition(_Levels):
     kind: Literal["staircase"] = "staircase"
     staircases: list[StairSpec] = Field(min_length=1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _bounds(cls, data: Any) -> Any:
+        return _fill_bounds(data, "staircases")
 
     @model_validator(mode="after")
     def _stairs_ok(self) -> StaircaseDefinition:
@@ -225,6 +290,11 @@ class StaircaseDefinition(_Levels):
             self._check_range([v for v in (s.start_val, s.min_val, s.max_val) if v is not None])
             if s.n_reversals is None and s.n_trials is None:
                 raise ValueError(f"staircase {s.name!r}: give n_reversals or n_trials")
+            _check_bounds("staircase", s.name, s.min_val, s.max_val)
+            try:
+                s.handler()
+            except ValueError as exc:
+                raise ValueError(f"staircase {s.name!r}: {exc}") from exc
         return self
 
 
@@ -242,13 +312,39 @@ class QuestSpec(_Model):
     grain: float = Field(default=0.01, gt=0)
     range: float | None = Field(default=None, gt=0)
     log10_axis: bool = True  # QUEST's Weibull lives on a log axis (psychopy QuestHandler)
+    # Levels are clipped to [min_val, max_val]; not given, the parameter's range (_fill_bounds).
     min_val: float | None = None
     max_val: float | None = None
+
+    def handler(self) -> Quest:
+        """The QUEST this spec runs (QuestError when the values cannot run)."""
+        return Quest(
+            start_val=self.start_val,
+            start_sd=self.start_sd,
+            p_threshold=self.p_threshold,
+            n_trials=self.n_trials,
+            stop_interval=self.stop_interval,
+            method=self.method,
+            beta=self.beta,
+            delta=self.delta,
+            gamma=self.gamma,
+            grain=self.grain,
+            range=self.range,
+            min_val=self.min_val,
+            max_val=self.max_val,
+            log10_axis=self.log10_axis,
+            name=self.name,
+        )
 
 
 class QuestDefinition(_Levels):
     kind: Literal["quest"] = "quest"
     quests: list[QuestSpec] = Field(min_length=1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _bounds(cls, data: Any) -> Any:
+        return _fill_bounds(data, "quests")
 
     @model_validator(mode="after")
     def _quests_ok(self) -> QuestDefinition:
@@ -256,6 +352,13 @@ class QuestDefinition(_Levels):
             self._check_range([v for v in (q.start_val, q.min_val, q.max_val) if v is not None])
             if q.n_trials is None and q.stop_interval is None:
                 raise ValueError(f"quest {q.name!r}: give n_trials or stop_interval")
+            _check_bounds("quest", q.name, q.min_val, q.max_val)
+            if (q.range / q.grain if q.range is not None else DEFAULT_DIM) > QUEST_MAX_GRID:
+                raise ValueError(f"quest {q.name!r}: range / grain over {QUEST_MAX_GRID} points")
+            try:
+                q.handler()
+            except QuestError as exc:
+                raise ValueError(f"quest {q.name!r}: {exc}") from exc
         return self
 
 

@@ -266,46 +266,9 @@ class ExperimentProtocol:
     def _make_handlers(self) -> dict[str, Handler]:
         d = self.definition
         if isinstance(d, StaircaseDefinition):
-            return {
-                s.name: Staircase(
-                    start_val=s.start_val,
-                    step_sizes=list(s.step_sizes),
-                    step_sizes_up=None if s.step_sizes_up is None else list(s.step_sizes_up),
-                    n_up=s.n_up,
-                    n_down=s.n_down,
-                    step_type=s.step_type,
-                    n_reversals=s.n_reversals,
-                    n_trials=s.n_trials,
-                    stop=s.stop,
-                    max_trials=s.max_trials,
-                    apply_initial_rule=s.apply_initial_rule,
-                    min_val=s.min_val,
-                    max_val=s.max_val,
-                    name=s.name,
-                )
-                for s in d.staircases
-            }
+            return {s.name: s.handler() for s in d.staircases}
         if isinstance(d, QuestDefinition):
-            return {
-                q.name: Quest(
-                    start_val=q.start_val,
-                    start_sd=q.start_sd,
-                    p_threshold=q.p_threshold,
-                    n_trials=q.n_trials,
-                    stop_interval=q.stop_interval,
-                    method=q.method,
-                    beta=q.beta,
-                    delta=q.delta,
-                    gamma=q.gamma,
-                    grain=q.grain,
-                    range=q.range,
-                    min_val=q.min_val,
-                    max_val=q.max_val,
-                    log10_axis=q.log10_axis,
-                    name=q.name,
-                )
-                for q in d.quests
-            }
+            return {q.name: q.handler() for q in d.quests}
         return {}
 
     def _shuffled(self, specs: list[TrialSpec]) -> list[TrialSpec]:

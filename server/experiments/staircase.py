@@ -151,10 +151,9 @@ class Staircase:
         sign = 1.0 if move == "up" else -1.0
         if self.step_type == "lin":
             value = self._next + sign * size
-        elif self.step_type == "log":
-            value = self._next * 10.0 ** (sign * size)
-        else:
-            value = self._next * 10.0 ** (sign * size / 20.0)
+        else:  # a factor of 10^300 already leaves every range: no OverflowError mid-session
+            exponent = sign * size if self.step_type == "log" else sign * size / 20.0
+            value = self._next * 10.0 ** max(-300.0, min(300.0, exponent))
         self._next = self._clip(value)
         self._counter = 0
 
