@@ -59,6 +59,9 @@ BASE_COLUMNS: tuple[str, ...] = (
 )
 #: Ground truth only a simulator knows (appended when a board exposes `plant.truth()`).
 TRUTH_COLUMNS: tuple[str, ...] = ("T_finger_c", "T_object_c")
+#: Columns whose values are integers (stored as float64 like every column; exports write them
+#: as integers): the tick index, and the contact and drive flags (0/1).
+INTEGER_COLUMNS: frozenset[str] = frozenset({"tick", "contact", "drive_on"})
 
 
 class Controller(Protocol):

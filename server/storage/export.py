@@ -44,6 +44,7 @@ from server.storage.models import (
     Subject,
     Trial,
 )
+from server.storage.samples import SamplesError, chunk_columns, recording_csv
 
 METRIC_COLUMNS = (
     "rms_temperature_error_c",
@@ -392,13 +393,11 @@ def _session_json(factory: sessionmaker[Session], session_id: int) -> Iterator[b
 # -- samples -----------------------------------------------------------------------------------
 def decode_chunk(chunk: SampleChunk) -> tuple[list[str], np.ndarray]:
     """(column names, array of shape (n_samples, n_columns)) from a column-major chunk."""
-    names = chunk.columns.split(",")
-    flat = np.frombuffer(chunk.data, dtype="<f8")
-    if flat.size != chunk.n_samples * len(names):
-        raise ExportError(
-            f"chunk {chunk.id}: {flat.size} values for {chunk.n_samples} x {len(names)}"
-        )
-    return names, flat.reshape(len(names), chunk.n_samples).T
+    try:
+        names, columns = chunk_columns(chunk.columns, chunk.n_samples, chunk.data)
+    except SamplesError as exc:
+        raise ExportError(f"chunk {chunk.id}: {exc}") from exc
+    return names, columns.T
 
 
 def trial_recording_id(db: Session, trial_id: int) -> int | None:
@@ -435,13 +434,8 @@ def load_trial_samples(factory: sessionmaker[Session], trial_id: int) -> dict[st
     return {name: data[:, i].copy() for i, name in enumerate(names)}
 
 
-def _format_block(block: np.ndarray) -> str:
-    columns = [[repr(v) for v in block[:, j].tolist()] for j in range(block.shape[1])]
-    return "".join(",".join(row) + "\n" for row in zip(*columns, strict=True))
-
-
 def trial_samples_csv(factory: sessionmaker[Session], trial_id: int) -> Iterator[bytes]:
-    """The trial's samples as CSV, chunk by chunk, floats lossless (`repr`)."""
+    """The trial's samples as CSV, chunk by chunk, floats lossless (`server.storage.samples`)."""
     with factory() as db:
         if db.get(Trial, trial_id) is None:
             raise ExportError(f"no trial {trial_id}")
@@ -452,15 +446,7 @@ def trial_samples_csv(factory: sessionmaker[Session], trial_id: int) -> Iterator
 
 
 def _samples_csv(factory: sessionmaker[Session], recording_id: int) -> Iterator[bytes]:
-    with factory() as db:
-        header: list[str] | None = None
-        for chunk in iter_chunks(db, recording_id):
-            names, block = decode_chunk(chunk)
-            if header is None:
-                header = names
-                yield (",".join(names) + "\n").encode()
-            elif names != header:
-                raise ExportError(f"recording {recording_id}: columns change at chunk {chunk.id}")
-            yield _format_block(block).encode()
-        if header is None:
-            yield b""
+    try:
+        yield from recording_csv(factory, [recording_id])
+    except SamplesError as exc:
+        raise ExportError(str(exc)) from exc
