@@ -92,10 +92,19 @@ SEND_BUFFER_BYTES = 256 * 1024
 
 
 def listening_socket(host: str, port: int) -> socket.socket:
-    """The server's listening socket, with the bounded send buffer its connections inherit."""
+    """The server's listening socket, with the options its accepted connections inherit.
+
+    The bounded send buffer (`SEND_BUFFER_BYTES`), and TCP_NODELAY: `create_server()` makes a
+    socket of proto 0, and asyncio only switches Nagle's algorithm off on sockets of proto
+    IPPROTO_TCP (`base_events._set_nodelay`), so without this every telemetry frame smaller
+    than a segment waited for the client's delayed ACK (+21-29 ms at p90-p99, issue 14). Linux
+    copies both options from the listening socket to each accepted one (tests/server/
+    test_serve_socket.py checks the server's side of a real connection).
+    """
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.create_server((host, port), family=family, backlog=2048)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return sock
 
 
