@@ -41,6 +41,7 @@ from drivers.base import Board, BoardError, Side
 from server.control.loop import ControlLoop, LatencyStats, SchedulerCounters, run_periodic
 from server.runtime import wire
 from server.runtime.commands import CommandError, apply_command
+from server.runtime.cpu import CpuWindow
 from server.runtime.parts import LoopSpec, build_controller, resolve
 
 #: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
@@ -200,6 +201,8 @@ class ControlRuntime:
             self.boards, controller, supervisor, truth=_truth_of(self.boards), rate_hz=spec.rate_hz
         )
         self.stats = LatencyStats(spec.rate_hz, spec.stats_window_s)
+        cpu_clock = time.thread_time if self.spec_thread else time.process_time
+        self.cpu = CpuWindow(spec.stats_window_s, cpu=cpu_clock)
         self.counters = SchedulerCounters()
         per_batch = max(1, round(spec.publish_period_s * spec.rate_hz))
         self.packer = wire.BatchPacker(len(self.loop.columns), per_batch)
@@ -303,7 +306,6 @@ class ControlRuntime:
 
     def status(self) -> dict[str, Any]:
         snap = self.stats.snapshot()
-        cpu_s = time.thread_time() if self.spec_thread else time.process_time()
         elapsed = time.monotonic() - self.t0
         return {
             "loop": {
@@ -317,7 +319,7 @@ class ControlRuntime:
                 "since_start": snap["since_start"],
                 "policy": self.policy,
                 "spin_us": self.spec.spin_us,
-                "cpu_percent": 100.0 * cpu_s / elapsed if elapsed > 0 else 0.0,
+                "cpu_percent": self.cpu.percent(),
                 "uptime_s": elapsed,
                 "tick_errors": self.tick_errors,
                 "publish_errors": self.publish_errors,
@@ -359,6 +361,7 @@ class ControlRuntime:
             gc.collect()
             gc.freeze()  # the start-up heap is never scanned again (REFERENCES.md section 7)
             self.t0 = time.monotonic()
+            self.cpu.start()
             self._next_stats = self.t0 + self.spec.stats_period_s
             self.hello()
             run_periodic(
