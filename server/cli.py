@@ -21,6 +21,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("serve", "run the control loop and the web server (console, subject page, API)"),
     ("simulate", "run the thermal teleoperator headless, faster than real time"),
     ("board_emulator", "serve the board protocol on pseudo-terminals, backed by the simulator"),
+    ("board_check", "conformance test of a board against docs/protocol.md, over its port"),
     ("db", "manage the database schema (Alembic migrations)"),
 )
 

@@ -104,6 +104,7 @@ class BoardFirmware:
         self.tripped = False
         self.last_cmd_s = 0.0
         self.next_due_s = 0.0
+        self.slot_s = 0.0  # start of the telemetry period being served
         self.drive: dict[Side, DriveCommand] = {s: DriveCommand.off() for s in self.sides}
         self.sent: OrderedDict[int, Telemetry] = OrderedDict()  # for tests: by seq
         self._out: list[bytes] = []
@@ -128,13 +129,16 @@ class BoardFirmware:
 
     def telemetry_slot(self, now_s: float) -> bool:
         """Whether a telemetry period starts now (and advance the schedule). A period that
-        is more than one period late is not caught up: stale telemetry is never queued."""
+        is more than one period late is not caught up: stale telemetry is never queued.
+        The frame is stamped with its period's start (`slot_s`), as a timer interrupt would
+        sample it, so the board clock shows the schedule even when this process runs late."""
         if not self.streaming or now_s < self.next_due_s:
             return False
         period = 1.0 / self.rate_hz
         if now_s - self.next_due_s > 2.0 * period:
             self.stats.late_ticks += 1
-        self.next_due_s = max(self.next_due_s + period, now_s - period)
+        self.slot_s = max(self.next_due_s, now_s - 2.0 * period)
+        self.next_due_s = self.slot_s + period
         return True
 
     def send_telemetry(self, now_s: float, readings: Mapping[Side, ChannelReading]) -> None:
@@ -146,7 +150,7 @@ class BoardFirmware:
             values = (r.face_temp_c, r.plate_temp_c, r.flux_w, r.current_a, r.voltage_v)
             face, plate, flux, cur, volt = (f32(v) for v in values)  # as the wire carries them
             channels.append(TelemetryChannel(face, plate, flux, cur, volt, faults, r.contact))
-        msg = Telemetry(self.board_time_us(now_s), self.cmd_seq, tuple(channels))
+        msg = Telemetry(self.board_time_us(self.slot_s), self.cmd_seq, tuple(channels))
         seq = self.send(msg)
         if self.keep_sent:
             self.sent[seq] = msg
