@@ -23,7 +23,7 @@ import json
 import sys
 from typing import Any
 
-from server.cli import UsageError
+from server.commands.errors import UsageError
 
 
 def register(sub: Any) -> None:
