@@ -9,9 +9,15 @@ column-major blob per chunk (docs/interfaces.md), several chunks per short trans
 has a backlog. When the queue is full the batch is dropped and
 counted (`dropped_samples`), never waited for.
 
+Chunk size: a chunk holds `flush_after_s` (0.5 s) of samples, `rate_hz * flush_after_s`: 500 at
+1 kHz, 50 at 100 Hz, 1,000 at 2 kHz (the last chunk of a recording holds the remainder). The
+flush bounds what a kill -9 can lose to about `flush_after_s + poll_s` (< 1 s: the test is in
+tests/reliability/test_crash.py); a chunk larger than one flush's worth would never fill before
+the flush cuts it (issue 14 item 9: they were documented as 1,000 and held ~500 at 1 kHz).
+
 Blobs rather than rows: REFERENCES.md section 7 measured ~3 million samples/s as 1,000-sample
 float64 blobs against ~300k rows/s for `executemany` of rows; the capacity bench
-(bench/recorder.py) measures this writer.
+(bench/recorder.py) measures this writer with the chunks it writes at 1 kHz (500 samples).
 
 Recordings: `start(session_id=?, trial_id=?)` creates a `recordings` row (state `recording`)
 and returns its id; `stop()` flushes, sets `complete`, `ended_at` and `n_samples`; `close()` at
@@ -68,7 +74,7 @@ class Recorder:
         columns: tuple[str, ...],
         rate_hz: float,
         *,
-        chunk_samples: int = 1000,
+        chunk_samples: int | None = None,
         max_queue_batches: int = 4000,
         flush_after_s: float = 0.5,
         poll_s: float = 0.05,
@@ -81,6 +87,8 @@ class Recorder:
         self._reported_s: float | None = None  # last on_error call while writes keep failing
         self.columns = tuple(columns)
         self.rate_hz = float(rate_hz)
+        if chunk_samples is None:  # one flush's worth (module docstring: "Chunk size")
+            chunk_samples = max(1, round(self.rate_hz * flush_after_s))
         self.chunk_samples = int(chunk_samples)
         self.flush_after_s = flush_after_s
         self.poll_s = poll_s

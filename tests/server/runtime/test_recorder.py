@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from sqlalchemy import select
 
@@ -77,4 +79,38 @@ def test_offers_without_an_active_recording_are_ignored(db_url: str) -> None:
     recorder.close()
     with factory() as db:
         assert db.scalars(select(SampleChunk)).all() == []
+    engine.dispose()
+
+
+def test_a_chunk_holds_one_flush_of_samples_at_the_loop_rate(db_url: str) -> None:
+    """Fed in real time (5-sample batches every 5 ms at 1 kHz), the chunks are the documented
+    500 samples (0.5 s, the flush that bounds a kill -9's loss): a 1,000-sample chunk never
+    filled before the flush cut it (issue 14 item 9)."""
+    engine, factory = open_database(db_url)
+    recorder = Recorder(engine, COLUMNS, 1000.0)
+    assert recorder.chunk_samples == 500 == round(1000.0 * recorder.flush_after_s)
+    try:
+        rec_id = recorder.start()
+        tick, start = 1, time.monotonic()
+        while tick <= 3000:  # 3 s of samples, paced by the clock (catching up when starved)
+            due = int((time.monotonic() - start) * 1000.0)
+            while tick <= min(due, 3000):
+                recorder.offer(make_rows(tick, 5))
+                tick += 5
+            time.sleep(0.005)
+        recorder.stop()
+    finally:
+        recorder.close()
+    with factory() as db:
+        sizes = list(
+            db.scalars(
+                select(SampleChunk.n_samples)
+                .where(SampleChunk.recording_id == rec_id)
+                .order_by(SampleChunk.chunk_index)
+            )
+        )
+    assert sum(sizes) == 3000
+    assert max(sizes) <= 500, sizes
+    whole = sum(n == 500 for n in sizes[:-1])
+    assert whole >= len(sizes[:-1]) / 2, sizes  # a starved feed may flush a short one early
     engine.dispose()
