@@ -69,13 +69,26 @@ def _unprocessable(field: str | None, message: str) -> HTTPException:
     return HTTPException(422, detail=[{"loc": loc, "msg": message, "type": "value_error"}])
 
 
+#: The HTTP answer to each reason a command fails for (server/runtime/service.py CommandFailed).
+COMMAND_STATUS = {
+    "invalid_argument": 422,
+    "not_supported": 409,
+    "unknown_command": 400,
+    "internal": 500,
+    "not_running": 503,
+    "unreachable": 503,
+    "timeout": 504,
+}
+
+
 async def _send(runtime: Runtime, op: str, **args: Any) -> dict[str, Any]:
     try:
         reply = await runtime.command(op, **args)
     except CommandFailed as exc:
-        if exc.status == 422:
+        status = COMMAND_STATUS.get(exc.reason, 500)
+        if status == 422:
             raise _unprocessable(exc.field, str(exc)) from exc
-        raise HTTPException(exc.status, detail=str(exc)) from exc
+        raise HTTPException(status, detail=str(exc)) from exc
     reply.pop("id", None)
     return reply
 

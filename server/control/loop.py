@@ -65,11 +65,17 @@ INTEGER_COLUMNS: frozenset[str] = frozenset({"tick", "contact", "drive_on"})
 
 
 class Controller(Protocol):
-    """What the loop needs of a coupling controller (server.control.schemes)."""
+    """What the loop and the session need of a controller (server.control.schemes; a new
+    coupling or rendering mode implements this, docs/interfaces.md)."""
+
+    @property
+    def gains(self) -> Any: ...
 
     def update(
         self, master: ChannelReading, slave: ChannelReading
     ) -> tuple[DriveCommand, DriveCommand]: ...
+
+    def reset(self) -> None: ...
 
     def set_gains(self, gains: Any = None, **loops: Any) -> None: ...
 
@@ -89,6 +95,8 @@ class SupervisorLike(Protocol):
     ) -> Mapping[Side, DriveCommand]: ...
 
     def estop(self, reason: str) -> Any: ...
+
+    def trip(self, now_s: float | None, cause: Any, message: str, **values: float) -> None: ...
 
     def reset(self) -> bool: ...
 
@@ -365,11 +373,7 @@ class ControlLoop:
             f"loop overrun: {watch.missed_fraction:.0%} of the deadlines of the last "
             f"{watch.window_deadlines} missed ({watch.late_ticks} late ticks)"
         )
-        trip = getattr(self.supervisor, "trip", None)
-        if trip is None:  # a supervisor without causes: the e-stop is the safe state it has
-            self.supervisor.estop(message)
-            return
-        trip(
+        self.supervisor.trip(
             now_s,
             "loop_overrun",
             message,

@@ -190,6 +190,7 @@ class NoCoupling:
 
     name = "none"
     mode = "off"
+    gains: CouplingGains | None = None  # no loops, no gains
 
     def __init__(self, neutral_c: float = 32.0) -> None:
         self.neutral_c = check_neutral(neutral_c)

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 
 from drivers.sim.materials import MATERIALS
 from server.experiments.stimuli import VirtualStimulus
+from server.runtime.service import CommandFailed
 
 log = logging.getLogger("teletherm.experiments")
 RETRIES = 3
@@ -82,7 +83,7 @@ class RuntimeStation:
         self.timeout_s = timeout_s
 
     async def _command(self, op: str, **args: Any) -> dict[str, Any]:
-        """A command, tried up to `RETRIES` times when its reply does not come (504).
+        """A command, tried up to `RETRIES` times when its reply does not come in time.
 
         Every op used here is safe to repeat (release, touch, set_control, display_setpoint).
         """
@@ -93,7 +94,8 @@ class RuntimeStation:
                 )
                 return reply
             except Exception as exc:  # CommandFailed and friends: one error for the runner
-                if getattr(exc, "status", None) == 504 and attempt + 1 < RETRIES:
+                timed_out = isinstance(exc, CommandFailed) and exc.reason == "timeout"
+                if timed_out and attempt + 1 < RETRIES:
                     log.warning("%s: no reply from the loop, retrying", op)
                     continue
                 raise StationError(f"{op}: {exc}") from exc

@@ -1,198 +1,160 @@
-"""Commands the server sends to the running loop, applied between two ticks.
+"""The command table: op names from the wire onto `ControlSession` methods, arguments checked.
 
 Each command runs at the start of a tick, before the boards are read, so an e-stop received
 during tick k is in force for tick k's drive command (the reply carries that tick's index).
 Ops and their arguments (the server's REST layer validates first; this layer validates again,
 because the loop is what touches the hardware):
 
-- `estop` {reason}: latch the supervisor's e-stop.
-- `reset` {}: clear a latched trip if the supervisor allows it -> {"reset": bool}; on success
-  the controller (and a display hold) restart from zero, so no integrator carries over a trip.
-- `set_control` {coupling?, gains?, neutral_c?}: a new coupling builds a fresh controller
-  (integrators start from zero); gains or the neutral setpoint alone update the current one.
-- `set_limits` {field: value, ...}: new operating limits (start-up-only fields refused).
-- `touch` {material, object_temp_c} / `release` {}: the simulated slave's object.
-- `display_setpoint` {temp_c: float | null}: hold the display face at temp_c (inside the
-  supervisor's display limits in force; the caller ramps it), null hands it back to the
-  coupling (whose neutral regulation ramps from where the display is). server.control.hold.
+- `estop` {reason?, cause?}: `session.estop`; `cause` (a `server.control.events.Cause` value)
+  also latches that fault.
+- `reset` {}: `session.reset` -> {"reset": bool, "state"}.
+- `set_control` {coupling?, gains?, neutral_c?}: `session.set_control` -> {"control"}.
+- `set_limits` {field: value, ...}: `session.set_limits` (start-up-only fields refused).
+- `touch` {material, object_temp_c?} / `release` {}: the simulated slave's object; `material` is a
+  catalogue name or {name, conductivity, density, specific_heat, group?} (a virtual object).
+- `display_setpoint` {temp_c: float | null}: `session.hold_display`.
+- `stop` {}: handled by the runtime itself (the loop ends).
 
-Failures raise `CommandError` with the offending field, turned into a 422/409 by the API.
+A refusal raises `CommandRefused` with a `reason` word ("invalid_argument", "not_supported",
+"unknown_command") and the offending `field`; nothing was changed. HTTP codes are the API's
+business (server/api/control.py maps the reasons).
 """
 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from drivers.sim.materials import Material
-from server.control.hold import DEFAULT_HOLD_GAINS, DisplayHold
-from server.control.limits import LimitsError, check_neutral
-from server.runtime.parts import build_controller
+from server.control.errors import ControlError, InvalidArgument, NotSupported
+from server.control.session import ControlSession
 
-if TYPE_CHECKING:
-    from server.runtime.control_process import ControlRuntime
+Reply = dict[str, Any]
+Op = Callable[[ControlSession, dict[str, Any]], Reply]
 
 
-class CommandError(Exception):
-    """A command the loop refused. `status` is the HTTP status the API should answer with."""
+class CommandRefused(Exception):
+    """A command the loop refused; `reason` says what kind of refusal, `field` which argument."""
 
-    def __init__(self, message: str, field: str | None = None, status: int = 422) -> None:
+    def __init__(self, message: str, reason: str, field: str | None = None) -> None:
         super().__init__(message)
+        self.reason = reason
         self.field = field
-        self.status = status
 
 
-def apply_command(rt: ControlRuntime, op: str, args: dict[str, Any]) -> dict[str, Any] | None:
-    handler = _HANDLERS.get(op)
-    if handler is None:
-        raise CommandError(f"unknown command {op!r}", field="op", status=400)
-    return handler(rt, args)
+def _only(args: Mapping[str, Any], *allowed: str) -> None:
+    unknown = sorted(set(args) - set(allowed))
+    if unknown:
+        known = ", ".join(allowed) or "none"
+        raise InvalidArgument(
+            f"unknown argument(s) {unknown}; this command takes: {known}", unknown[0]
+        )
 
 
-def _estop(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    reason = str(args.get("reason") or "e-stop")
-    rt.loop.supervisor.estop(reason)  # first: whatever follows, the e-stop holds
-    cause = args.get("cause")  # optional: also latch this fault cause (shown in safety.faults)
-    trip = getattr(rt.loop.supervisor, "trip", None)
-    if cause is not None and trip is not None:
-        try:
-            trip(None, str(cause), reason)
-        except ValueError as exc:
-            raise CommandError(f"unknown fault cause {cause!r}", field="cause") from exc
-    rt.event("estop", reason=reason, tick=rt.loop.ticks + 1)
-    return {"reason": reason}
+def _number(args: Mapping[str, Any], name: str, default: float | None = None) -> float | None:
+    value = args.get(name, default)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InvalidArgument(f"{name} must be a finite number, got {value!r}", name)
+    return float(value)
 
 
-def _reset(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    sup = rt.loop.supervisor
-    ok = bool(sup.reset())
-    if ok:  # integrators must not carry over the trip
-        reset_ctl = getattr(rt.loop.controller, "reset", None)
-        if reset_ctl is not None:
-            reset_ctl()
-        hold = rt.loop.master_override
-        if isinstance(hold, DisplayHold):
-            hold.reset()
-    rt.event("reset", ok=ok, tick=rt.loop.ticks + 1)
-    return {"reset": ok, "state": str(getattr(sup.state, "value", sup.state))}
+def _text(args: Mapping[str, Any], name: str, default: str | None = None) -> str | None:
+    value = args.get(name, default)
+    if value is None or isinstance(value, str):
+        return value
+    raise InvalidArgument(f"{name} must be a string, got {value!r}", name)
 
 
-def _set_control(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    coupling = args.get("coupling", rt.coupling)
+def _estop(session: ControlSession, args: dict[str, Any]) -> Reply:
+    """Never refused for its arguments' form (extra ones are ignored): the e-stop latches first,
+    then an unknown `cause` is reported."""
+    reason = args.get("reason")
+    cause = args.get("cause")
+    session.estop(str(reason) if reason else "e-stop", None if cause is None else str(cause))
+    return {"reason": str(reason) if reason else "e-stop"}
+
+
+def _reset(session: ControlSession, args: dict[str, Any]) -> Reply:
+    _only(args)
+    ok = session.reset()
+    return {"reset": ok, "state": session.supervisor.state.value}
+
+
+def _set_control(session: ControlSession, args: dict[str, Any]) -> Reply:
+    _only(args, "coupling", "gains", "neutral_c")
     gains = args.get("gains")
-    neutral_c = rt.neutral_c
-    if args.get("neutral_c") is not None:
-        try:
-            neutral_c = check_neutral(args["neutral_c"])
-        except LimitsError as exc:
-            raise CommandError(str(exc), field="neutral_c") from exc
-    if coupling != rt.coupling:
-        try:
-            ctl = build_controller(rt.spec, coupling, gains or rt.gains, neutral_c)
-        except (ValueError, TypeError, KeyError) as exc:
-            raise CommandError(str(exc), field="coupling" if gains is None else "gains") from exc
-        rt.loop.controller = ctl
-        rt.coupling = coupling
-    else:
-        ctl = rt.loop.controller
-        if gains is not None:
-            try:
-                ctl.set_gains(gains)
-            except (ValueError, TypeError, KeyError) as exc:
-                raise CommandError(str(exc), field="gains") from exc
-        if neutral_c != rt.neutral_c:
-            ctl.set_neutral(neutral_c)
-    if gains is not None:
-        rt.gains = gains
-    rt.neutral_c = neutral_c
-    state = rt.control_state()
-    rt.event("mode", **state)
-    return {"control": state}
+    if gains is not None and not isinstance(gains, Mapping):
+        raise InvalidArgument(f"gains must be an object of loops, got {gains!r}", "gains")
+    session.set_control(
+        coupling=_text(args, "coupling"), gains=gains, neutral_c=_number(args, "neutral_c")
+    )
+    return {"control": session.control_state()}
 
 
-def _set_limits(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    sup = rt.loop.supervisor
-    try:
-        new = sup.limits.with_operating(**args)
-        sup.set_limits(new)
-    except LimitsError as exc:
-        raise CommandError(str(exc), field=exc.field) from exc
-    rt.event("limits", limits=new.as_dict())
+def _set_limits(session: ControlSession, args: dict[str, Any]) -> Reply:
+    fields: dict[str, float] = {}
+    for name, value in args.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not math.isfinite(value)
+        ):
+            raise InvalidArgument(f"{name} must be a finite number, got {value!r}", name)
+        fields[name] = float(value)
+    new = session.set_limits(**fields)
     return {"limits": new.as_dict()}
 
 
-def _sim_board(rt: ControlRuntime) -> Any:
-    for board in rt.boards:
-        if hasattr(board, "touch") and hasattr(board, "release"):
-            return board
-    raise CommandError("touch/release exist only on the simulator", field="mode", status=409)
-
-
-def _touch(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    board = _sim_board(rt)
-    material = args.get("material")
-    temp_c = args.get("object_temp_c", 23.0)
-    if isinstance(material, dict):  # a virtual object of any effusivity (docs/interfaces.md)
+def _material(value: Any) -> Material | str:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, Mapping):  # a virtual object of any effusivity (docs/interfaces.md)
         try:
-            material = Material(
-                name=str(material["name"]),
-                conductivity=float(material["conductivity"]),
-                density=float(material["density"]),
-                specific_heat=float(material["specific_heat"]),
-                group=str(material.get("group", "virtual")),
+            return Material(
+                name=str(value["name"]),
+                conductivity=float(value["conductivity"]),
+                density=float(value["density"]),
+                specific_heat=float(value["specific_heat"]),
+                group=str(value.get("group", "virtual")),
                 source="set by an experiment protocol",
             )
         except (KeyError, TypeError, ValueError) as exc:
-            raise CommandError(f"bad material properties: {exc}", field="material") from exc
-    try:
-        board.touch(material, float(temp_c))
-    except KeyError as exc:
-        raise CommandError(f"unknown material {material!r}", field="material") from exc
-    except (ValueError, TypeError) as exc:
-        raise CommandError(str(exc), field="object_temp_c") from exc
-    name = material.name if isinstance(material, Material) else str(material)
-    rt.event("touch", material=name, object_temp_c=float(temp_c))
-    return {"material": name, "object_temp_c": float(temp_c)}
+            raise InvalidArgument(f"bad material properties: {exc}", "material") from exc
+    raise InvalidArgument(
+        f"material must be a catalogue name or an object of properties, got {value!r}", "material"
+    )
 
 
-def _release(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    _sim_board(rt).release()
-    rt.event("release")
+def _touch(session: ControlSession, args: dict[str, Any]) -> Reply:
+    _only(args, "material", "object_temp_c")
+    material = _material(args.get("material"))
+    temp_c = _number(args, "object_temp_c", 23.0)
+    assert temp_c is not None
+    name = session.touch(material, temp_c)
+    return {"material": name, "object_temp_c": temp_c}
+
+
+def _release(session: ControlSession, args: dict[str, Any]) -> Reply:
+    _only(args)
+    session.release()
     return {}
 
 
-def _display_setpoint(rt: ControlRuntime, args: dict[str, Any]) -> dict[str, Any]:
-    temp_c = args.get("temp_c")
-    loop = rt.loop
-    if temp_c is None:
-        if loop.master_override is not None:
-            loop.master_override = None
-            rt.display_hold_c = None
-            reset_ctl = getattr(loop.controller, "reset", None)
-            if reset_ctl is not None:  # neutral regulation ramps from the display's temperature
-                reset_ctl()
-            rt.event("display_setpoint", temp_c=None)
-        return {"temp_c": None}
-    if isinstance(temp_c, bool) or not isinstance(temp_c, int | float) or not math.isfinite(temp_c):
-        raise CommandError(f"temp_c must be a finite number or null, got {temp_c!r}", "temp_c")
-    limits = loop.supervisor.limits
-    lo, hi = float(limits.display_min_c), float(limits.display_max_c)
-    if not lo <= temp_c <= hi:
-        raise CommandError(
-            f"{temp_c:g} C is outside the display limits in force {lo:g}-{hi:g} C", "temp_c"
-        )
-    hold = loop.master_override
-    if isinstance(hold, DisplayHold):
-        hold.set(temp_c)
-    else:
-        gains = getattr(getattr(loop.controller, "gains", None), "master_temp", DEFAULT_HOLD_GAINS)
-        loop.master_override = DisplayHold(temp_c, rt.spec.rate_hz, gains)
-        rt.event("display_setpoint", temp_c=float(temp_c))
-    rt.display_hold_c = float(temp_c)
-    return {"temp_c": float(temp_c)}
+def _display_setpoint(session: ControlSession, args: dict[str, Any]) -> Reply:
+    _only(args, "temp_c")
+    value = args.get("temp_c")
+    if value is not None and (
+        isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value)
+    ):
+        raise InvalidArgument(f"temp_c must be a finite number or null, got {value!r}", "temp_c")
+    session.hold_display(None if value is None else float(value))
+    return {"temp_c": session.display_hold_c}
 
 
-_HANDLERS = {
+COMMANDS: dict[str, Op] = {
     "estop": _estop,
     "reset": _reset,
     "set_control": _set_control,
@@ -201,3 +163,19 @@ _HANDLERS = {
     "release": _release,
     "display_setpoint": _display_setpoint,
 }
+
+
+def apply_command(session: ControlSession, op: str, args: dict[str, Any]) -> Reply:
+    """Run one op on the session; CommandRefused (and nothing changed) when it is refused."""
+    handler = COMMANDS.get(op)
+    if handler is None:
+        known = ", ".join(sorted(COMMANDS))
+        raise CommandRefused(f"unknown command {op!r}; known: {known}", "unknown_command", "op")
+    try:
+        return handler(session, args)
+    except InvalidArgument as exc:
+        raise CommandRefused(str(exc), "invalid_argument", exc.field) from exc
+    except NotSupported as exc:
+        raise CommandRefused(str(exc), "not_supported", exc.field) from exc
+    except ControlError as exc:
+        raise CommandRefused(str(exc), "invalid_argument", exc.field) from exc

@@ -32,17 +32,18 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import orjson
 
 from drivers.base import Board, BoardError, Side
-from server.control.loop import ControlLoop, LatencyStats, SchedulerCounters, run_periodic
+from server.control.errors import ControlError
+from server.control.loop import LatencyStats, SchedulerCounters, run_periodic
+from server.control.session import ControlSession
 from server.runtime import wire
-from server.runtime.commands import CommandError, apply_command
+from server.runtime.commands import CommandRefused, apply_command
 from server.runtime.cpu import CpuWindow
-from server.runtime.parts import LoopSpec, build_controller, resolve
+from server.runtime.parts import LoopSpec, build_supervisor, resolve
 
 #: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
 #: messages; a reply one per command) but bounded: a server that never drains cannot grow us.
@@ -62,35 +63,6 @@ def _set_realtime(spec: LoopSpec) -> str:
     return "SCHED_OTHER"
 
 
-def _truth_of(boards: Sequence[Board]) -> Callable[[], tuple[float, float]] | None:
-    """A (T_finger_c, T_object_c) getter when a board is a simulator that knows them."""
-    for board in boards:
-        plant = getattr(board, "plant", None)
-        outputs = getattr(sys.modules.get(type(plant).__module__), "OUTPUTS", ())
-        if hasattr(plant, "truth_vector") and {"T_finger_c", "T_object_c"} <= set(outputs):
-            # one matrix-vector product, not the whole PlantTruth (~10 us against ~40 us)
-            i_f, i_o = outputs.index("T_finger_c"), outputs.index("T_object_c")
-
-            def fast(plant: Any = plant, i_f: int = i_f, i_o: int = i_o) -> tuple[float, float]:
-                y = plant.truth_vector()
-                return (float(y[i_f]), float(y[i_o]))
-
-            return fast
-        if plant is not None and hasattr(plant, "truth"):
-
-            def truth(plant: Any = plant) -> tuple[float, float]:
-                t = plant.truth()
-                return (float(t.T_finger_c), float(t.T_object_c))
-
-            return truth
-    return None
-
-
-def _state_name(sup: Any) -> str:
-    state = getattr(sup, "state", "unknown")
-    return str(getattr(state, "value", state))
-
-
 class ControlRuntime:
     """One run of the loop on a socket: build, hello, tick until stopped, go safe, bye."""
 
@@ -107,13 +79,10 @@ class ControlRuntime:
         self.last_error = ""
         self.policy = "SCHED_OTHER"
         self.boards: list[Board] = []
-        self.coupling = spec.coupling
-        self.gains = spec.gains
-        self.neutral_c = spec.neutral_c
+        self._built = False  # session, loop, stats and packer exist
         self._pending_replies: list[dict[str, Any]] = []
         self._outbox: deque[bytes] = deque()
         self.dropped_messages = 0
-        self.display_hold_c: float | None = None
         self._contact = False
         self._state = ""
         self._next_stats = 0.0
@@ -180,13 +149,16 @@ class ControlRuntime:
             if op == "stop":
                 self.stop_requested = True
             else:
-                result = apply_command(self, op, dict(msg.get("args") or {}))
-                if result:
-                    reply.update(result)
-        except CommandError as exc:
-            reply.update(ok=False, error=str(exc), field=exc.field, status=exc.status)
+                args = msg.get("args") or {}
+                if not isinstance(args, dict):
+                    raise CommandRefused(
+                        f"args must be an object, got {args!r}", "invalid_argument", "args"
+                    )
+                reply.update(apply_command(self.session, op, args))
+        except CommandRefused as exc:
+            reply.update(ok=False, error=str(exc), field=exc.field, reason=exc.reason)
         except Exception as exc:  # a bad command must never stop the loop
-            reply.update(ok=False, error=f"{type(exc).__name__}: {exc}", status=500)
+            reply.update(ok=False, error=f"{type(exc).__name__}: {exc}", reason="internal")
         self._pending_replies.append(reply)
 
     # -- the loop ------------------------------------------------------------------------------
@@ -195,11 +167,17 @@ class ControlRuntime:
         self.boards = list(resolve(spec.boards_factory)(spec))
         for board in self.boards:
             board.connect()
-        controller = build_controller(spec, spec.coupling, spec.gains, spec.neutral_c)
-        supervisor = resolve(spec.supervisor_factory)(spec)
-        self.loop = ControlLoop(
-            self.boards, controller, supervisor, truth=_truth_of(self.boards), rate_hz=spec.rate_hz
+        self.session = ControlSession(
+            self.boards,
+            build_supervisor(spec),
+            rate_hz=spec.rate_hz,
+            coupling=spec.coupling,
+            gains=spec.gains,
+            neutral_c=spec.neutral_c,
+            controller_factory=resolve(spec.controller_factory),
+            on_event=self.event,
         )
+        self.loop = self.session.loop
         self.stats = LatencyStats(spec.rate_hz, spec.stats_window_s)
         cpu_clock = time.thread_time if self.spec_thread else time.process_time
         self.cpu = CpuWindow(spec.stats_window_s, cpu=cpu_clock)
@@ -207,9 +185,11 @@ class ControlRuntime:
         per_batch = max(1, round(spec.publish_period_s * spec.rate_hz))
         self.packer = wire.BatchPacker(len(self.loop.columns), per_batch)
         self._compute_col = self.loop.columns.index("compute_us")
+        self._contact_col = self.loop.columns.index("contact")
+        self._built = True
 
     def hello(self) -> None:
-        self._state = _state_name(self.loop.supervisor)
+        self._state = self.session.supervisor.state.value
         self.send_json(
             "hello",
             {
@@ -220,22 +200,11 @@ class ControlRuntime:
                 "policy": self.policy,
                 "pid": os.getpid(),
                 "boards": [_board_info(b) for b in self.boards],
-                "control": self.control_state(),
-                "safety": self.safety(),
+                "control": self.session.control_state(),
+                "safety": self.session.safety(),
                 "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
             },
         )
-
-    def control_state(self) -> dict[str, Any]:
-        sup = self.loop.supervisor
-        limits: Any = getattr(sup, "limits", None)
-        return {
-            "coupling": self.coupling,
-            "gains": _jsonable(getattr(self.loop.controller, "gains", self.gains)),
-            "neutral_c": self.neutral_c,
-            "limits": limits.as_dict() if hasattr(limits, "as_dict") else None,
-            "display_setpoint_c": self.display_hold_c,
-        }
 
     def tick(self, k: int, deadline: float, now: float, lateness_us: float) -> None:
         self.poll_commands()
@@ -246,7 +215,7 @@ class ControlRuntime:
             self.last_error = f"{type(exc).__name__}: {exc}"
             self.loop.safe_off()
             with contextlib.suppress(Exception):
-                self.loop.supervisor.estop(f"loop error: {self.last_error}")
+                self.session.supervisor.estop(f"loop error: {self.last_error}")
             if self.tick_errors == 1 or self.tick_errors % 1000 == 0:
                 self.event("loop_error", error=self.last_error, count=self.tick_errors)
             row = None
@@ -258,8 +227,8 @@ class ControlRuntime:
                 self._watch(row)
             for reply in self._pending_replies:
                 reply["tick"] = self.loop.ticks
-                reply["safety"] = self.safety()
-                reply["control"] = self.control_state()
+                reply["safety"] = self.session.safety()
+                reply["control"] = self.session.control_state()
                 self.send_reliable("reply", reply)
             self.flush_outbox()
         except Exception as exc:
@@ -280,20 +249,18 @@ class ControlRuntime:
 
     def _watch(self, row: list[float]) -> None:
         """Events for contact changes, safety-state changes and the supervisor's own events."""
-        contact = row[7] != 0.0
+        contact = row[self._contact_col] != 0.0
         if contact != self._contact:
             self._contact = contact
             self.event("contact", contact=contact, tick=self.loop.ticks)
-        sup = self.loop.supervisor
-        state = _state_name(sup)
+        sup = self.session.supervisor
+        state = sup.state.value
         if state != self._state:
             self.event("safety_state", state=state, previous=self._state, tick=self.loop.ticks)
             self._state = state
             self._next_stats = 0.0  # health should show it now, not in 250 ms
-        pop = getattr(sup, "pop_events", None)
-        if pop is not None:
-            for ev in pop():
-                self.event("safety", **_jsonable(ev))  # SafetyEvent.as_dict keys
+        for ev in sup.pop_events():
+            self.event("safety", **ev.as_dict())
 
     def after_tick(self, slack_s: float) -> None:
         now = time.monotonic()
@@ -331,16 +298,8 @@ class ControlRuntime:
                 "dropped_messages": self.dropped_messages,
             },
             "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
-            "safety": self.safety(),
-            "control": self.control_state(),
-        }
-
-    def safety(self) -> dict[str, Any]:
-        sup = self.loop.supervisor
-        return {
-            "state": _state_name(sup),
-            "estop": bool(getattr(sup, "estopped", _state_name(sup) == "estop")),
-            "faults": _jsonable(getattr(sup, "faults", [])),
+            "safety": self.session.safety(),
+            "control": self.session.control_state(),
         }
 
     spec_thread = False
@@ -355,7 +314,7 @@ class ControlRuntime:
                 self.policy = _set_realtime(self.spec)
             try:
                 self.build()
-            except (BoardError, OSError, ImportError, ValueError, TypeError) as exc:
+            except (BoardError, ControlError, OSError, ImportError, ValueError, TypeError) as exc:
                 self.send_json("hello", {"error": f"{type(exc).__name__}: {exc}"})
                 return 1
             gc.collect()
@@ -385,10 +344,10 @@ class ControlRuntime:
         for board in self.boards:
             with contextlib.suppress(Exception):
                 board.close()
-        if hasattr(self, "loop"):
+        if self._built:
             self.flush()
         self._drain_outbox(1.0)
-        if hasattr(self, "loop"):
+        if self._built:
             with contextlib.suppress(Exception):
                 self.send_json("stats", self.status())
         self.send_json("bye", {"safe": True, "peer_gone": self.peer_gone})
@@ -426,24 +385,6 @@ def _link_stats(board: Board) -> dict[str, Any]:
         return board.stats().as_dict()
     except Exception as exc:
         return {"error": str(exc)}
-
-
-def _jsonable(value: Any) -> Any:
-    """Round-trip through orjson (dataclasses, enums, NaN -> null)."""
-    try:
-        return orjson.loads(orjson.dumps(value, default=_default))
-    except TypeError:
-        return str(value)
-
-
-def _default(obj: Any) -> Any:
-    if hasattr(obj, "as_dict"):
-        return obj.as_dict()
-    if hasattr(obj, "__dict__"):
-        return vars(obj)
-    if hasattr(obj, "__slots__"):
-        return {s: getattr(obj, s) for s in obj.__slots__ if hasattr(obj, s)}
-    return str(obj)
 
 
 def run_in_thread(sock: socket.socket, spec: LoopSpec) -> threading.Thread:

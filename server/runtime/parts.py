@@ -1,15 +1,19 @@
 """What the control process is built from: boards, controller and supervisor, from a `LoopSpec`.
 
 The control process is a second composition root (the first is `server.app`): it runs in its
-own interpreter, so it builds its parts itself from a JSON-able spec. Each part comes from a
-factory named `"module:attribute"`, so a test or a bench can substitute one without patching;
-the defaults are the real parts:
+own interpreter, so it builds its parts itself from a JSON-able spec. The boards and the
+controller come from factories named `"module:attribute"`, so a test or a bench can substitute
+one without patching (tests/reliability/slow_controller.py does); the defaults are the real parts:
 
 - boards: `build_boards(spec)` — the simulator (`drivers.sim.board.SimBoard` over a `Plant`)
   when no port is given, else `drivers.serial_board.SerialBoard` on the master/slave ports
   (one board when both sides are on the same port or only `master_port` is given).
 - controller: `server.control.schemes.make_controller(coupling, rate_hz, gains, neutral_c)`.
-- supervisor: `build_supervisor(spec)` — `Supervisor(SafetyLimits(**spec.limits), rate_hz)`.
+- supervisor: `build_supervisor(spec)` — `Supervisor(SafetyLimits(**spec.limits), rate_hz)`
+  (always the real one: the supervisor is not a part to substitute).
+
+The controller, supervisor, display hold and coupling state live in a
+`server.control.session.ControlSession`, which the control process builds from these parts.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from drivers.base import Board
+from server.control.limits import SafetyLimits
+from server.control.supervisor import Supervisor
 
 
 @dataclass(slots=True)
@@ -43,7 +49,6 @@ class LoopSpec:
     limits: dict[str, float] = field(default_factory=dict)
     boards_factory: str = "server.runtime.parts:build_boards"
     controller_factory: str = "server.control.schemes:make_controller"
-    supervisor_factory: str = "server.runtime.parts:build_supervisor"
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -86,13 +91,5 @@ def build_boards(spec: LoopSpec) -> Sequence[Board]:
     return [SerialBoard(ports[0], **kwargs)]
 
 
-def build_supervisor(spec: LoopSpec) -> Any:
-    from server.control.limits import SafetyLimits
-    from server.control.supervisor import Supervisor
-
+def build_supervisor(spec: LoopSpec) -> Supervisor:
     return Supervisor(SafetyLimits(**spec.limits), rate_hz=spec.rate_hz)
-
-
-def build_controller(spec: LoopSpec, coupling: str, gains: Any, neutral_c: float) -> Any:
-    factory = resolve(spec.controller_factory)
-    return factory(coupling, rate_hz=spec.rate_hz, gains=gains, neutral_c=neutral_c)

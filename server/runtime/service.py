@@ -49,11 +49,14 @@ class RuntimeError_(Exception):
 
 
 class CommandFailed(Exception):
-    """The loop refused a command; `status` and `field` say why (for the API's error)."""
+    """A command did not take effect. `reason` says why, as a word the API maps to its answer:
+    the loop's refusals ("invalid_argument", "not_supported", "unknown_command", "internal";
+    server/runtime/commands.py) or this side's ("not_running", "unreachable", "timeout").
+    `field` names the argument at fault, when one is."""
 
-    def __init__(self, message: str, status: int = 422, field: str | None = None) -> None:
+    def __init__(self, message: str, reason: str, field: str | None = None) -> None:
         super().__init__(message)
-        self.status = status
+        self.reason = reason
         self.field = field
 
 
@@ -237,7 +240,7 @@ class Runtime:
     async def command(self, op: str, timeout_s: float = 2.0, **args: Any) -> dict[str, Any]:
         """Send a command; the reply (with the tick it took effect at). Raises CommandFailed."""
         if not self.running or self._sock is None or self._aloop is None:
-            raise CommandFailed("the control loop is not running", status=503)
+            raise CommandFailed("the control loop is not running", "not_running")
         cid = next(self._ids)
         fut: asyncio.Future[dict[str, Any]] = self._aloop.create_future()
         self._pending[cid] = fut
@@ -245,17 +248,17 @@ class Runtime:
             self._sock.send(wire.encode_json("command", {"id": cid, "op": op, "args": args}))
         except OSError as exc:
             self._pending.pop(cid, None)
-            raise CommandFailed(f"the control loop is not reachable: {exc}", status=503) from exc
+            raise CommandFailed(f"the control loop is not reachable: {exc}", "unreachable") from exc
         try:
             reply = await asyncio.wait_for(fut, timeout_s)
         except TimeoutError as exc:
             self._pending.pop(cid, None)
-            raise CommandFailed("the control loop did not answer in time", status=504) from exc
+            raise CommandFailed("the control loop did not answer in time", "timeout") from exc
         except RuntimeError_ as exc:
-            raise CommandFailed(str(exc), status=503) from exc
+            raise CommandFailed(str(exc), "not_running") from exc
         if not reply.get("ok"):
             raise CommandFailed(
-                str(reply.get("error")), int(reply.get("status") or 422), reply.get("field")
+                str(reply.get("error")), str(reply.get("reason") or "internal"), reply.get("field")
             )
         return reply
 

@@ -7,9 +7,10 @@ from __future__ import annotations
 import pytest
 
 from drivers.base import DriveMode, Side
+from drivers.sim.board import SimBoard
 from server.control.loop import ControlLoop, OverrunWatch
+from server.control.schemes import make_controller
 from server.control.supervisor import Supervisor
-from tests.server.runtime.standins import StandinBoard, StandinController
 
 RATE_HZ = 1000.0
 
@@ -58,11 +59,16 @@ def test_bad_rate_is_refused() -> None:
         OverrunWatch(0.0)
 
 
-def _loop() -> tuple[ControlLoop, StandinBoard, Supervisor]:
-    board = StandinBoard()
+def _controller():  # type: ignore[no-untyped-def]
+    # neutral 30 C with the display at 32 C: the drive is on from the first tick
+    return make_controller("flux-flux", rate_hz=RATE_HZ, neutral_c=30.0)
+
+
+def _loop() -> tuple[ControlLoop, SimBoard, Supervisor]:
+    board = SimBoard()
     board.connect()
     sup = Supervisor(rate_hz=RATE_HZ)
-    return ControlLoop([board], StandinController(0.2), sup, rate_hz=RATE_HZ), board, sup
+    return ControlLoop([board], _controller(), sup, rate_hz=RATE_HZ), board, sup
 
 
 def test_persistent_overrun_latches_loop_overrun_through_the_supervisor() -> None:
@@ -71,14 +77,14 @@ def test_persistent_overrun_latches_loop_overrun_through_the_supervisor() -> Non
     for _ in range(200):
         loop.tick(t, t - 1.0, 20.0)
         t += 1e-3
-    assert sup.faults == [] and board.cmd[Side.MASTER].mode is DriveMode.CURRENT
+    assert sup.faults == [] and board.commands[Side.MASTER].mode is DriveMode.CURRENT
     sup.pop_events()
     for _ in range(300):  # each tick 4 ms after the last, started 3.5 ms late
         loop.tick(t, t - 1.0, 3500.0)
         t += 4e-3
     assert sup.faults == ["loop_overrun"]
-    assert board.cmd[Side.MASTER].mode is DriveMode.OFF
-    assert board.cmd[Side.SLAVE].mode is DriveMode.OFF
+    assert board.commands[Side.MASTER].mode is DriveMode.OFF
+    assert board.commands[Side.SLAVE].mode is DriveMode.OFF
     events = [e for e in sup.pop_events() if e.kind == "trip"]
     assert len(events) == 1  # latched: one event, not one per tick
     ev = events[0]
@@ -93,14 +99,14 @@ def test_persistent_overrun_latches_loop_overrun_through_the_supervisor() -> Non
         loop.tick(t, t - 1.0, 20.0)
     assert sup.reset() and sup.faults == []
     loop.tick(t + 1e-3, t, 20.0)
-    assert board.cmd[Side.MASTER].mode is DriveMode.CURRENT
+    assert board.commands[Side.MASTER].mode is DriveMode.CURRENT
 
 
 def test_without_a_rate_the_loop_has_no_rule() -> None:
-    board = StandinBoard()
+    board = SimBoard()
     board.connect()
     sup = Supervisor(rate_hz=RATE_HZ)
-    loop = ControlLoop([board], StandinController(0.2), sup)
+    loop = ControlLoop([board], _controller(), sup)
     assert loop.overrun is None
     for k in range(500):
         loop.tick(1.0 + 4e-3 * k, 4e-3 * k, 3500.0)

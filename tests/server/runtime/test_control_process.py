@@ -14,17 +14,17 @@ import pytest
 from server.runtime import wire
 from server.runtime.parts import LoopSpec
 from server.runtime.service import CommandFailed, Runtime, RuntimeError_
-from tests.server.runtime.standins import FACTORIES
 
 
 def spec(**kw: object) -> LoopSpec:
-    return LoopSpec(rate_hz=500.0, realtime=False, **{**FACTORIES, **kw})  # type: ignore[arg-type]
+    return LoopSpec(rate_hz=500.0, realtime=False, **kw)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("runner", ["process", "thread"])
 def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
     async def scenario() -> None:
-        rt = Runtime(spec(coupling="flux-flux"), runner=runner, history_s=5.0)
+        # neutral 30 C with the display at 32 C: the drive is on until the e-stop
+        rt = Runtime(spec(coupling="flux-flux", neutral_c=30.0), runner=runner, history_s=5.0)
         seen: list[np.ndarray] = []
         rt.sample_listeners.append(seen.append)
         await rt.start()
@@ -33,7 +33,8 @@ def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
                 await asyncio.sleep(0.01)
             reply = await rt.command("estop", reason="test")
             assert reply["ok"] and reply["safety"]["state"] == "estop"
-            while rt.samples_received == 0 or np.concatenate(seen)[-1, -1] < reply["tick"] + 2:
+            k_tick = rt.columns.index("tick")
+            while rt.samples_received == 0 or np.concatenate(seen)[-1, k_tick] < reply["tick"] + 2:
                 await asyncio.sleep(0.01)
             data = np.concatenate(seen)
             cols = rt.columns
@@ -43,10 +44,10 @@ def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
             assert np.all(drive[tick >= reply["tick"]] == 0.0)
             with pytest.raises(CommandFailed) as err:
                 await rt.command("set_control", coupling="telepathy")
-            assert err.value.status == 422 and err.value.field == "coupling"
+            assert err.value.reason == "invalid_argument" and err.value.field == "coupling"
             with pytest.raises(CommandFailed) as err:
                 await rt.command("no_such_op")
-            assert err.value.status == 400
+            assert err.value.reason == "unknown_command"
             assert (await rt.command("reset"))["reset"] is True
         finally:
             await rt.stop()
@@ -82,12 +83,7 @@ def test_the_loop_ends_by_itself_when_the_server_is_gone() -> None:
 
 def test_a_board_that_cannot_connect_fails_the_start_with_its_error() -> None:
     async def scenario() -> None:
-        rt = Runtime(
-            spec(
-                master_port="/dev/does-not-exist",
-                boards_factory="server.runtime.parts:build_boards",
-            )
-        )
+        rt = Runtime(spec(master_port="/dev/does-not-exist"))
         with pytest.raises(RuntimeError_, match="could not start"):
             await rt.start()
         await rt.stop()

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pytest
 
-from drivers.base import DriveCommand, DriveMode, Side
+from drivers.base import BoardInfo, ChannelReading, DriveCommand, DriveMode, Side
+from drivers.sim.board import SimBoard
 from server.control.loop import BASE_COLUMNS, ControlLoop, LatencyStats, run_periodic
-from tests.server.runtime.standins import StandinBoard, StandinController, StandinSupervisor
+from server.control.schemes import make_controller
+from server.control.supervisor import Supervisor
+
+
+def _controller():  # type: ignore[no-untyped-def]
+    # neutral 30 C with the display at 32 C: the drive is on from the first tick
+    return make_controller("flux-flux", rate_hz=1000.0, neutral_c=30.0)
 
 
 class FakeClock:
@@ -102,50 +111,59 @@ def test_latency_stats_before_any_tick_are_nan() -> None:
 
 
 def test_a_tick_reads_controls_filters_and_commands() -> None:
-    board = StandinBoard()
+    board = SimBoard()
     board.connect()
-    ctl = StandinController(0.5)
-    sup = StandinSupervisor()
-    loop = ControlLoop([board], ctl, sup)
+    sup = Supervisor(rate_hz=1000.0)
+    loop = ControlLoop([board], _controller(), sup)
     row = dict(zip(loop.columns, loop.tick(1.0, 0.0, 12.0), strict=True))
     assert loop.columns == BASE_COLUMNS
-    assert board.cmd[Side.MASTER] == DriveCommand.current(0.5)
-    assert board.cmd[Side.SLAVE] == DriveCommand.current(-0.5)
-    assert row["cmd_master_a"] == 0.5 and row["cmd_slave_a"] == -0.5 and row["drive_on"] == 1.0
-    assert row["T_display_c"] == 30.0 and row["lateness_us"] == 12.0 and row["tick"] == 1.0
+    sent = loop.last_commands
+    assert board.commands[Side.MASTER] == sent[Side.MASTER]  # what the supervisor let through
+    assert board.commands[Side.SLAVE] == sent[Side.SLAVE]
+    assert sent[Side.MASTER].mode is DriveMode.CURRENT and sent[Side.MASTER].value > 0.0  # cools
+    assert row["cmd_master_a"] == sent[Side.MASTER].value
+    assert row["cmd_slave_a"] == sent[Side.SLAVE].value and row["drive_on"] == 1.0
+    assert row["T_display_c"] == loop.last_readings[Side.MASTER].face_temp_c
+    assert row["lateness_us"] == 12.0 and row["tick"] == 1.0
     sup.estop("test")
     row = dict(zip(loop.columns, loop.tick(1.001, 0.001, 0.0), strict=True))
     assert row["drive_on"] == 0.0 and row["cmd_master_a"] == 0.0
-    assert (
-        board.cmd[Side.MASTER].mode is DriveMode.OFF and board.cmd[Side.SLAVE].mode is DriveMode.OFF
-    )
+    assert board.commands[Side.MASTER].mode is DriveMode.OFF
+    assert board.commands[Side.SLAVE].mode is DriveMode.OFF
 
 
-class OneSide(StandinBoard):
+class OneSide(SimBoard):
+    """The simulator seen through one side only, as a one-channel board reports itself."""
+
     def __init__(self, side: Side) -> None:
         super().__init__()
-        from drivers.base import BoardInfo
-
-        self.info = BoardInfo(f"one-{side}", 1, (side,), {side: self.info.limits[side]})
         self.side = side
+        self._one = BoardInfo(f"one-{side}", 1, (side,), {side: super().info.limits[side]})
         self.calls: list[set[Side]] = []
 
-    def read(self, now_s):  # type: ignore[no-untyped-def]
+    @property
+    def info(self) -> BoardInfo:
+        return self._one
+
+    def read(self, now_s: float) -> Mapping[Side, ChannelReading]:
         return {self.side: super().read(now_s)[self.side]}
 
-    def command(self, commands):  # type: ignore[no-untyped-def]
+    def command(self, commands: Mapping[Side, DriveCommand]) -> None:
         self.calls.append(set(commands))
         super().command(commands)
 
 
 def test_two_one_sided_boards_each_get_their_side_only() -> None:
     master, slave = OneSide(Side.MASTER), OneSide(Side.SLAVE)
-    loop = ControlLoop([master, slave], StandinController(0.5), StandinSupervisor())
+    for board in (master, slave):
+        board.connect()
+    loop = ControlLoop([master, slave], _controller(), Supervisor(rate_hz=1000.0))
     loop.tick(1.0, 0.0, 0.0)
     assert master.calls == [{Side.MASTER}] and slave.calls == [{Side.SLAVE}]
-    assert slave.cmd[Side.SLAVE] == DriveCommand.current(-0.5)
+    assert slave.commands[Side.SLAVE] == loop.last_commands[Side.SLAVE]
+    assert master.commands[Side.MASTER] == loop.last_commands[Side.MASTER]
 
 
 def test_a_missing_side_is_refused() -> None:
     with pytest.raises(ValueError, match="slave"):
-        ControlLoop([OneSide(Side.MASTER)], StandinController(0.0), StandinSupervisor())
+        ControlLoop([OneSide(Side.MASTER)], _controller(), Supervisor(rate_hz=1000.0))
