@@ -28,6 +28,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from server import __version__
+from server.api import errors as api_errors
 from server.api.auth import install_log_redaction, load_or_create_token
 from server.runtime.parts import LoopSpec, resolve
 from server.runtime.service import Runtime
@@ -201,6 +202,7 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
     app.state.runtime = None
     app.state.recorder = None
     app.state.identifier = None
+    api_errors.install(app)
     for name in ROUTERS:
         app.include_router(importlib.import_module(name).router)
     return app

@@ -36,7 +36,7 @@ from server.api.auth import is_experimenter
 from server.api.deps import Experimenter, RuntimeDep
 from server.api.subject import live_session_for_code
 from server.control.limits import FIELDS, LimitsError, SafetyLimits, check_neutral
-from server.runtime.service import CommandFailed, Runtime
+from server.runtime.service import Runtime
 from server.settings import KNOWN_COUPLINGS
 
 router = APIRouter(tags=["control"])
@@ -69,26 +69,9 @@ def _unprocessable(field: str | None, message: str) -> HTTPException:
     return HTTPException(422, detail=[{"loc": loc, "msg": message, "type": "value_error"}])
 
 
-#: The HTTP answer to each reason a command fails for (server/runtime/service.py CommandFailed).
-COMMAND_STATUS = {
-    "invalid_argument": 422,
-    "not_supported": 409,
-    "unknown_command": 400,
-    "internal": 500,
-    "not_running": 503,
-    "unreachable": 503,
-    "timeout": 504,
-}
-
-
 async def _send(runtime: Runtime, op: str, **args: Any) -> dict[str, Any]:
-    try:
-        reply = await runtime.command(op, **args)
-    except CommandFailed as exc:
-        status = COMMAND_STATUS.get(exc.reason, 500)
-        if status == 422:
-            raise _unprocessable(exc.field, str(exc)) from exc
-        raise HTTPException(status, detail=str(exc)) from exc
+    """The loop's reply; a refusal propagates to server.api.errors (the status codes)."""
+    reply = await runtime.command(op, **args)
     reply.pop("id", None)
     return reply
 

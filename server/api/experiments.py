@@ -42,7 +42,6 @@ from server.api.experiment_schemas import (
 )
 from server.experiments.definitions import _ADAPTER, DefinitionError, load_definition
 from server.experiments.report import session_report, trial_transparency
-from server.experiments.runner import RunnerError
 from server.experiments.service import JOIN_TTL, ExperimentService, new_join_code
 from server.experiments.station import RuntimeStation
 from server.states import SessionState
@@ -106,10 +105,6 @@ def get_service(conn: HTTPConnection) -> ExperimentService:
 
 Factory = Annotated[sessionmaker[Session], Depends(get_factory)]
 Service = Annotated[ExperimentService, Depends(get_service)]
-
-
-def _http(exc: RunnerError) -> HTTPException:
-    return HTTPException(exc.status, str(exc))
 
 
 def _get(db: Session, model: Any, ident: int, what: str) -> Any:
@@ -404,10 +399,7 @@ def get_report(session_id: int, _: Experimenter, factory: Factory) -> dict[str, 
 # -- trial control ------------------------------------------------------------------------------
 @router.post("/sessions/{session_id}/start")
 async def start_session(session_id: int, _: Experimenter, service: Service) -> dict[str, Any]:
-    try:
-        runner = await service.start(session_id)
-    except RunnerError as exc:
-        raise _http(exc) from exc
+    runner = await service.start(session_id)
     return runner.snapshot()
 
 
@@ -415,11 +407,8 @@ async def start_session(session_id: int, _: Experimenter, service: Service) -> d
 async def abort_session(
     session_id: int, _: Experimenter, service: Service, body: AbortIn | None = None
 ) -> dict[str, Any]:
-    try:
-        runner = service.runner(session_id)
-        await runner.abort((body or AbortIn()).reason)
-    except RunnerError as exc:
-        raise _http(exc) from exc
+    runner = service.runner(session_id)
+    await runner.abort((body or AbortIn()).reason)
     return runner.snapshot()
 
 
@@ -428,22 +417,16 @@ async def answer_for_subject(
     session_id: int, body: ExperimenterAnswer, _: Experimenter, service: Service
 ) -> dict[str, Any]:
     """The experimenter enters the subject's (spoken) answer."""
-    try:
-        runner = service.runner(session_id)
-        return await runner.answer(
-            body.answer, value=body.value, confidence=body.confidence, source="experimenter"
-        )
-    except RunnerError as exc:
-        raise _http(exc) from exc
+    runner = service.runner(session_id)
+    return await runner.answer(
+        body.answer, value=body.value, confidence=body.confidence, source="experimenter"
+    )
 
 
 def _action_route(action: str, doc: str) -> None:
     async def route(session_id: int, _: Experimenter, service: Service) -> dict[str, Any]:
-        try:
-            runner = service.runner(session_id)
-            await getattr(runner, action)()
-        except RunnerError as exc:
-            raise _http(exc) from exc
+        runner = service.runner(session_id)
+        await getattr(runner, action)()
         return runner.snapshot()
 
     route.__name__ = f"{action}_session"
@@ -460,10 +443,7 @@ _action_route("repeat", "Abandon the current trial (before its answer) and prese
 
 @router.get("/sessions/{session_id}/live")
 def live(session_id: int, _: Experimenter, service: Service) -> dict[str, Any]:
-    try:
-        return service.runner(session_id).snapshot()
-    except RunnerError as exc:
-        raise _http(exc) from exc
+    return service.runner(session_id).snapshot()
 
 
 # -- exports ----------------------------------------------------------------------------------

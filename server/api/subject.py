@@ -25,15 +25,18 @@ from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconn
 from pydantic import ValidationError
 from starlette.requests import HTTPConnection
 
+from server.api.errors import answer as answer_error
 from server.api.experiment_schemas import SubjectAnswer, SubjectMessage
 from server.api.experiments import Service, get_service
+from server.errors import TelethermError
+from server.experiments.errors import ExperimentError
 from server.experiments.hub import SubjectChannel
-from server.experiments.runner import RunnerError
 from server.experiments.service import ExperimentService
+from server.states import LIVE_SESSION_STATES, SessionState
 
 router = APIRouter(tags=["subject"])
 #: Session states in which a join code gives its subject the e-stop (server/api/control.py).
-LIVE_STATES = frozenset({"created", "running", "paused"})
+LIVE_STATES = frozenset({SessionState.CREATED, *LIVE_SESSION_STATES})
 WAITING: dict[str, Any] = {"type": "wait", "version": 0, "message": "please wait"}
 DONE: dict[str, Any] = {"type": "done", "version": 0, "message": "the session has ended"}
 
@@ -48,7 +51,7 @@ def live_session_for_code(conn: HTTPConnection, code: str | None) -> int | None:
         return None
     try:
         session_id = service.channel_for_code(code)[0]
-    except RunnerError:
+    except ExperimentError:
         return None
     from server.storage.models import ExperimentSession
 
@@ -58,20 +61,12 @@ def live_session_for_code(conn: HTTPConnection, code: str | None) -> int | None:
     return session_id if live else None
 
 
-def _channel(service: ExperimentService, code: str) -> tuple[int, SubjectChannel | None]:
-    try:
-        return service.channel_for_code(code)
-    except RunnerError as exc:
-        raise HTTPException(exc.status, str(exc)) from exc
-
-
 def _message(
     service: ExperimentService, session_id: int, channel: SubjectChannel | None
 ) -> dict[str, Any]:
     if channel is not None:
         raw = channel.message
     else:
-        from server.states import SessionState
         from server.storage.models import ExperimentSession
 
         with service.factory() as db:
@@ -83,7 +78,7 @@ def _message(
 
 @router.get("/api/subject/{code}", response_model=SubjectMessage, response_model_exclude_none=True)
 def current(code: str, service: Service) -> dict[str, Any]:
-    session_id, channel = _channel(service, code)
+    session_id, channel = service.channel_for_code(code)
     return _message(service, session_id, channel)
 
 
@@ -96,12 +91,12 @@ async def next_message(
     after: int = Query(default=0, ge=0),
     timeout: float = Query(default=25.0, gt=0, le=60),
 ) -> dict[str, Any]:
-    session_id, channel = _channel(service, code)
+    session_id, channel = service.channel_for_code(code)
     if channel is not None:
         await channel.wait_change(after, timeout)
     else:
         await asyncio.sleep(min(timeout, 1.0))  # not started yet: poll gently
-        session_id, channel = _channel(service, code)
+        session_id, channel = service.channel_for_code(code)
     return _message(service, session_id, channel)
 
 
@@ -111,19 +106,16 @@ async def answer(code: str, body: SubjectAnswer, service: Service) -> dict[str, 
 
 
 async def _answer(service: ExperimentService, code: str, body: SubjectAnswer) -> dict[str, Any]:
-    session_id, channel = _channel(service, code)
+    session_id, channel = service.channel_for_code(code)
     runner = service.runners.get(session_id)
     if runner is None or channel is None:
         raise HTTPException(409, "no prompt is open")
-    try:
-        await runner.answer(
-            body.answer,
-            prompt_id=body.prompt_id,
-            reaction_time_s=body.reaction_time_s,
-            confidence=body.confidence,
-        )
-    except RunnerError as exc:
-        raise HTTPException(exc.status, str(exc)) from exc
+    await runner.answer(
+        body.answer,
+        prompt_id=body.prompt_id,
+        reaction_time_s=body.reaction_time_s,
+        confidence=body.confidence,
+    )
     return {"accepted": True}
 
 
@@ -132,7 +124,7 @@ async def subject_ws(websocket: WebSocket, code: str) -> None:
     service = get_service(websocket)
     try:
         session_id, channel = service.channel_for_code(code)
-    except RunnerError:
+    except ExperimentError:
         await websocket.close(code=4404, reason="unknown or expired join code")
         return
     await websocket.accept()
@@ -142,7 +134,7 @@ async def subject_ws(websocket: WebSocket, code: str) -> None:
         nonlocal sent, session_id, channel
         while True:
             if channel is None:
-                with contextlib.suppress(RunnerError):
+                with contextlib.suppress(ExperimentError):
                     session_id, channel = service.channel_for_code(code)
             msg = _message(service, session_id, channel)
             if msg["version"] != sent or (channel is None and msg["type"] == "done"):
@@ -183,6 +175,11 @@ async def subject_ws(websocket: WebSocket, code: str) -> None:
                 await websocket.send_json(
                     {"type": "error", "status": exc.status_code, "detail": exc.detail}
                 )
+            except TelethermError as exc:
+                found = answer_error(exc)
+                if found is None:
+                    raise
+                await websocket.send_json({"type": "error", "status": found[0], "detail": found[1]})
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:

@@ -28,6 +28,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
+from server.experiments.errors import ExperimentError
 from server.experiments.quest import DEFAULT_DIM, Quest, QuestError
 from server.experiments.staircase import Staircase
 from server.experiments.stimuli import (
@@ -58,7 +59,7 @@ DISPLAY_MAX_C = 43.0
 _YAML_LOADER: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
-class DefinitionError(ValueError):
+class DefinitionError(ExperimentError, ValueError):
     """A protocol definition that does not validate; `errors` lists each problem."""
 
     def __init__(self, message: str, errors: list[dict[str, Any]] | None = None) -> None:

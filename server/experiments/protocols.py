@@ -35,6 +35,7 @@ from server.experiments.definitions import (
     SameDifferentDefinition,
     StaircaseDefinition,
 )
+from server.experiments.errors import ExperimentError
 from server.experiments.plan import (
     AnyStimulus,
     PlannedTrial,
@@ -58,7 +59,7 @@ class ProtocolStatus(StrEnum):
     FINISHED = "finished"
 
 
-class ProtocolError(Exception):
+class ProtocolError(ExperimentError):
     """A response or skip for a trial that is not the outstanding one."""
 
 

@@ -59,11 +59,13 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from server.experiments.errors import ExperimentError
+
 #: The grid's size when `range` is not given, in grains (PsychoPy QuestObject: `dim = 500`).
 DEFAULT_DIM = 500
 
 
-class QuestError(Exception):
+class QuestError(ExperimentError):
     """QUEST used out of order or with impossible parameters."""
 
 

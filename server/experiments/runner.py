@@ -14,7 +14,8 @@ save every trial as it ends, through one writer; here every transition and every
 Every path ends in a terminal state (bluesky#1012): an exception in the ticker aborts the
 session (reason logged as an event) and `close()` always runs the station's teardown.
 Experimenter actions: start, pause, resume, confirm, repeat, skip, abort, answer (on the
-subject's behalf). Anything out of order raises `RunnerError` (the API's 409).
+subject's behalf). Anything out of order raises `server.experiments.errors.Conflict`, a bad
+value `InvalidArgument`, a failed station step `StationFailed` (the session is aborted).
 """
 
 from __future__ import annotations
@@ -30,24 +31,17 @@ from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
 
+from server.experiments.errors import Conflict, InvalidArgument, StationFailed
 from server.experiments.hub import SubjectChannel
 from server.experiments.plan import PlannedTrial
 from server.experiments.protocols import ExperimentProtocol, ProtocolStatus
 from server.experiments.station import Station, StationError
-from server.experiments.trial import Effect, TrialError, TrialMachine
+from server.experiments.trial import Effect, TrialMachine
 from server.states import SessionState, TrialState
 from server.storage.models import Block, Event, ExperimentSession, Response, Trial, utcnow
 
 log = logging.getLogger("teletherm.experiments")
 MetricsFn = Callable[[sessionmaker[Session], int], dict[str, Any]]
-
-
-class RunnerError(Exception):
-    """An action the session cannot take now (HTTP 409), or a bad value (`status` 422)."""
-
-    def __init__(self, message: str, status: int = 409) -> None:
-        super().__init__(message)
-        self.status = status
 
 
 class SessionRunner:
@@ -98,7 +92,7 @@ class SessionRunner:
     async def start(self) -> None:
         async with self._lock:
             if self.state is not SessionState.CREATED:
-                raise RunnerError(f"session is {self.state.value}, not created")
+                raise Conflict(f"session is {self.state.value}, not created")
             self.state = SessionState.RUNNING
             now = self.clock_ns()
             with self.factory() as db, db.begin():
@@ -118,7 +112,7 @@ class SessionRunner:
     async def _set_live(self, to: SessionState, action: str, allowed: set[SessionState]) -> None:
         async with self._lock:
             if self.state not in allowed:
-                raise RunnerError(f"cannot {action} a session that is {self.state.value}")
+                raise Conflict(f"cannot {action} a session that is {self.state.value}")
             self.state = to
             now = self.clock_ns()
             with self.factory() as db, db.begin():
@@ -129,10 +123,7 @@ class SessionRunner:
         """The experimenter placed the physical object the console asked for."""
         async with self._lock:
             m = self._live_machine()
-            try:
-                effects = m.confirm(self.clock_ns())
-            except TrialError as exc:
-                raise RunnerError(str(exc)) from exc
+            effects = m.confirm(self.clock_ns())
             self._action("confirm")
             await self._guarded(self._apply(effects))
 
@@ -148,7 +139,7 @@ class SessionRunner:
         async with self._lock:
             m = self._live_machine()
             if m.answer is not None:
-                raise RunnerError("the trial is answered; its answer stays")
+                raise Conflict("the trial is answered; its answer stays")
             assert self.trial_id is not None
             self._repeat = (m.plan, self.trial_id)
             self._action("repeat")
@@ -158,7 +149,7 @@ class SessionRunner:
     async def abort(self, reason: str = "aborted by the experimenter") -> None:
         async with self._lock:
             if self.state not in (SessionState.RUNNING, SessionState.PAUSED, SessionState.CREATED):
-                raise RunnerError(f"session is already {self.state.value}")
+                raise Conflict(f"session is already {self.state.value}")
             self._action("abort", reason)
             await self._end_session(SessionState.ABORTED, reason)
 
@@ -186,19 +177,16 @@ class SessionRunner:
         async with self._lock:
             m = self._live_machine()
             if source == "subject" and (prompt_id is None or prompt_id != self.prompt_id):
-                raise RunnerError("this prompt is no longer open")
+                raise Conflict("this prompt is no longer open")
             scale = m.plan.confidence
             if confidence is not None and (
                 scale is None or not scale.min <= confidence <= scale.max
             ):
-                raise RunnerError("confidence outside the protocol's scale", status=422)
+                raise InvalidArgument("confidence outside the protocol's scale")
             if reaction_time_s is not None and not 0 <= reaction_time_s < 3600:
-                raise RunnerError("reaction_time_s must be in [0, 3600)", status=422)
+                raise InvalidArgument("reaction_time_s must be in [0, 3600)")
             now = self.clock_ns()
-            try:
-                effects = m.answer_given(answer, now, value)
-            except TrialError as exc:
-                raise RunnerError(str(exc), status=422 if "choices" in str(exc) else 409) from exc
+            effects = m.answer_given(answer, now, value)
             given = m.answer
             assert given is not None and self.trial_id is not None
             correct = self.protocol.record_response(m.plan.key, answer, given.value)
@@ -286,7 +274,7 @@ class SessionRunner:
         except StationError as exc:
             self.error = str(exc)
             await self._end_session(SessionState.ABORTED, f"station: {exc}")
-            raise RunnerError(f"station failed: {exc}", status=503) from exc
+            raise StationFailed(f"station failed: {exc}") from exc
 
     async def _after_trial(self) -> None:
         m = self.machine
@@ -506,9 +494,9 @@ class SessionRunner:
 
     def _live_machine(self) -> TrialMachine:
         if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
-            raise RunnerError(f"session is {self.state.value}")
+            raise Conflict(f"session is {self.state.value}")
         if self.machine is None or self.machine.done:
-            raise RunnerError("no trial is running")
+            raise Conflict("no trial is running")
         return self.machine
 
     # -- the end --------------------------------------------------------------------------------

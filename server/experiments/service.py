@@ -23,9 +23,10 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from server.experiments.definitions import load_definition
+from server.experiments.errors import Conflict, NotFound
 from server.experiments.hub import SubjectChannel
 from server.experiments.protocols import ExperimentProtocol
-from server.experiments.runner import MetricsFn, RunnerError, SessionRunner
+from server.experiments.runner import MetricsFn, SessionRunner
 from server.experiments.station import Station
 from server.states import SessionState
 from server.storage.models import ExperimentSession, Protocol, utcnow
@@ -73,19 +74,19 @@ class ExperimentService:
     def runner(self, session_id: int) -> SessionRunner:
         runner = self.runners.get(session_id)
         if runner is None:
-            raise RunnerError(f"session {session_id} is not running on this server")
+            raise Conflict(f"session {session_id} is not running on this server")
         return runner
 
     async def start(self, session_id: int) -> SessionRunner:
         live = self.active()
         if live is not None:
-            raise RunnerError(f"session {live.session_id} is running; one at a time per station")
+            raise Conflict(f"session {live.session_id} is running; one at a time per station")
         with self.factory() as db, db.begin():
             row = db.get(ExperimentSession, session_id)
             if row is None:
-                raise RunnerError(f"no session {session_id}", status=404)
+                raise NotFound(f"no session {session_id}")
             if row.state != SessionState.CREATED.value:
-                raise RunnerError(f"session {session_id} is {row.state}; create a new session")
+                raise Conflict(f"session {session_id} is {row.state}; create a new session")
             proto = db.get_one(Protocol, row.protocol_id)
             proto.locked = True  # immutable from its first use
             definition = load_definition(proto.definition)
@@ -106,19 +107,19 @@ class ExperimentService:
         return runner
 
     def channel_for_code(self, code: str) -> tuple[int, SubjectChannel | None]:
-        """(session id, its channel or None when not running); RunnerError 404 when invalid."""
+        """(session id, its channel or None when not running); NotFound when invalid."""
         code = normalise_code(code)
         if len(code) != JOIN_LENGTH or any(c not in JOIN_ALPHABET for c in code):
-            raise RunnerError("unknown or expired join code", status=404)
+            raise NotFound("unknown or expired join code")
         with self.factory() as db:
             row = db.scalars(
                 select(ExperimentSession).where(ExperimentSession.join_code == code)
             ).one_or_none()
             if row is None:
-                raise RunnerError("unknown or expired join code", status=404)
+                raise NotFound("unknown or expired join code")
             expires = row.join_expires_at
             if expires is not None and expires < utcnow():
-                raise RunnerError("unknown or expired join code", status=404)
+                raise NotFound("unknown or expired join code")
             session_id = row.id
         runner = self.runners.get(session_id)
         return session_id, None if runner is None else runner.channel

@@ -31,10 +31,12 @@ import random
 from dataclasses import dataclass, field
 from typing import Literal
 
+from server.experiments.errors import ExperimentError
+
 StepType = Literal["lin", "log", "db"]
 
 
-class StaircaseError(Exception):
+class StaircaseError(ExperimentError):
     """A staircase was used out of order (a response without a pending trial...)."""
 
 

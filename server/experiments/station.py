@@ -21,14 +21,15 @@ import logging
 from typing import Any, Protocol
 
 from drivers.sim.materials import MATERIALS
+from server.experiments.errors import ExperimentError
 from server.experiments.stimuli import VirtualStimulus
-from server.runtime.service import CommandFailed
+from server.runtime.errors import LoopTimedOut
 
 log = logging.getLogger("teletherm.experiments")
 RETRIES = 3
 
 
-class StationError(Exception):
+class StationError(ExperimentError):
     """The station refused or failed an action the trial needs."""
 
 
@@ -93,11 +94,12 @@ class RuntimeStation:
                     op, timeout_s=self.timeout_s, **args
                 )
                 return reply
-            except Exception as exc:  # CommandFailed and friends: one error for the runner
-                timed_out = isinstance(exc, CommandFailed) and exc.reason == "timeout"
-                if timed_out and attempt + 1 < RETRIES:
+            except LoopTimedOut as exc:
+                if attempt + 1 < RETRIES:
                     log.warning("%s: no reply from the loop, retrying", op)
                     continue
+                raise StationError(f"{op}: {exc}") from exc
+            except Exception as exc:  # refused, loop down, anything: one error for the runner
                 raise StationError(f"{op}: {exc}") from exc
         raise StationError(f"{op}: no reply")  # pragma: no cover (the loop above returns)
 
@@ -112,11 +114,10 @@ class RuntimeStation:
         await self._command("release")
 
     async def declare_object_temperature(self, temp_c: float | None) -> None:
-        declare = getattr(self.identifier, "declare_object_temperature", None)
-        if declare is None:
+        if self.identifier is None:  # identification is off
             return
         try:
-            declare(temp_c)
+            self.identifier.declare_object_temperature(temp_c)
         except Exception as exc:  # a bad value or a closed identifier must not stop a trial
             log.warning("object temperature %r not declared to the identifier: %s", temp_c, exc)
 

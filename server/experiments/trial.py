@@ -20,7 +20,8 @@ or the cut-off; INTER_TRIAL returns to baseline at the return rate, then waits `
 Terminal states: COMPLETE, SKIPPED, ABORTED (also used for "repeat": the runner re-presents).
 Any event in a state that does not expect it is ignored and returns no effects (a late contact
 bounce, a double click), except `answer` outside RESPONSE/ramp-STIMULUS, which raises
-`TrialError` so the API can answer 409 and nothing is silently lost.
+`TrialError` (a Conflict), and an answer that is not a choice (InvalidArgument), so that the
+API can say so and nothing is silently lost.
 """
 
 from __future__ import annotations
@@ -28,13 +29,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.experiments.errors import Conflict, InvalidArgument
 from server.experiments.plan import PlannedTrial
 from server.states import TERMINAL_TRIAL_STATES, TrialState
 
 NS = 1_000_000_000
 
 
-class TrialError(Exception):
+class TrialError(Conflict):
     """An action the trial cannot take in its current state."""
 
 
@@ -158,7 +160,7 @@ class TrialMachine:
         if self.state is not TrialState.RESPONSE and not ramp_stop:
             raise TrialError(f"no answer expected while {self.state.value}")
         if answer not in {c.value for c in self.plan.choices}:
-            raise TrialError(f"answer {answer!r} is not one of the choices")
+            raise InvalidArgument(f"answer {answer!r} is not one of the choices")
         if ramp_stop and value is None:
             value = self._ramp_value_c
         rt = None if self.prompt_ns is None else (now_ns - self.prompt_ns) / NS

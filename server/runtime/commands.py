@@ -15,9 +15,9 @@ because the loop is what touches the hardware):
 - `display_setpoint` {temp_c: float | null}: `session.hold_display`.
 - `stop` {}: handled by the runtime itself (the loop ends).
 
-A refusal raises `CommandRefused` with a `reason` word ("invalid_argument", "not_supported",
-"unknown_command") and the offending `field`; nothing was changed. HTTP codes are the API's
-business (server/api/control.py maps the reasons).
+A refusal raises a `server.runtime.errors.CommandRefused` kind (`BadArgument`,
+`CommandNotSupported`, `UnknownCommand`) with the offending `field`; nothing was changed. Its
+`reason` word names it on the wire; HTTP codes are the API's business (server/api/errors.py).
 """
 
 from __future__ import annotations
@@ -29,18 +29,10 @@ from typing import Any
 from drivers.sim.materials import Material
 from server.control.errors import ControlError, InvalidArgument, NotSupported
 from server.control.session import ControlSession
+from server.runtime.errors import BadArgument, CommandNotSupported, UnknownCommand
 
 Reply = dict[str, Any]
 Op = Callable[[ControlSession, dict[str, Any]], Reply]
-
-
-class CommandRefused(Exception):
-    """A command the loop refused; `reason` says what kind of refusal, `field` which argument."""
-
-    def __init__(self, message: str, reason: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.reason = reason
-        self.field = field
 
 
 def _only(args: Mapping[str, Any], *allowed: str) -> None:
@@ -170,12 +162,10 @@ def apply_command(session: ControlSession, op: str, args: dict[str, Any]) -> Rep
     handler = COMMANDS.get(op)
     if handler is None:
         known = ", ".join(sorted(COMMANDS))
-        raise CommandRefused(f"unknown command {op!r}; known: {known}", "unknown_command", "op")
+        raise UnknownCommand(f"unknown command {op!r}; known: {known}", "op")
     try:
         return handler(session, args)
-    except InvalidArgument as exc:
-        raise CommandRefused(str(exc), "invalid_argument", exc.field) from exc
     except NotSupported as exc:
-        raise CommandRefused(str(exc), "not_supported", exc.field) from exc
-    except ControlError as exc:
-        raise CommandRefused(str(exc), "invalid_argument", exc.field) from exc
+        raise CommandNotSupported(str(exc), exc.field) from exc
+    except ControlError as exc:  # InvalidArgument, and any refusal of no other kind
+        raise BadArgument(str(exc), exc.field) from exc

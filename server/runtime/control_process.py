@@ -41,8 +41,9 @@ from server.control.errors import ControlError
 from server.control.loop import LatencyStats, SchedulerCounters, run_periodic
 from server.control.session import ControlSession
 from server.runtime import wire
-from server.runtime.commands import CommandRefused, apply_command
+from server.runtime.commands import apply_command
 from server.runtime.cpu import CpuWindow
+from server.runtime.errors import BadArgument, CommandCrashed, CommandRefused
 from server.runtime.parts import LoopSpec, build_supervisor, resolve
 
 #: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
@@ -151,14 +152,14 @@ class ControlRuntime:
             else:
                 args = msg.get("args") or {}
                 if not isinstance(args, dict):
-                    raise CommandRefused(
-                        f"args must be an object, got {args!r}", "invalid_argument", "args"
-                    )
+                    raise BadArgument(f"args must be an object, got {args!r}", "args")
                 reply.update(apply_command(self.session, op, args))
         except CommandRefused as exc:
             reply.update(ok=False, error=str(exc), field=exc.field, reason=exc.reason)
         except Exception as exc:  # a bad command must never stop the loop
-            reply.update(ok=False, error=f"{type(exc).__name__}: {exc}", reason="internal")
+            reply.update(
+                ok=False, error=f"{type(exc).__name__}: {exc}", reason=CommandCrashed.reason
+            )
         self._pending_replies.append(reply)
 
     # -- the loop ------------------------------------------------------------------------------

@@ -34,6 +34,7 @@ import numpy as np
 import orjson
 
 from server.runtime import wire
+from server.runtime.errors import CommandRefused, LoopTimedOut, LoopUnavailable
 from server.runtime.fanout import Broadcaster
 from server.runtime.parts import LoopSpec
 from server.runtime.ring import SampleRing
@@ -42,22 +43,6 @@ log = logging.getLogger("teletherm.runtime")
 
 SampleListener = Callable[[np.ndarray], None]
 EventListener = Callable[[dict[str, Any]], None]
-
-
-class RuntimeError_(Exception):
-    """The control loop could not start, or is not running."""
-
-
-class CommandFailed(Exception):
-    """A command did not take effect. `reason` says why, as a word the API maps to its answer:
-    the loop's refusals ("invalid_argument", "not_supported", "unknown_command", "internal";
-    server/runtime/commands.py) or this side's ("not_running", "unreachable", "timeout").
-    `field` names the argument at fault, when one is."""
-
-    def __init__(self, message: str, reason: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.reason = reason
-        self.field = field
 
 
 class Runtime:
@@ -132,14 +117,14 @@ class Runtime:
             )
         except (TimeoutError, OSError) as exc:
             await self._reap(0.5)
-            raise RuntimeError_(f"the control loop did not start: {exc!r}") from exc
+            raise LoopUnavailable(f"the control loop did not start: {exc!r}") from exc
         if not packet:
             await self._reap(2.0)
-            raise RuntimeError_("the control loop exited during start-up")
+            raise LoopUnavailable("the control loop exited during start-up")
         kind, hello = wire.decode(packet, 0)
         if kind != "hello" or "error" in hello:
             await self._reap(2.0)
-            raise RuntimeError_(f"the control loop could not start: {hello.get('error', kind)}")
+            raise LoopUnavailable(f"the control loop could not start: {hello.get('error', kind)}")
         self.hello = hello
         self.columns = tuple(hello["columns"])
         ncols = len(self.columns)
@@ -232,15 +217,17 @@ class Runtime:
                 self._aloop.remove_reader(self._sock.fileno())
         for fut in self._pending.values():
             if not fut.done():
-                fut.set_exception(RuntimeError_(why))
+                fut.set_exception(LoopUnavailable(why))
         self._pending.clear()
         self._on_event({"event": "loop_ended", "reason": why, "bye": self.bye})
 
     # -- command ---------------------------------------------------------------------------------
     async def command(self, op: str, timeout_s: float = 2.0, **args: Any) -> dict[str, Any]:
-        """Send a command; the reply (with the tick it took effect at). Raises CommandFailed."""
+        """Send a command; the reply (with the tick it took effect at).
+
+        Raises LoopUnavailable, LoopTimedOut or the CommandRefused the loop replied with."""
         if not self.running or self._sock is None or self._aloop is None:
-            raise CommandFailed("the control loop is not running", "not_running")
+            raise LoopUnavailable("the control loop is not running")
         cid = next(self._ids)
         fut: asyncio.Future[dict[str, Any]] = self._aloop.create_future()
         self._pending[cid] = fut
@@ -248,18 +235,14 @@ class Runtime:
             self._sock.send(wire.encode_json("command", {"id": cid, "op": op, "args": args}))
         except OSError as exc:
             self._pending.pop(cid, None)
-            raise CommandFailed(f"the control loop is not reachable: {exc}", "unreachable") from exc
+            raise LoopUnavailable(f"the control loop is not reachable: {exc}") from exc
         try:
             reply = await asyncio.wait_for(fut, timeout_s)
         except TimeoutError as exc:
             self._pending.pop(cid, None)
-            raise CommandFailed("the control loop did not answer in time", "timeout") from exc
-        except RuntimeError_ as exc:
-            raise CommandFailed(str(exc), "not_running") from exc
+            raise LoopTimedOut("the control loop did not answer in time") from exc
         if not reply.get("ok"):
-            raise CommandFailed(
-                str(reply.get("error")), str(reply.get("reason") or "internal"), reply.get("field")
-            )
+            raise CommandRefused.from_reply(reply)
         return reply
 
     # -- status ----------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ import httpx
 import pytest
 from fastapi import FastAPI
 
+from server.api import errors as api_errors
 from server.api import experiments as exp_api
 from server.api import subject as subject_api
 from server.experiments.service import ExperimentService
@@ -74,6 +75,7 @@ class AutoContactStation:
 async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
     engine, factory = db.open_database(f"sqlite:///{tmp_path / 'api.db'}")
     app = FastAPI()
+    api_errors.install(app)
     app.state.token = TOKEN
     app.state.session_factory = factory
     service = ExperimentService(factory, lambda: AutoContactStation(service), tick_s=0.005)

@@ -14,8 +14,9 @@ import pytest
 from sqlalchemy import select
 
 from server.experiments.definitions import load_definition
+from server.experiments.errors import Conflict, InvalidArgument, StationFailed
 from server.experiments.protocols import ExperimentProtocol
-from server.experiments.runner import RunnerError, SessionRunner
+from server.experiments.runner import SessionRunner
 from server.experiments.station import StationError
 from server.experiments.trial import NS
 from server.storage import db
@@ -144,7 +145,7 @@ def test_physical_trials_answers_stored_at_once(tmp_path: Path) -> None:
         factory, runner = setup(tmp_path, PHYS, station, clock)
         await runner.start()
         assert "block" in (runner.instruction or "") and runner.awaiting_confirm
-        with pytest.raises(RunnerError):
+        with pytest.raises(Conflict):
             await runner.answer("1", prompt_id="nope")  # no prompt yet
         await through_intervals(runner, clock, physical=True)
         msg = runner.channel.message
@@ -157,7 +158,7 @@ def test_physical_trials_answers_stored_at_once(tmp_path: Path) -> None:
             "trial_number",
             "version",
         }
-        with pytest.raises(RunnerError):
+        with pytest.raises(Conflict):
             await runner.answer("1", prompt_id="stale")
         clock.advance(0.4)
         await runner.answer("2", prompt_id=msg["prompt_id"], reaction_time_s=0.35)
@@ -165,7 +166,7 @@ def test_physical_trials_answers_stored_at_once(tmp_path: Path) -> None:
             resp = s.scalars(select(Response)).one()
             assert resp.answer == "2" and resp.reaction_time_s == 0.35
             assert resp.server_reaction_time_s == pytest.approx(0.4)
-        with pytest.raises(RunnerError):
+        with pytest.raises(Conflict):
             await runner.answer("1", prompt_id=msg["prompt_id"])  # never overwritten
         clock.advance(1.0)
         await runner.tick()  # ITI over -> trial 2
@@ -201,14 +202,14 @@ def test_virtual_skip_repeat_pause_abort(tmp_path: Path) -> None:
         await runner.on_contact(True)
         clock.advance(1.0)
         await runner.tick()
-        with pytest.raises(RunnerError, match="scale"):
+        with pytest.raises(InvalidArgument, match="scale"):
             await runner.answer("metal", prompt_id=runner.prompt_id, confidence=9)
-        with pytest.raises(RunnerError, match="choices"):
+        with pytest.raises(InvalidArgument, match="choices"):
             await runner.answer("plastic", prompt_id=runner.prompt_id)
         await runner.answer(
             first_plan.correct_answer or "", prompt_id=runner.prompt_id, confidence=3
         )
-        with pytest.raises(RunnerError):
+        with pytest.raises(Conflict):
             await runner.repeat()  # answered: the answer stays
         await runner.pause()
         clock.advance(1.0)
@@ -231,7 +232,7 @@ def test_virtual_skip_repeat_pause_abort(tmp_path: Path) -> None:
             assert trials[1].repeat_of_id == trials[0].id
             assert s.scalars(select(Response)).one().confidence == 3
         assert ("safe", None) in station.calls
-        with pytest.raises(RunnerError):
+        with pytest.raises(Conflict):
             await runner.abort()
 
     asyncio.run(scenario())
@@ -241,7 +242,7 @@ def test_station_failure_aborts_cleanly(tmp_path: Path) -> None:
     async def scenario() -> None:
         clock, station = Clock(), StubStation(fail_on="present")
         factory, runner = setup(tmp_path, VIRT, station, clock)
-        with pytest.raises(RunnerError, match="station"):
+        with pytest.raises(StationFailed, match="station"):
             await runner.start()
         assert runner.state.value == "aborted" and "present refused" in (runner.error or "")
         with factory() as s:

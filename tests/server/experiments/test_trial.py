@@ -7,6 +7,7 @@ from itertools import pairwise
 import pytest
 
 from server.experiments.definitions import load_definition
+from server.experiments.errors import InvalidArgument
 from server.experiments.protocols import ExperimentProtocol
 from server.experiments.trial import NS, TrialError, TrialMachine
 from server.states import TrialState as S
@@ -68,7 +69,7 @@ def test_virtual_two_interval_trial() -> None:
     m.contact(True, t + 4 * NS)
     assert ops(m.tick(t + 6 * NS)) == ["withdraw", "prompt"]
     assert m.state is S.RESPONSE
-    with pytest.raises(TrialError):
+    with pytest.raises(InvalidArgument, match="not one of the choices"):
         m.answer_given("3", t + 7 * NS)
     assert ops(m.answer_given("1", t + int(6.75 * NS))) == ["clear_prompt"]
     assert m.answer.reaction_time_s == pytest.approx(0.75)

@@ -12,8 +12,9 @@ import orjson
 import pytest
 
 from server.runtime import wire
+from server.runtime.errors import BadArgument, LoopUnavailable, UnknownCommand
 from server.runtime.parts import LoopSpec
-from server.runtime.service import CommandFailed, Runtime, RuntimeError_
+from server.runtime.service import Runtime
 
 
 def spec(**kw: object) -> LoopSpec:
@@ -42,12 +43,11 @@ def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
             assert np.all(np.diff(tick) == 1)
             assert np.all(drive[tick < reply["tick"]] == 1.0)
             assert np.all(drive[tick >= reply["tick"]] == 0.0)
-            with pytest.raises(CommandFailed) as err:
+            with pytest.raises(BadArgument) as err:
                 await rt.command("set_control", coupling="telepathy")
-            assert err.value.reason == "invalid_argument" and err.value.field == "coupling"
-            with pytest.raises(CommandFailed) as err:
+            assert err.value.field == "coupling"
+            with pytest.raises(UnknownCommand):
                 await rt.command("no_such_op")
-            assert err.value.reason == "unknown_command"
             assert (await rt.command("reset"))["reset"] is True
         finally:
             await rt.stop()
@@ -84,7 +84,7 @@ def test_the_loop_ends_by_itself_when_the_server_is_gone() -> None:
 def test_a_board_that_cannot_connect_fails_the_start_with_its_error() -> None:
     async def scenario() -> None:
         rt = Runtime(spec(master_port="/dev/does-not-exist"))
-        with pytest.raises(RuntimeError_, match="could not start"):
+        with pytest.raises(LoopUnavailable, match="could not start"):
             await rt.start()
         await rt.stop()
 
