@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 PY := $(BIN)/python
 
-.PHONY: run test setup setup-dev web browser lint format check-format typecheck pytest bench clean postgres lint-docker
+.PHONY: help run test check setup setup-dev web browser lint format check-format typecheck pytest bench clean postgres lint-docker
 
 ## run: set up, then start the main job (the server on the simulator)
 run: setup web
@@ -14,6 +14,17 @@ run: setup web
 
 ## test: set up with test-only dependencies, then lint, type-check and run the whole suite
 test: setup-dev web browser postgres lint lint-docker typecheck pytest
+
+## check: the fast tier for every edit: lint, types and the unit and in-process contract tests
+## (no subprocess server, browser, PostgreSQL or soak: markers, tests/support/tiers.py)
+check: setup-dev lint typecheck
+	$(BIN)/pytest -q -m "$(CHECK_MARKERS)"
+
+CHECK_MARKERS := not process and not browser and not postgres and not slow
+
+## help: the targets and what they do
+help:
+	@grep -h '^## ' $(MAKEFILE_LIST) | sed 's/^## //'
 
 $(VENV)/.stamp-base: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)

@@ -1,5 +1,7 @@
 """Fixtures shared by the whole suite.
 
+The harness (servers, polling, tiers) is tests/support/.
+
 `db_url` (SQLite and PostgreSQL, see tests/pg_support.py): use it for every storage/export test.
 """
 
@@ -15,6 +17,9 @@ import pytest
 os.environ.setdefault("TELETHERM_REALTIME", "false")
 
 from tests.pg_support import db_url, pg_database_url, pg_server, terminal_summary
+
+# The tiers (markers `process`, `browser`, `postgres`, `slow`) and their enforcement.
+pytest_plugins = ["tests.support.tiers"]
 
 __all__ = ["db_url", "pg_database_url", "pg_server"]
 

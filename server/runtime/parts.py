@@ -34,7 +34,7 @@ class LoopSpec:
 
     rate_hz: float = 1000.0
     spin_us: float = 200.0
-    realtime: bool = True  # try SCHED_FIFO (needs root or CAP_SYS_NICE); falls back silently
+    realtime: bool = True  # try SCHED_FIFO (needs root or CAP_SYS_NICE); else SCHED_OTHER, logged
     rt_priority: int = 50
     publish_period_s: float = 0.005  # sample batches to the server this often
     stats_period_s: float = 0.25

@@ -142,6 +142,12 @@ class Runtime:
             hello.get("policy"),
             hello.get("pid"),
         )
+        if self.spec.realtime and hello.get("policy") != "SCHED_FIFO":
+            log.warning(
+                "SCHED_FIFO was refused (it needs root, CAP_SYS_NICE or an rtprio limit): the "
+                "control loop runs at %s and can miss deadlines on a busy machine",
+                hello.get("policy"),
+            )
 
     # -- receive ---------------------------------------------------------------------------------
     def _on_readable(self) -> None:

@@ -1,4 +1,6 @@
-"""Fixtures for the reliability suite: the real server process, started and always killed."""
+"""Fixtures for the reliability suite: the real server process, started and always killed.
+
+Each is a `process`-tier fixture: the tests that use it are marked `process` at collection."""
 
 from __future__ import annotations
 
@@ -7,13 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from tests.reliability.serverproc import ServerProcess, free_port, require_serve
+from tests.support.server import ServerProcess, free_port
+from tests.support.tiers import tier
 
 
 @pytest.fixture
+@tier("process")
 def server(tmp_path: Path) -> Iterator[ServerProcess]:
     """`teletherm serve` on the simulator, on a free loopback port, with a known token."""
-    require_serve()
     proc = ServerProcess(data_dir=tmp_path / "data", port=free_port())
     try:
         yield proc.start()
@@ -23,11 +26,11 @@ def server(tmp_path: Path) -> Iterator[ServerProcess]:
 
 
 @pytest.fixture(scope="session")
+@tier("process")
 def shared_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     """One server for the read-mostly tests (security, subject scope, websocket bad input).
 
     Started without `--host`, so it also shows the default bind address."""
-    require_serve()
     proc = ServerProcess(
         data_dir=tmp_path_factory.mktemp("srv") / "data", port=free_port(), host=None
     )
@@ -39,9 +42,9 @@ def shared_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerPr
 
 
 @pytest.fixture(scope="module")
+@tier("process")
 def fuzz_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     """A server of its own for schemathesis, whose requests change the station's state."""
-    require_serve()
     proc = ServerProcess(data_dir=tmp_path_factory.mktemp("fuzz") / "data", port=free_port())
     try:
         yield proc.start()

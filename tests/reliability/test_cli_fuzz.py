@@ -21,6 +21,8 @@ from hypothesis import strategies as st
 
 from server.cli import COMMANDS, build_parser
 
+pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
+
 #: Values that no float or int option may take.
 BAD_NUMBERS = ["nan", "NaN", "inf", "-inf", "1e400", "-1e400", "", " ", "0x", "12abc", "1,5"]
 BAD_INTS = [*BAD_NUMBERS, "1.5", "1e3.2", "99999999999999999999999"]
@@ -75,16 +77,6 @@ def _numeric_options(sub: argparse.ArgumentParser) -> list[tuple[str, type]]:
     return found
 
 
-def _is_placeholder(cli_name: str) -> bool:
-    src = (
-        Path(__file__).resolve().parents[2]
-        / "server"
-        / "commands"
-        / f"{cli_name.replace('-', '_')}.py"
-    )
-    return "not available yet" in src.read_text()
-
-
 def _run(argv: list[str], tmp: Path) -> subprocess.CompletedProcess[str]:
     env = {
         **os.environ,
@@ -97,7 +89,7 @@ def _run(argv: list[str], tmp: Path) -> subprocess.CompletedProcess[str]:
             [sys.executable, "-m", "server", *argv],
             capture_output=True,
             text=True,
-            timeout=20,
+            timeout=60,  # a usage error is quick; the bound only catches a server left running
             env=env,
             cwd=tmp,
             stdin=subprocess.DEVNULL,
@@ -116,15 +108,17 @@ def _check_clear_error(argv: list[str], done: subprocess.CompletedProcess[str]) 
 
 
 COMMAND_NAMES = [name.replace("_", "-") for name, _ in COMMANDS]
+#: The commands with a numeric option (the others have nothing for the first test to fuzz).
+NUMERIC_COMMANDS = [name for name in COMMAND_NAMES if _numeric_options(_subparsers()[name])]
 
 
-@pytest.mark.parametrize("cli_name", COMMAND_NAMES)
+def test_most_commands_have_numeric_options_to_fuzz() -> None:
+    assert {"serve", "simulate"} <= set(NUMERIC_COMMANDS), NUMERIC_COMMANDS
+
+
+@pytest.mark.parametrize("cli_name", NUMERIC_COMMANDS)
 def test_bad_numeric_values_are_clear_usage_errors(cli_name: str, tmp_path_factory) -> None:
-    if _is_placeholder(cli_name):
-        pytest.skip(f"`teletherm {cli_name}` is still the placeholder (its issue has not landed)")
     options = _numeric_options(_subparsers()[cli_name])
-    if not options:
-        pytest.skip(f"`teletherm {cli_name}` has no numeric options")
 
     @settings(
         max_examples=3,

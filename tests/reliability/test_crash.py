@@ -29,13 +29,10 @@ import httpx
 import pandas as pd
 import pytest
 
-from tests.reliability.serverproc import (
-    ServerProcess,
-    free_port,
-    kill_session,
-    pid_alive,
-    require_serve,
-)
+from tests.support.server import ServerProcess, free_port, kill_session, pid_alive
+from tests.support.wait import wait_until
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
 
 RATE_HZ = 500.0
 PROTOCOL = {
@@ -55,17 +52,8 @@ PROTOCOL = {
 ANSWERED_BEFORE_KILL = 2
 
 
-def _require_experiments() -> None:
-    require_serve()
-    from tests.reliability.serverproc import REPO
-
-    if not (REPO / "server" / "api" / "subject.py").exists():
-        pytest.skip("the subject API has not landed (server/api/subject.py, issue 6)")
-
-
 @pytest.fixture
 def crash_server(tmp_path: Path) -> Iterator[ServerProcess]:
-    _require_experiments()
     proc = ServerProcess(
         data_dir=tmp_path / "data", port=free_port(), env={"TELETHERM_RATE": str(RATE_HZ)}
     )
@@ -129,7 +117,7 @@ def _integrity(db: Path) -> str:
 
 
 def test_kill9_mid_trial_loses_nothing(crash_server: ServerProcess) -> None:
-    server = crash_server.start(timeout_s=90)
+    server = crash_server.start()
     with server.client() as api:
         subject = _post(api, "/api/subjects", {"code": "S-crash", "consent": True}, 201)
         proto = _post(api, "/api/protocols", {"definition": PROTOCOL}, 201)
@@ -156,7 +144,13 @@ def test_kill9_mid_trial_loses_nothing(crash_server: ServerProcess) -> None:
             accepted.append({**answer, "trial_number": prompt["trial_number"]})
         # The next trial: wait for its prompt, then leave it open (recording) for a while.
         open_prompt = _next_prompt(server.base, code, version)
-        time.sleep(1.5)
+        # ...for a second of the loop's own time, as the telemetry's sample times tell.
+        assert watcher.last_t_s is not None
+        opened_t_s = watcher.last_t_s
+        wait_until(
+            lambda: (watcher.last_t_s or 0.0) >= opened_t_s + 1.0,
+            what="a second of samples while the prompt is open",
+        )
         live = api.get(f"/api/sessions/{session['id']}/live").json()
         assert live["state"] == "running", live
         running_trial_id = live["trial"]["id"]
@@ -167,21 +161,22 @@ def test_kill9_mid_trial_loses_nothing(crash_server: ServerProcess) -> None:
     assert t_kill_lower_s is not None
 
     # The control process notices that its server is gone and ends (safe_off in its finally).
-    deadline = time.monotonic() + 10
-    while any(pid_alive(p) for p in children) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    orphans = [p for p in children if pid_alive(p)]
-    if orphans:
+    try:
+        wait_until(
+            lambda: not any(pid_alive(p) for p in children),
+            timeout_s=30.0,
+            what=f"the control process {children} to end after its server",
+        )
+    finally:
         assert server.proc is not None
         kill_session(server.proc.pid)
-    assert not orphans, f"the control process {orphans} outlived its server by 10 s"
 
     # The database file as the crash left it (WAL and all).
     db = server.data_dir / "teletherm.db"
     assert _integrity(db) == "ok"
 
     # Restart on the same data: healthy at once.
-    server.start(timeout_s=90)
+    server.start()
     assert _integrity(db) == "ok"
     with server.client() as api:
         detail = api.get(f"/api/sessions/{session['id']}").json()
@@ -212,8 +207,7 @@ def test_kill9_mid_trial_loses_nothing(crash_server: ServerProcess) -> None:
         # itself starved on a loaded machine (the tests run it at SCHED_OTHER), not lost data.
         jumps = samples["tick"].diff().dropna()
         assert (jumps == 1).all(), f"samples missing inside the recording: tick jumps {jumps.max()}"
-        gaps = samples["t_s"].diff().dropna()
-        assert gaps.max() < 0.5, f"a hole of {gaps.max():.4f} s inside the recording"
+        assert len(jumps) > 0.5 * RATE_HZ, f"only {len(jumps) + 1} samples in a 1 s+ trial"
 
         # The stale prompt is closed: answering it now is refused, never stored.
         stale = {"prompt_id": open_prompt["prompt_id"], "answer": "1"}

@@ -2,90 +2,110 @@
 
 The real server runs with a controller that sleeps on demand (tests/reliability/
 slow_controller.py, through `LoopSpec.controller_factory`). One 200 ms tick must show up in
-`/api/health` as missed deadlines (~200 at 1 kHz) and an overrun — and the loop must carry on at
-its rate afterwards (skipped deadlines are not run in a burst). Every tick 4 ms late for 2 s at
-1 kHz (the loop can no longer keep its rate) must put the drive in the safe state.
+`/api/health` as missed deadlines (~50 at 250 Hz) and an overrun — and the loop must carry on at
+its rate afterwards (skipped deadlines are not run in a burst, judged on the loop's own tick count
+and uptime). Every tick 10 ms long at 250 Hz (the loop can no longer keep its rate) must put the
+drive in the safe state.
 """
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from tests.reliability.serverproc import ServerProcess, free_port, require_serve
+from tests.support.server import ServerProcess, free_port
+from tests.support.wait import wait_until
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
+
+#: 250 Hz, not 1 kHz: a SCHED_OTHER loop on a busy 2-core machine misses deadlines of its own, and
+#: at 1 kHz those alone can reach the overrun rule's threshold; at 250 Hz only the test's slow
+#: ticks do. The rule scales with the rate (server.control.loop.OverrunWatch).
+RATE_HZ = 250.0
+SLOW_TICK_S = 0.2
+#: Every tick this long at RATE_HZ misses 2 of every 3 deadlines: over the rule's half.
+PERSISTENT_TICK_S = 0.010
 
 
 @pytest.fixture
 def slow_server(tmp_path: Path) -> Iterator[tuple[ServerProcess, Path]]:
-    require_serve()
     flag = tmp_path / "slow"
     proc = ServerProcess(
         data_dir=tmp_path / "data",
         port=free_port(),
         module="tests.reliability.slow_controller",
-        env={"TELETHERM_TEST_SLOW_FILE": str(flag), "TELETHERM_COUPLING": "flux-temperature"},
+        env={
+            "TELETHERM_TEST_SLOW_FILE": str(flag),
+            "TELETHERM_COUPLING": "flux-temperature",
+            "TELETHERM_RATE": str(RATE_HZ),
+        },
     )
     try:
-        yield proc.start(timeout_s=90), flag
+        yield proc.start(), flag
     finally:
         proc.stop()
         proc.kill()
 
 
-def _loop(server: ServerProcess) -> dict[str, float]:
-    return dict(server.health()["loop"])  # type: ignore[arg-type]
+def _loop(server: ServerProcess) -> dict[str, Any]:
+    return dict(server.health()["loop"])
 
 
-def _wait_ticks(server: ServerProcess, n: int, timeout_s: float = 10.0) -> None:
+def _wait_ticks(server: ServerProcess, n: int) -> dict[str, float]:
     start = _loop(server)["ticks"]
-    end = time.monotonic() + timeout_s
-    while _loop(server)["ticks"] < start + n and time.monotonic() < end:
-        time.sleep(0.05)
+    return wait_until(
+        lambda: (loop := _loop(server))["ticks"] >= start + n and loop,
+        what=f"{n} more ticks",
+    )
 
 
 def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server) -> None:
     server, flag = slow_server
-    _wait_ticks(server, 500)
-    # This machine's own miss rate now (a loaded CI machine starves a SCHED_OTHER loop).
-    b0 = _loop(server)
-    time.sleep(1.0)
-    before = _loop(server)
-    base_missed = before["missed_deadlines"] - b0["missed_deadlines"]
-    flag.write_text("once 0.2")
-    end = time.monotonic() + 10
-    while flag.exists() and time.monotonic() < end:
-        time.sleep(0.02)
-    assert not flag.exists(), "the slow tick never ran"
-    time.sleep(0.6)  # the health stats are published every 0.25 s
-    after = _loop(server)
-    missed = after["missed_deadlines"] - before["missed_deadlines"]
-    overruns = after["overruns"] - before["overruns"] if "overruns" in after else None
-    print(
-        f"one 200 ms tick: {missed} missed deadlines, {overruns} overruns, max lateness "
-        f"{after['lateness_us']['max']:.0f} us"
+    before = _wait_ticks(server, 500)
+    flag.write_text(f"once {SLOW_TICK_S}")
+    wait_until(lambda: not flag.exists(), what="the slow tick to run")
+    # The health stats are published every 0.25 s (of the loop's time): wait for the one that
+    # shows the slow tick's skipped deadlines (~200 at 1 kHz).
+    after = wait_until(
+        lambda: (
+            (loop := _loop(server))["missed_deadlines"] - before["missed_deadlines"] >= 150
+            and loop["overruns"] > before["overruns"]
+            and loop
+        ),
+        what="the 200 ms tick's missed deadlines and overrun in /api/health",
     )
-    assert missed >= 150, f"a 200 ms tick at {after['rate_hz']} Hz counted {missed} missed"
-    assert overruns is None or overruns >= 1
-    assert after["lateness_us"]["max"] >= 150_000 or missed >= 150
-    # Carries on at its rate, no burst: the next second has (almost) no new misses.
-    t_ticks0 = _loop(server)
-    time.sleep(1.0)
-    t_ticks1 = _loop(server)
-    later_missed = t_ticks1["missed_deadlines"] - t_ticks0["missed_deadlines"]
-    assert later_missed < base_missed + 0.1 * t_ticks1["rate_hz"], (later_missed, base_missed)
+    missed = after["missed_deadlines"] - before["missed_deadlines"]
+    overruns = after["overruns"] - before["overruns"]
+    slowest_us = after["since_start"]["compute_us"]["max"]  # type: ignore[index]
+    print(f"one slow tick: {missed} missed deadlines, {overruns} overruns, {slowest_us:.0f} us")
+    assert slowest_us >= 0.95e6 * SLOW_TICK_S, f"the slowest tick took {slowest_us:.0f} us"
+    # Carries on at its rate, no burst: the skipped deadlines are not run afterwards. Judged on
+    # the loop's own numbers (ticks against its uptime), so a starved machine (fewer ticks) passes
+    # and a catch-up burst (more ticks than the rate allows) fails.
+    t0 = _loop(server)
+    t1 = wait_until(
+        lambda: (loop := _loop(server))["uptime_s"] - t0["uptime_s"] >= 1.0 and loop,
+        what="one more second of the loop's time",
+    )
+    ticks = t1["ticks"] - t0["ticks"]
+    allowed = t1["rate_hz"] * (t1["uptime_s"] - t0["uptime_s"]) + 5
+    assert 0 < ticks <= allowed, f"{ticks} ticks in a window with room for {allowed:.0f}"
     assert server.health()["safety"]["state"] == "ok", "one slow tick is not a fault"
 
-    # Persistent overrun: every tick 4 ms late at 1 kHz for 2 s.
-    flag.write_text("every 0.004")
-    time.sleep(2.0)
-    health = server.health()
-    flag.unlink()
-    persistent = health["loop"]["missed_deadlines"] - t_ticks1["missed_deadlines"]
-    print(f"persistent overrun: {persistent} missed in 2 s; safety {health['safety']['state']}")
-    assert persistent > 500, "the slow controller did not slow the loop"  # of ~2000 deadlines
+    # Persistent overrun: every tick 10 ms long at 250 Hz, until the loop gives up.
+    flag.write_text(f"every {PERSISTENT_TICK_S}")
+    try:
+        health = wait_until(
+            lambda: (h := server.health())["safety"]["state"] != "ok" and h,
+            what="the persistent overrun to trip the supervisor",
+        )
+    finally:
+        flag.unlink()
+    persistent = health["loop"]["missed_deadlines"] - t1["missed_deadlines"]
+    print(f"persistent overrun: {persistent} missed; safety {health['safety']['state']}")
     # server.control.loop.OverrunWatch: over half the deadlines of 1 s missed -> latched trip
-    assert health["safety"]["state"] != "ok", health["safety"]
+    assert persistent >= 0.5 * RATE_HZ, f"tripped after only {persistent} missed deadlines"
     assert "loop_overrun" in health["safety"]["faults"], health["safety"]

@@ -20,7 +20,7 @@ import httpx
 import pytest
 from starlette.routing import Mount, Route, WebSocketRoute
 
-from tests.reliability.serverproc import REPO, ServerProcess, free_port, require_serve
+from tests.support.server import REPO, ServerProcess, free_port
 
 #: (method, path template) reachable without credentials, and why.
 PUBLIC: dict[tuple[str, str], str] = {
@@ -94,7 +94,6 @@ def _app_routes(tmp_path: Path) -> tuple[list[tuple[str, str]], list[str]]:
 
 @pytest.fixture(scope="module")
 def routes(tmp_path_factory: pytest.TempPathFactory) -> tuple[list[tuple[str, str]], list[str]]:
-    require_serve()
     return _app_routes(tmp_path_factory.mktemp("routes"))
 
 
@@ -279,8 +278,8 @@ def test_default_bind_is_loopback_only(shared_server: ServerProcess) -> None:
     assert addrs == {"0100007F"}, f"listening on {addrs}, expected 127.0.0.1 only"
 
 
+@pytest.mark.process
 def test_binding_wider_without_tls_warns(tmp_path: Path) -> None:
-    require_serve()
     proc = ServerProcess(data_dir=tmp_path / "data", port=free_port(), host="0.0.0.0")
     try:
         proc.start()

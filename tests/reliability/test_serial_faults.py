@@ -25,7 +25,9 @@ from typing import Any
 import pytest
 
 from tests.reliability.relay import PtyRelay
-from tests.reliability.serverproc import ServerProcess, free_port, require_serve
+from tests.support.server import ServerProcess, free_port
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
 
 RATE_HZ = 500.0
 WATCHDOG_S = 0.1  # the emulator's default (drivers/emulator.py DEFAULT_WATCHDOG_MS)
@@ -43,7 +45,6 @@ def _wait(predicate: Callable[[], bool], timeout_s: float) -> float | None:
 
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[tuple[Any, PtyRelay, ServerProcess]]:
-    require_serve()
     from drivers.emulator import Emulator
     from drivers.sim.board import SimBoard
 

@@ -27,14 +27,15 @@ from pathlib import Path
 
 import pytest
 
-from tests.reliability.serverproc import ServerProcess, free_port, require_serve
+from tests.support.server import ServerProcess, free_port
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
 
 SIZE = "24m"
 
 
 @pytest.fixture
 def small_fs(tmp_path: Path) -> Iterator[Path]:
-    require_serve()
     mnt = tmp_path / "fs"
     mnt.mkdir()
     if os.geteuid() != 0:

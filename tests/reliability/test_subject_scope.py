@@ -15,10 +15,9 @@ import time
 from typing import Any
 
 import httpx
-import pytest
 
-from tests.reliability.serverproc import REPO, ServerProcess
 from tests.reliability.test_security import PUBLIC, _app_routes, _fill
+from tests.support.server import REPO, ServerProcess
 
 PROTOCOL = {
     "kind": "nafc",
@@ -35,8 +34,6 @@ PROTOCOL = {
 
 
 def _session(server: ServerProcess, name: str) -> dict[str, Any]:
-    if not (REPO / "server" / "api" / "subject.py").exists():
-        pytest.skip("the subject API has not landed (server/api/subject.py, issue 6)")
     with server.client() as api:
         subject = api.post("/api/subjects", json={"code": f"S-{name}-{time.monotonic_ns()}"})
         proto = api.post(

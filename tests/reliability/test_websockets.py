@@ -25,15 +25,15 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.reliability.serverproc import REPO, ServerProcess, free_port, require_serve
 from tests.reliability.wsraw import StuckClient, rss_bytes
+from tests.support.server import ServerProcess, free_port
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
 
 CLEAN_CLOSE = {1000, 1003, 1007, 1008, 1009}
 
 
 def _subject_code(server: ServerProcess) -> str:
-    if not (REPO / "server" / "api" / "subject.py").exists():
-        pytest.skip("the subject API has not landed (server/api/subject.py, issue 6)")
     with server.client() as api:
         subject = api.post("/api/subjects", json={"code": f"S-ws-{time.monotonic_ns()}"}).json()
         proto = api.post(
@@ -153,7 +153,6 @@ STUCK_FOR_S = 16.0
 
 @pytest.fixture
 def busy_server(tmp_path: Path) -> Iterator[ServerProcess]:
-    require_serve()
     proc = ServerProcess(data_dir=tmp_path / "data", port=free_port())
     try:
         yield proc.start(timeout_s=90)

@@ -1,9 +1,10 @@
 """Browser-test harness: the real server in a subprocess, Debian's Chromium through playwright.
 
-`teletherm serve` runs as `python -m server serve --port <free> --data-dir <tmp>` on the
-simulator with `TELETHERM_TOKEN` set; the pages are the built `web/dist` (run `make web` first:
-the tests are skipped with that message when it is missing). Chromium is `/usr/bin/chromium`
-(Debian package `chromium`; `make test` installs it), never a playwright download.
+`teletherm serve` runs on the simulator through the suite's one launcher
+(`tests.support.server.ServerProcess`: a free port, a tmp data directory, a known token). The
+pages are the built `web/dist` (run `make web` first: the tests are skipped with that message
+when it is missing). Chromium is `/usr/bin/chromium` (Debian package `chromium`; `make test`
+installs it), never a playwright download.
 
 One server and one browser serve the whole module set (start-up costs seconds on this machine);
 each test gets a fresh browser context. Tests that latch the e-stop reset it before they end.
@@ -13,20 +14,17 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
 import urllib.error
 import urllib.parse
 import urllib.request
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from tests.support.server import ServerProcess
+from tests.support.tiers import tier
 
 ROOT = Path(__file__).resolve().parents[2]
 DIST = ROOT / "web" / "dist"
@@ -42,21 +40,21 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 TOKEN = "browser-test-token-0123456789"
-START_TIMEOUT_S = 60.0
 
 
-@dataclass
 class Server:
-    """A running `teletherm serve` and how to talk to it."""
+    """A running `teletherm serve` (tests/support/server.py) and the pages' REST helper."""
 
-    base_url: str
-    token: str
-    data_dir: Path
-    proc: subprocess.Popen[bytes]
-    log_path: Path
+    def __init__(self, proc: ServerProcess) -> None:
+        self.proc = proc
+        self.base_url = proc.base
+        self.token = proc.token
+        self.data_dir = proc.data_dir
+        self.log_path = proc.log_path
 
     def request(self, method: str, path: str, body: Any = None, auth: bool = True) -> Any:
-        """One REST call as the experimenter (Bearer token); returns the parsed JSON."""
+        """One REST call as the experimenter (Bearer token); returns the parsed JSON and raises
+        `urllib.error.HTTPError` on an error status (its body is the server's `detail`)."""
         data = None if body is None else json.dumps(body).encode()
         req = urllib.request.Request(self.base_url + path, data=data, method=method)
         req.add_header("Accept", "application/json")
@@ -64,76 +62,28 @@ class Server:
             req.add_header("Content-Type", "application/json")
         if auth:
             req.add_header("Authorization", f"Bearer {self.token}")
-        with urllib.request.urlopen(req, timeout=10) as res:
+        with urllib.request.urlopen(req, timeout=30) as res:
             raw = res.read()
         return json.loads(raw) if raw else None
 
     def log(self) -> str:
-        return self.log_path.read_text(errors="replace")[-4000:]
+        return self.proc.log()[-4000:]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait_healthy(url: str, proc: subprocess.Popen[bytes], deadline_s: float) -> None:
-    last: Exception | None = None
-    while time.monotonic() < deadline_s:
-        if proc.poll() is not None:
-            raise RuntimeError(f"server exited with {proc.returncode}")
-        try:
-            with urllib.request.urlopen(url + "/api/health", timeout=2) as res:
-                if res.status == 200:
-                    return
-        except (urllib.error.URLError, OSError) as exc:
-            last = exc
-        time.sleep(0.2)
-    raise RuntimeError(f"server not healthy in time: {last}")
+@contextlib.contextmanager
+def pages_server(data_dir: Path, **env: str) -> Iterator[Server]:
+    """The server for the pages (skipped when `web/dist` is not built), always killed."""
+    if not (DIST / "console.html").exists():
+        pytest.skip("web/dist is not built: run `make web`")
+    with ServerProcess(data_dir, token=TOKEN, env=env) as proc:
+        yield Server(proc)
 
 
 @pytest.fixture(scope="session")
+@tier("process")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    if not (DIST / "console.html").exists():
-        pytest.skip("web/dist is not built: run `make web`")
-    data_dir = tmp_path_factory.mktemp("teletherm-web-data")
-    log_path = data_dir / "server.log"
-    port = _free_port()
-    env = {**os.environ, "TELETHERM_TOKEN": TOKEN, "PYTHONUNBUFFERED": "1"}
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "server",
-                "serve",
-                "--port",
-                str(port),
-                "--data-dir",
-                str(data_dir),
-            ],
-            cwd=ROOT,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-    srv = Server(f"http://127.0.0.1:{port}", TOKEN, data_dir, proc, log_path)
-    try:
-        _wait_healthy(srv.base_url, proc, time.monotonic() + START_TIMEOUT_S)
-    except RuntimeError as exc:
-        proc.kill()
-        proc.wait(10)
-        pytest.fail(f"{exc}\n--- server log ---\n{srv.log()}")
-    try:
+    with pages_server(tmp_path_factory.mktemp("teletherm-web") / "data") as srv:
         yield srv
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 @pytest.fixture(scope="session")

@@ -9,18 +9,13 @@ so the subject page shows its question, and photographs both pages in headless C
 
 from __future__ import annotations
 
-import os
 import shutil
-import socket
-import subprocess
-import sys
 import tempfile
-import time
-import urllib.request
 from pathlib import Path
 
 from playwright.sync_api import sync_playwright
 
+from tests.support.server import ServerProcess
 from tests.web.conftest import CHROMIUM, CHROMIUM_ARGS, ROOT, TOKEN, Server
 from tests.web.test_session import PROTOCOL
 
@@ -28,26 +23,10 @@ OUT = ROOT / "docs" / "img"
 
 
 def main() -> int:
-    data_dir = Path(tempfile.mkdtemp(prefix="teletherm-shots-"))
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    log = (data_dir / "server.log").open("wb")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server", "serve", "--port", str(port), "--data-dir", str(data_dir)],
-        cwd=ROOT,
-        env={**os.environ, "TELETHERM_TOKEN": TOKEN},
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    srv = Server(f"http://127.0.0.1:{port}", TOKEN, data_dir, proc, data_dir / "server.log")
+    tmp = Path(tempfile.mkdtemp(prefix="teletherm-shots-"))
+    proc = ServerProcess(tmp / "data", token=TOKEN).start()
+    srv = Server(proc)
     try:
-        for _ in range(300):
-            try:
-                urllib.request.urlopen(srv.base_url + "/api/health", timeout=1)
-                break
-            except OSError:
-                time.sleep(0.2)
         srv.request("PUT", "/api/control/coupling", {"coupling": "flux-temperature"})
         protocol = srv.request("POST", "/api/protocols", {"definition": PROTOCOL})
         subject = srv.request("POST", "/api/subjects", {"code": "S07", "consent": True})
@@ -93,10 +72,9 @@ def main() -> int:
         print(f"wrote {OUT / 'console.png'} and {OUT / 'subject.png'}")
         return 0
     finally:
-        proc.terminate()
-        proc.wait(15)
-        log.close()
-        shutil.rmtree(data_dir, ignore_errors=True)
+        proc.stop()
+        proc.kill()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -14,11 +14,7 @@ writes its calibration file, which the other browser tests must not inherit.
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
-import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -28,50 +24,20 @@ import pytest
 
 from drivers.sim.materials import MATERIALS
 from server.identification.calibration import StationCalibration
-from tests.web.conftest import (
-    DIST,
-    ROOT,
-    START_TIMEOUT_S,
-    TOKEN,
-    Server,
-    _free_port,
-    _open_console,
-    _wait_healthy,
-)
+from tests.support.tiers import tier
+from tests.web.conftest import Server, _open_console, pages_server
 
 pytestmark = pytest.mark.browser
 
 CAL = "/api/identification/calibration"
 
 
-@pytest.fixture  # per test: a rerun after a failure must start from an uncalibrated station
+@pytest.fixture  # per test: each starts from an uncalibrated station
+@tier("process")
 def cal_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    if not (DIST / "console.html").exists():
-        pytest.skip("web/dist is not built: run `make web`")
-    data_dir = tmp_path_factory.mktemp("teletherm-web-cal")
-    log_path = data_dir / "server.log"
-    port = _free_port()
-    data = str(data_dir)
-    env = {**os.environ, "TELETHERM_TOKEN": TOKEN, "TELETHERM_RATE": "500"}
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "serve", "--port", str(port), "--data-dir", data],
-            cwd=ROOT,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-    srv = Server(f"http://127.0.0.1:{port}", TOKEN, data_dir, proc, log_path)
-    try:
-        _wait_healthy(srv.base_url, proc, time.monotonic() + START_TIMEOUT_S)
+    data_dir = tmp_path_factory.mktemp("teletherm-web-cal") / "data"
+    with pages_server(data_dir, TELETHERM_RATE="500") as srv:
         yield srv
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
 
 
 def refusal(server: Server, method: str, path: str, body: Any = None) -> tuple[int, Any]:

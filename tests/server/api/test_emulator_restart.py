@@ -20,7 +20,9 @@ import pytest
 from drivers.base import DriveMode, Side
 from drivers.emulator import Emulator
 from drivers.sim.board import SimBoard
-from tests.server.api.server_proc import Server
+from tests.support.server import ServerProcess
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 
 @pytest.fixture
@@ -89,7 +91,7 @@ class OffWatcher:
         return self.trips_when_off is not None and self.trips_when_off == self.trips_before
 
 
-def _driving(server: Server, emu: Emulator) -> bool:
+def _driving(server: ServerProcess, emu: Emulator) -> bool:
     """Wait until the coupling drives the board. On this loaded machine the supervisor may trip
     on a late telemetry frame (stale/frozen): that is its job; reset it, as an operator would."""
     end = time.monotonic() + 20
@@ -102,9 +104,11 @@ def _driving(server: Server, emu: Emulator) -> bool:
     return False
 
 
-def _serve(tmp: Path, path: str) -> Server:
-    return Server(
-        tmp, "--master-port", path, TELETHERM_RATE="500", TELETHERM_COUPLING="flux-temperature"
+def _serve(tmp: Path, path: str) -> ServerProcess:
+    return ServerProcess(
+        tmp,
+        args=("--master-port", path),
+        env={"TELETHERM_RATE": "500", "TELETHERM_COUPLING": "flux-temperature"},
     )
 
 
@@ -120,7 +124,9 @@ def test_serve_on_the_emulator_goes_safe_on_exit_and_restarts(
         assert link["connected"] and link["frames_rx"] > 0
         assert _driving(server, emulator), "the coupling never drove the board"
         with OffWatcher(emulator) as watcher:
-            assert server.stop() == 0  # Ctrl-C after a full, safe shutdown: a clean exit
+            assert (
+                server.stop(sig=signal.SIGINT) == 0
+            )  # Ctrl-C after a full, safe shutdown: a clean exit
     finally:
         server.stop()
     assert "Application shutdown complete" in server.log()

@@ -20,7 +20,9 @@ import pandas as pd
 import pytest
 from websockets.asyncio.client import connect
 
-from tests.server.api.server_proc import TOKEN, Server
+from tests.support.server import TOKEN, ServerProcess
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 RATE_HZ = 200.0
 FORBIDDEN = (
@@ -59,23 +61,24 @@ PROTOCOL = {
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    srv = Server(tmp_path_factory.mktemp("e2e"), TELETHERM_RATE=str(RATE_HZ))
-    srv.start(timeout_s=120.0)  # this machine is shared: start-up can take a while
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
+    srv = ServerProcess(tmp_path_factory.mktemp("e2e"), env={"TELETHERM_RATE": str(RATE_HZ)})
+    srv.start()
     try:
         yield srv
     finally:
         srv.stop()
+        srv.kill()
 
 
-def raw_get(server: Server, path: str) -> bytes:
+def raw_get(server: ServerProcess, path: str) -> bytes:
     req = urllib.request.Request(server.base + path)
     req.add_header("Authorization", f"Bearer {TOKEN}")
     with urllib.request.urlopen(req, timeout=30) as resp:
         return resp.read()
 
 
-def diagnose(server: Server, session_id: int) -> str:
+def diagnose(server: ServerProcess, session_id: int) -> str:
     """What to read when a run on this shared machine goes wrong: the runner, the loop, the log."""
     try:
         live = server.get(f"/api/sessions/{session_id}")
@@ -85,14 +88,14 @@ def diagnose(server: Server, session_id: int) -> str:
     return f"session: {live}\nhealth: {health}\nlog: {server.log()[-3000:]}"
 
 
-def post(server: Server, path: str, body: Any = None, want: int = 200) -> Any:
+def post(server: ServerProcess, path: str, body: Any = None, want: int = 200) -> Any:
     status, out = server.request("POST", path, body if body is not None else {})
     assert status == want, (status, out, server.log()[-4000:])
     return out
 
 
 async def scripted_subject(
-    server: Server,
+    server: ServerProcess,
     code: str,
     answers: list[dict[str, Any]],
     seen: list[str],
@@ -124,7 +127,7 @@ async def scripted_subject(
         raise AssertionError("the session did not finish in time")
 
 
-def test_nafc_session_end_to_end(server: Server) -> None:
+def test_nafc_session_end_to_end(server: ServerProcess) -> None:
     subject = post(server, "/api/subjects", {"code": "S-e2e-01", "consent": True}, want=201)
     proto = post(server, "/api/protocols", {"definition": PROTOCOL}, want=201)
     assert proto["version"] == 1 and not proto["locked"]
@@ -259,7 +262,7 @@ STAIRCASE = {
 }
 
 
-def test_staircase_on_continuous_effusivity(server: Server) -> None:
+def test_staircase_on_continuous_effusivity(server: ServerProcess) -> None:
     """Virtual objects of any effusivity reach the simulated slave; the levels follow the rule."""
     subject = post(server, "/api/subjects", {"code": "S-e2e-02"}, want=201)
     proto = post(server, "/api/protocols", {"definition": STAIRCASE}, want=201)
@@ -296,7 +299,7 @@ def test_staircase_on_continuous_effusivity(server: Server) -> None:
     assert track == levels
 
 
-def test_a_killed_server_loses_no_answer(server: Server) -> None:
+def test_a_killed_server_loses_no_answer(server: ServerProcess) -> None:
     """SIGKILL mid-session: every acknowledged answer survives; the run is marked interrupted
     at the next start and the trial's samples stop less than a second before the kill."""
     long_protocol = {
@@ -341,16 +344,9 @@ def test_a_killed_server_loses_no_answer(server: Server) -> None:
         await asyncio.sleep(2.0)  # the next trial runs (and waits for its answer)
 
     asyncio.run(scenario())
-    assert server.proc is not None
-    server.proc.kill()  # SIGKILL: no shutdown code runs in the server
-    server.proc.wait(10)
+    server.kill9()  # SIGKILL: no shutdown code runs in the server
     killed_at = time.time()
-    server.proc = None
-    try:  # same data directory: recovery at start-up
-        server.start(timeout_s=90.0)
-    except RuntimeError:  # the loop's 15 s hello timeout can expire on this loaded machine
-        server.proc = None
-        server.start(timeout_s=90.0)
+    server.start()  # same data directory: recovery at start-up
     after = server.get(f"/api/sessions/{session['id']}")
     assert after["state"] == "interrupted"
     trials = server.get(f"/api/sessions/{session['id']}/trials")
@@ -378,7 +374,7 @@ RAMPS = {
 }
 
 
-def test_method_of_limits_ramps_the_real_display(server: Server) -> None:
+def test_method_of_limits_ramps_the_real_display(server: ServerProcess) -> None:
     """The runner ramps the display through `display_setpoint`; the simulated display follows
     (telemetry), the subject's "stop" ends each ramp, and the session completes."""
     subject = post(server, "/api/subjects", {"code": "S-e2e-mol"}, want=201)

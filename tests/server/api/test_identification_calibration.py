@@ -40,8 +40,10 @@ from server.identification.estimator import SensorModel
 from server.identification.online import OnlineIdentifier
 from server.identification.subscriber import ContactRecorder, TelemetryIdentifier
 from server.settings import Settings
-from tests.server.api.server_proc import TOKEN, Server
 from tests.server.api.wsclient import url
+from tests.support.server import TOKEN, ServerProcess
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 STATION = "bench-a"
 CAL = "/api/identification/calibration"
@@ -51,13 +53,13 @@ R_SIM = PlantConfig().object_contact_resistance_m2k_per_w
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-cal")
-    with Server(data, TELETHERM_RATE="500", TELETHERM_STATION=STATION) as srv:
+    with ServerProcess(data, env={"TELETHERM_RATE": "500", "TELETHERM_STATION": STATION}) as srv:
         yield srv
 
 
-def state(server: Server) -> dict[str, Any]:
+def state(server: ServerProcess) -> dict[str, Any]:
     return server.get(CAL)  # type: ignore[no-any-return]
 
 
@@ -71,24 +73,24 @@ def wait_until(cond: Any, timeout_s: float = 10.0) -> Any:
     raise AssertionError("condition not met in time")
 
 
-def last_seq(server: Server) -> int:
+def last_seq(server: ServerProcess) -> int:
     last = state(server)["last_contact"]
     return 0 if last is None else int(last["seq"])
 
 
-def touch(server: Server, material: str, temp_c: float) -> None:
+def touch(server: ServerProcess, material: str, temp_c: float) -> None:
     status, body = server.request(
         "POST", "/api/sim/touch", {"material": material, "object_temp_c": temp_c}
     )
     assert status == 200, body
 
 
-def release(server: Server) -> None:
+def release(server: ServerProcess) -> None:
     status, body = server.request("POST", "/api/sim/release", {})
     assert status == 200, body
 
 
-def complete_contact(server: Server, material: str, temp_c: float) -> int:
+def complete_contact(server: ServerProcess, material: str, temp_c: float) -> int:
     """Touch, wait until the server holds the contact as complete (>= 1.2 s), release, and
     leave the finger free for a second (the next contact's pre-contact noise)."""
     before = last_seq(server)
@@ -101,12 +103,12 @@ def complete_contact(server: Server, material: str, temp_c: float) -> int:
     return int(seq)
 
 
-def capture(server: Server, label: dict[str, Any]) -> tuple[int, Any]:
+def capture(server: ServerProcess, label: dict[str, Any]) -> tuple[int, Any]:
     return server.request("POST", CONTACTS, label)
 
 
 def touch_and_capture(
-    server: Server, material: str, temp_c: float, label: dict[str, Any] | None = None
+    server: ServerProcess, material: str, temp_c: float, label: dict[str, Any] | None = None
 ) -> dict[str, Any]:
     """A complete contact, labelled; touched again (at most 3 times) when the server refuses
     it because this shared machine's loop was late at the touch."""
@@ -120,7 +122,7 @@ def touch_and_capture(
     raise AssertionError("the loop was late at every touch")
 
 
-def fit(server: Server) -> tuple[int, Any]:
+def fit(server: ServerProcess) -> tuple[int, Any]:
     """POST .../fit with a generous timeout (~1 s on a quiet machine, several when loaded)."""
     req = urllib.request.Request(server.base + FIT, data=b"{}", method="POST")
     req.add_header("Content-Type", "application/json")
@@ -132,7 +134,7 @@ def fit(server: Server) -> tuple[int, Any]:
         return exc.code, json.loads(exc.read())
 
 
-def discard(server: Server) -> None:
+def discard(server: ServerProcess) -> None:
     status, _ = server.request("DELETE", CONTACTS)
     assert status == 200
 
@@ -141,7 +143,7 @@ def detail(body: Any) -> str:
     return json.dumps(body["detail"]) if isinstance(body, dict) else str(body)
 
 
-def test_nothing_to_capture_before_the_first_contact(server: Server) -> None:
+def test_nothing_to_capture_before_the_first_contact(server: ServerProcess) -> None:
     body = state(server)
     assert body["station"] == STATION and body["calibrated"] is False
     assert body["flux_gain"] == 1.0 and body["pending"] == [] and body["last_contact"] is None
@@ -151,7 +153,7 @@ def test_nothing_to_capture_before_the_first_contact(server: Server) -> None:
     assert status == 409 and "at least 2 contacts" in detail(body), body
 
 
-def test_every_endpoint_needs_the_experimenter(server: Server) -> None:
+def test_every_endpoint_needs_the_experimenter(server: ServerProcess) -> None:
     for method, path, body in (
         ("GET", CAL, None),
         ("POST", CONTACTS, {"material": "glass"}),
@@ -180,7 +182,7 @@ def test_every_endpoint_needs_the_experimenter(server: Server) -> None:
     ],
 )
 def test_bad_labels_are_422_naming_the_field(
-    server: Server, label: dict[str, Any], field: str, words: str
+    server: ServerProcess, label: dict[str, Any], field: str, words: str
 ) -> None:
     status, body = capture(server, label)
     assert status == 422, body
@@ -190,7 +192,7 @@ def test_bad_labels_are_422_naming_the_field(
     assert state(server)["pending"] == []
 
 
-def test_a_contact_in_progress_or_too_short_is_refused(server: Server) -> None:
+def test_a_contact_in_progress_or_too_short_is_refused(server: ServerProcess) -> None:
     discard(server)
     before = last_seq(server)
     touch(server, "glass", 15.0)
@@ -208,7 +210,7 @@ def test_a_contact_in_progress_or_too_short_is_refused(server: Server) -> None:
     time.sleep(1.0)
 
 
-def test_one_contact_cannot_be_fitted_nor_captured_twice(server: Server) -> None:
+def test_one_contact_cannot_be_fitted_nor_captured_twice(server: ServerProcess) -> None:
     discard(server)
     body = touch_and_capture(server, "glass", 40.0)
     assert body["captured"]["seq"] == last_seq(server) and body["captured"]["name"] == "glass"
@@ -223,7 +225,9 @@ def test_one_contact_cannot_be_fitted_nor_captured_twice(server: Server) -> None
     assert not (server.data_dir / "identification").exists()
 
 
-def listen_for_identification(server: Server, material: str, temp_c: float) -> dict[str, Any]:
+def listen_for_identification(
+    server: ServerProcess, material: str, temp_c: float
+) -> dict[str, Any]:
     async def run() -> dict[str, Any]:
         async with connect(url(server.ws, history=0, rate=10), max_size=None) as ws:
             await ws.recv()  # hello
@@ -245,7 +249,7 @@ def listen_for_identification(server: Server, material: str, temp_c: float) -> d
         time.sleep(1.0)
 
 
-def test_calibrate_save_and_apply(server: Server) -> None:
+def test_calibrate_save_and_apply(server: ServerProcess) -> None:
     discard(server)
     for material, temp_c in (("aluminum", 22.0), ("glass", 42.0), ("acrylic", 15.0)):
         touch_and_capture(server, material, temp_c)
@@ -283,7 +287,7 @@ def test_calibrate_save_and_apply(server: Server) -> None:
     assert got["live_model"] == got["model"] == fitted["model"]
 
 
-def test_a_mislabelled_set_is_refused_and_nothing_changes(server: Server) -> None:
+def test_a_mislabelled_set_is_refused_and_nothing_changes(server: ServerProcess) -> None:
     path = server.data_dir / "identification" / f"{STATION}.json"
     before = path.read_bytes() if path.exists() else None  # (run alone: no calibration yet)
     live_before = state(server)["live_model"]
@@ -299,12 +303,16 @@ def test_a_mislabelled_set_is_refused_and_nothing_changes(server: Server) -> Non
     discard(server)
 
 
-def test_the_saved_calibration_is_used_after_a_restart(server: Server, tmp_path: Path) -> None:
+def test_the_saved_calibration_is_used_after_a_restart(
+    server: ServerProcess, tmp_path: Path
+) -> None:
     src = server.data_dir / "identification" / f"{STATION}.json"
     (tmp_path / "identification").mkdir()
     shutil.copy(src, tmp_path / "identification" / src.name)
     stored = StationCalibration.from_json(src.read_text())
-    with Server(tmp_path, TELETHERM_RATE="200", TELETHERM_STATION=STATION) as other:
+    with ServerProcess(
+        tmp_path, env={"TELETHERM_RATE": "200", "TELETHERM_STATION": STATION}
+    ) as other:
         got = other.get(CAL)
     assert got["calibrated"] is True and got["applied"] is True
     assert got["live_model"]["flux_gain"] == stored.model.flux_gain

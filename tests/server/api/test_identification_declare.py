@@ -43,8 +43,10 @@ from server.identification.library import LibraryError, load_library, save_libra
 from server.identification.online import OnlineIdentifier
 from server.identification.subscriber import TelemetryIdentifier
 from server.settings import Settings
-from tests.server.api.server_proc import Server
 from tests.server.api.wsclient import url
+from tests.support.server import ServerProcess
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 DECL = "/api/identification/object-temperature"
 LIB = "/api/identification/library"
@@ -54,13 +56,13 @@ COLD_C = 10.0
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-declare")
-    with Server(data, TELETHERM_RATE="500") as srv:
+    with ServerProcess(data, env={"TELETHERM_RATE": "500"}) as srv:
         yield srv
 
 
-def ok(server: Server, method: str, path: str, body: Any = None, code: int = 200) -> Any:
+def ok(server: ServerProcess, method: str, path: str, body: Any = None, code: int = 200) -> Any:
     status, got = server.request(method, path, body)
     assert status == code, (method, path, status, got)
     return got
@@ -74,7 +76,7 @@ def lib_item(name: str) -> str:
     return f"{LIB}/{urllib.parse.quote(name)}"
 
 
-def identify(server: Server, material: str, temp_c: float) -> dict[str, Any]:
+def identify(server: ServerProcess, material: str, temp_c: float) -> dict[str, Any]:
     """Touch `material` at `temp_c`, return the contact's identification event, release."""
 
     async def run() -> dict[str, Any]:
@@ -104,7 +106,7 @@ def identify(server: Server, material: str, temp_c: float) -> dict[str, Any]:
         time.sleep(1.0)  # the next contact's pre-contact noise
 
 
-def test_every_endpoint_needs_the_experimenter(server: Server) -> None:
+def test_every_endpoint_needs_the_experimenter(server: ServerProcess) -> None:
     for method, path, body in (
         ("GET", DECL, None),
         ("PUT", DECL, {"temp_c": 20.0}),
@@ -117,7 +119,7 @@ def test_every_endpoint_needs_the_experimenter(server: Server) -> None:
         assert status == 401, (method, path)
 
 
-def test_declare_read_and_forget(server: Server) -> None:
+def test_declare_read_and_forget(server: ServerProcess) -> None:
     assert ok(server, "GET", DECL) == {"declared": False, "temp_c": None, "sd_c": None}
     got = ok(server, "PUT", DECL, {"temp_c": 18.5})
     assert got == {"declared": True, "temp_c": 18.5, "sd_c": 0.3}  # the default sd
@@ -146,7 +148,7 @@ def test_declare_read_and_forget(server: Server) -> None:
     ],
 )
 def test_a_bad_declaration_is_422_naming_the_field_and_changes_nothing(
-    server: Server, body: dict[str, Any], field: str, words: str
+    server: ServerProcess, body: dict[str, Any], field: str, words: str
 ) -> None:
     before = ok(server, "PUT", DECL, {"temp_c": 21.0, "sd_c": 0.5})
     status, got = server.request("PUT", DECL, body)
@@ -182,7 +184,7 @@ def test_a_bad_declaration_is_422_naming_the_field_and_changes_nothing(
     ],
 )
 def test_a_bad_library_object_is_422_naming_the_field(
-    server: Server, body: dict[str, Any], field: str, words: str
+    server: ServerProcess, body: dict[str, Any], field: str, words: str
 ) -> None:
     status, got = server.request("POST", LIB, body)
     assert status == 422, got
@@ -192,7 +194,7 @@ def test_a_bad_library_object_is_422_naming_the_field(
     assert not (server.data_dir / "identification" / "library.json").exists()
 
 
-def test_the_handbook_is_the_library_without_a_lab_file(server: Server) -> None:
+def test_the_handbook_is_the_library_without_a_lab_file(server: ServerProcess) -> None:
     got = ok(server, "GET", LIB)
     assert got["source"] == "handbook" and got["path"] is None and got["error"] is None
     assert [c["name"] for c in got["candidates"]] == HANDBOOK
@@ -200,7 +202,7 @@ def test_the_handbook_is_the_library_without_a_lab_file(server: Server) -> None:
     assert oak["effusivity"] == pytest.approx(MATERIALS["oak"].effusivity)
 
 
-def test_a_declared_temperature_narrows_the_estimate(server: Server) -> None:
+def test_a_declared_temperature_narrows_the_estimate(server: ServerProcess) -> None:
     """The same cork at the same temperature, without and then with its temperature declared."""
     ok(server, "DELETE", DECL)
     blind = identify(server, "cork", COLD_C)
@@ -222,7 +224,7 @@ def test_a_declared_temperature_narrows_the_estimate(server: Server) -> None:
     assert ok(server, "GET", DECL) == {"declared": True, "temp_c": COLD_C, "sd_c": 0.2}
 
 
-def test_a_lab_object_from_the_last_contact(server: Server) -> None:
+def test_a_lab_object_from_the_last_contact(server: ServerProcess) -> None:
     path = server.data_dir / "identification" / "library.json"
     ok(server, "PUT", DECL, {"temp_c": COLD_C})
     ev = identify(server, "oak", COLD_C)
@@ -268,7 +270,7 @@ def test_a_lab_object_from_the_last_contact(server: Server) -> None:
     ok(server, "DELETE", DECL)
 
 
-def test_a_loose_estimate_is_no_lab_object(server: Server) -> None:
+def test_a_loose_estimate_is_no_lab_object(server: ServerProcess) -> None:
     """A last event looser than 5 %, even under a declaration: refused with its figure."""
     ok(server, "PUT", DECL, {"temp_c": COLD_C, "sd_c": 5.0})  # a poorly known temperature
     ev = identify(server, "cork", COLD_C)
@@ -285,7 +287,7 @@ def test_a_lab_file_is_loaded_at_start_and_a_corrupt_one_ignored(tmp_path: Path)
     lib_dir.mkdir(parents=True)
     rows = [{"name": "my oak", "group": "wood", "effusivity": 470.0, "rel_sd": 0.03}]
     (lib_dir / "library.json").write_text(json.dumps(rows))
-    with Server(tmp_path / "good", TELETHERM_RATE="200") as srv:
+    with ServerProcess(tmp_path / "good", env={"TELETHERM_RATE": "200"}) as srv:
         got = ok(srv, "GET", LIB)
     assert got["source"] == "lab" and got["candidates"] == rows and got["error"] is None
 
@@ -293,7 +295,7 @@ def test_a_lab_file_is_loaded_at_start_and_a_corrupt_one_ignored(tmp_path: Path)
     bad_dir.mkdir(parents=True)
     corrupt = b'[{"name": "my oak", "group": "wood"'  # cut short
     (bad_dir / "library.json").write_bytes(corrupt)
-    with Server(tmp_path / "bad", TELETHERM_RATE="200") as srv:
+    with ServerProcess(tmp_path / "bad", env={"TELETHERM_RATE": "200"}) as srv:
         got = ok(srv, "GET", LIB)
         assert got["source"] == "handbook" and [c["name"] for c in got["candidates"]] == HANDBOOK
         assert "library.json" in got["error"], got

@@ -1,5 +1,5 @@
-"""`GET /api/sim/materials` on the real server: the catalogue as drivers/sim/materials.py has it,
-to the experimenter only.
+"""`GET /api/sim/materials` on the real app (in-process: the HTTP contract is the point): the
+catalogue as drivers/sim/materials.py has it, to the experimenter only.
 
 The expected effusivities are recomputed here from the handbook triples (e = sqrt(k rho c),
 Carslaw & Jaeger 1959) and checked against hand values for two materials, so a wrong property
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from drivers.sim.materials import MATERIALS
-from tests.server.api.server_proc import Server
+from tests.support.inprocess import InProcessServer
 
 FIELDS = {
     "name",
@@ -30,13 +30,13 @@ FIELDS = {
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[InProcessServer]:
     data: Path = tmp_path_factory.mktemp("materials")
-    with Server(data, TELETHERM_RATE="200") as srv:
+    with InProcessServer(data, rate=200, loop_runner="thread") as srv:
         yield srv
 
 
-def test_lists_the_catalogue(server: Server) -> None:
+def test_lists_the_catalogue(server: InProcessServer) -> None:
     body = server.get("/api/sim/materials")
     assert isinstance(body, list)
     assert [m["name"] for m in body] == list(MATERIALS)
@@ -60,18 +60,15 @@ def test_lists_the_catalogue(server: Server) -> None:
     assert by_name["copper"]["group"] == "metal"
 
 
-def test_refuses_without_token(server: Server) -> None:
+def test_refuses_without_token(server: InProcessServer) -> None:
     status, body = server.request("GET", "/api/sim/materials", auth=False)
     assert status == 401, (status, body)
     assert "copper" not in str(body)
 
 
-def test_refuses_a_wrong_token(server: Server) -> None:
-    import urllib.error
-    import urllib.request
-
-    req = urllib.request.Request(server.base + "/api/sim/materials")
-    req.add_header("Authorization", "Bearer not-the-token")
-    with pytest.raises(urllib.error.HTTPError) as err:
-        urllib.request.urlopen(req, timeout=10)
-    assert err.value.code == 401
+def test_refuses_a_wrong_token(server: InProcessServer) -> None:
+    r = server.response(
+        "GET", "/api/sim/materials", auth=False, headers={"Authorization": "Bearer not-the-token"}
+    )
+    assert r.status_code == 401, r.text
+    assert "copper" not in r.text

@@ -4,29 +4,23 @@
 from __future__ import annotations
 
 import signal
-import subprocess
 from pathlib import Path
 
 import pytest
 
-from tests.server.api.server_proc import Server
+from tests.support.server import ServerProcess
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_stops_the_server_cleanly_with_status_0(tmp_path: Path, sig: int) -> None:
-    srv = Server(tmp_path, TELETHERM_RATE="200")
-    srv.start(timeout_s=120.0)
-    proc = srv.proc
-    assert proc is not None
+    srv = ServerProcess(tmp_path, env={"TELETHERM_RATE": "200"})
+    srv.start()
     try:
-        proc.send_signal(sig)
-        code = proc.wait(30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
-        raise
+        code = srv.stop(timeout_s=30.0, sig=signal.Signals(sig))  # None: it had to be killed
     finally:
-        srv.proc = None
+        srv.kill()
     log = srv.log()
     assert code == 0, log[-2000:]
     assert "Traceback" not in log, log[-2000:]

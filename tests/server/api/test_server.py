@@ -11,6 +11,8 @@ import contextlib
 import json
 import socket
 import sqlite3
+import subprocess
+import sys
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -22,8 +24,12 @@ import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import InvalidStatus
 
-from tests.server.api.server_proc import TOKEN, Server
+from server.runtime.parts import LoopSpec
 from tests.server.api.wsclient import Telemetry, collect, url
+from tests.support.server import TOKEN, ServerProcess
+from tests.support.wait import wait_until
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 RATE_HZ = 500.0  # the loop's rate in these tests (1 kHz is measured by bench/loop_latency.py)
 
@@ -46,31 +52,40 @@ INTERFACE_COLUMNS = {
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data = tmp_path_factory.mktemp("serve")
-    srv = Server(
+    srv = ServerProcess(
         data,
-        TELETHERM_RATE=str(RATE_HZ),
-        TELETHERM_COUPLING="flux-temperature",
-        TELETHERM_WS_QUEUE_FRAMES="8",
-        # Real-time, explicitly: these tests check the loop's rate and tick-exact e-stop on a
-        # loaded machine (every other test server runs SCHED_OTHER, tests/conftest.py).
-        TELETHERM_REALTIME="true",
+        env={
+            "TELETHERM_RATE": str(RATE_HZ),
+            "TELETHERM_COUPLING": "flux-temperature",
+            "TELETHERM_WS_QUEUE_FRAMES": "8",
+            # Real-time, explicitly: these tests check the loop's rate and tick-exact e-stop on
+            # a loaded machine (every other test server runs SCHED_OTHER, tests/conftest.py).
+            "TELETHERM_REALTIME": "true",
+        },
     )
     with srv:
         yield srv
+
+
+def may_use_sched_fifo() -> bool:
+    """Whether this user may set SCHED_FIFO at the loop's priority (tried in a child process)."""
+    priority = LoopSpec.__dataclass_fields__["rt_priority"].default
+    probe = f"import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param({priority}))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
 def run(coro):  # type: ignore[no-untyped-def]
     return asyncio.run(coro)
 
 
-def test_health_needs_no_token_and_reports_the_loop(server: Server) -> None:
-    health = server.get("/api/health", auth=False)
-    end = time.monotonic() + 10
-    while health["loop"]["lateness_us"]["p99"] is None and time.monotonic() < end:
-        time.sleep(0.1)  # the loop's first stats come ~250 ms after start
-        health = server.get("/api/health", auth=False)
+def test_health_needs_no_token_and_reports_the_loop(server: ServerProcess) -> None:
+    # the loop's first stats come ~250 ms (of its time) after start
+    health = wait_until(
+        lambda: (h := server.health())["loop"]["lateness_us"]["p99"] is not None and h,
+        what="the loop's first stats",
+    )
     assert health["status"] == "ok"
     assert health["mode"] == "sim"
     loop = health["loop"]
@@ -80,14 +95,22 @@ def test_health_needs_no_token_and_reports_the_loop(server: Server) -> None:
     assert (
         0 <= loop["lateness_us"]["p50"] <= loop["lateness_us"]["p99"] <= loop["lateness_us"]["max"]
     )
-    assert loop["missed_deadlines"] >= 0
-    assert loop["policy"] == "SCHED_FIFO"  # asked for below (tests/conftest.py: off by default)
+    assert isinstance(loop["missed_deadlines"], int)
+    assert loop["missed_deadlines"] <= loop["ticks"]
+    # Real-time was asked for (the fixture; tests/conftest.py turns it off by default): a user
+    # allowed SCHED_FIFO gets it; one without the privilege (a lab's non-root account) runs at
+    # SCHED_OTHER and the server says so, in /api/health and in its log.
+    if may_use_sched_fifo():
+        assert loop["policy"] == "SCHED_FIFO", loop
+    else:
+        assert loop["policy"] == "SCHED_OTHER", loop
+        assert "SCHED_FIFO was refused" in server.log(), server.log()[-2000:]
     assert health["safety"]["state"] == "ok" and health["safety"]["estop"] is False
     (link,) = health["links"].values()
     assert link["connected"] is True and link["frames_rx"] > 0
 
 
-def test_experimenter_endpoints_need_the_token(server: Server) -> None:
+def test_experimenter_endpoints_need_the_token(server: ServerProcess) -> None:
     status, _ = server.request("GET", "/api/control", auth=False)
     assert status == 401
     status, body = server.request("GET", "/api/control")
@@ -104,7 +127,7 @@ def test_experimenter_endpoints_need_the_token(server: Server) -> None:
         run(collect(url(server.ws, token="wrong"), 1.0))
 
 
-def test_login_cookie_is_httponly_samesite_and_opens_the_websocket(server: Server) -> None:
+def test_login_cookie_is_httponly_samesite_and_opens_the_websocket(server: ServerProcess) -> None:
     class NoRedirect(urllib.request.HTTPRedirectHandler):
         def redirect_request(self, *args, **kwargs):  # type: ignore[no-untyped-def]
             return None
@@ -135,21 +158,24 @@ def _assert_consecutive(ticks: np.ndarray, step: int) -> None:
     assert np.all(np.diff(ticks) == step), np.unique(np.diff(ticks))
 
 
-def test_samples_arrive_at_the_loop_rate(server: Server) -> None:
+def test_samples_arrive_at_the_loop_rate(server: ServerProcess) -> None:
     tel = run(collect(url(server.ws, history=0), 1.0))
     assert tel.hello["rate_hz"] == RATE_HZ and tel.hello["decimation"] == 1
     assert set(tel.hello["columns"]) >= INTERFACE_COLUMNS
     ticks = tel.column("tick")
     _assert_consecutive(ticks, 1)  # every tick, none lost, none repeated
-    # Absolute deadlines: the mean sample spacing is the period (jitter averages out).
-    t = tel.column("t_s")
-    assert np.mean(np.diff(t)) == pytest.approx(1.0 / RATE_HZ, rel=0.02)
+    # Absolute deadlines, judged on the loop's own numbers (a starved machine makes ticks late,
+    # not wrong): each tick's deadline (its time less its lateness) lies on the grid k / rate,
+    # and the deadlines only move forward (a missed one is skipped, never run in a burst).
+    slot = (tel.column("t_s") - tel.column("lateness_us") * 1e-6) * RATE_HZ
+    assert np.all(np.abs(slot - np.round(slot)) < 0.1), np.max(np.abs(slot - np.round(slot)))
+    assert np.all(np.diff(np.round(slot)) >= 1)
     assert np.all(np.isfinite(tel.column("T_display_c")))
     # batched: many samples per frame (default every 20 ms = 10 samples at 500 Hz)
     assert ticks.size / len(tel.frames) > 3
 
 
-def test_decimation_keeps_every_nth_tick(server: Server) -> None:
+def test_decimation_keeps_every_nth_tick(server: ServerProcess) -> None:
     tel = run(collect(url(server.ws, rate=50, history=0), 1.0))
     assert tel.hello["rate_hz"] == 50.0 and tel.hello["decimation"] == 10
     ticks = tel.column("tick")
@@ -157,27 +183,27 @@ def test_decimation_keeps_every_nth_tick(server: Server) -> None:
     _assert_consecutive(ticks, 10)
 
 
-def test_binary_format_decodes_to_the_same_columns(server: Server) -> None:
+def test_binary_format_decodes_to_the_same_columns(server: ServerProcess) -> None:
     tel = run(collect(url(server.ws, format="binary", history=0), 0.6))
     assert tel.hello["format"] == "binary"
     _assert_consecutive(tel.column("tick"), 1)
     assert np.all(np.isfinite(tel.column("T_robot_c")))
 
 
-def test_history_on_connect_joins_the_live_stream_without_gap(server: Server) -> None:
-    time.sleep(max(0.0, 1.2 - server.get("/api/health")["loop"]["uptime_s"]))
+def test_history_on_connect_joins_the_live_stream_without_gap(server: ServerProcess) -> None:
+    wait_until(lambda: server.health()["loop"]["uptime_s"] >= 1.2, what="1.2 s of loop history")
     tel = run(collect(url(server.ws, history=1), 0.5))
     assert tel.hello["history_samples"] == int(RATE_HZ * 1.0)
     _assert_consecutive(tel.column("tick"), 1)  # history then live: no gap, no overlap
 
 
-def test_bad_query_is_refused(server: Server) -> None:
+def test_bad_query_is_refused(server: ServerProcess) -> None:
     for query in ({"rate": 0}, {"rate": 5000}, {"format": "xml"}, {"history": 1e6}):
         with pytest.raises(InvalidStatus):
             run(collect(url(server.ws, **query), 0.5))
 
 
-def test_estop_makes_the_drive_safe_at_the_next_tick(server: Server) -> None:
+def test_estop_makes_the_drive_safe_at_the_next_tick(server: ServerProcess) -> None:
     async def scenario() -> tuple[dict, Telemetry]:
         tel = Telemetry()
         async with connect(url(server.ws, history=0), max_size=None) as ws:
@@ -228,7 +254,9 @@ SCOPE_PROTOCOL = {
 }
 
 
-def _estop_as_subject(server: Server, query: str, headers: dict[str, str]) -> tuple[int, Any]:
+def _estop_as_subject(
+    server: ServerProcess, query: str, headers: dict[str, str]
+) -> tuple[int, Any]:
     req = urllib.request.Request(
         server.base + "/api/control/estop" + query,
         data=b'{"reason": "hot"}',
@@ -242,7 +270,7 @@ def _estop_as_subject(server: Server, query: str, headers: dict[str, str]) -> tu
         return int(exc.code), None
 
 
-def test_a_subject_of_a_live_session_may_estop_and_nobody_else(server: Server) -> None:
+def test_a_subject_of_a_live_session_may_estop_and_nobody_else(server: ServerProcess) -> None:
     status, subject = server.request("POST", "/api/subjects", {"code": "S-estop"})
     assert status == 201, subject
     status, proto = server.request("POST", "/api/protocols", {"definition": SCOPE_PROTOCOL})
@@ -268,7 +296,7 @@ def test_a_subject_of_a_live_session_may_estop_and_nobody_else(server: Server) -
         server.request("POST", "/api/control/reset")
 
 
-def test_limits_are_validated_against_the_supervisor(server: Server) -> None:
+def test_limits_are_validated_against_the_supervisor(server: ServerProcess) -> None:
     cases = {
         "display_max_c": 60.0,  # beyond the absolute 48 C
         "absolute_max_c": 47.0,  # start-up only
@@ -293,7 +321,7 @@ def test_limits_are_validated_against_the_supervisor(server: Server) -> None:
     assert status == 422 and body["detail"][0]["loc"] == ["body", "gains"]
 
 
-def test_touch_and_release_are_events_and_contact_samples(server: Server) -> None:
+def test_touch_and_release_are_events_and_contact_samples(server: ServerProcess) -> None:
     async def scenario() -> Telemetry:
         tel = Telemetry()
         async with connect(url(server.ws, history=0), max_size=None) as ws:
@@ -323,7 +351,7 @@ def test_touch_and_release_are_events_and_contact_samples(server: Server) -> Non
     assert status == 422 and body["detail"][0]["loc"] == ["body", "material"]
 
 
-def test_a_client_that_stops_reading_does_not_disturb_the_others(server: Server) -> None:
+def test_a_client_that_stops_reading_does_not_disturb_the_others(server: ServerProcess) -> None:
     async def scenario() -> tuple[Telemetry, Telemetry]:
         # The stalled client: a tiny receive window (set before connecting), never reads.
         raw = socket.socket()
@@ -351,11 +379,14 @@ def test_a_client_that_stops_reading_does_not_disturb_the_others(server: Server)
     assert health["loop"]["dropped_samples"] == 0  # the loop itself lost nothing
 
 
-def test_a_free_recording_stores_every_sample(server: Server) -> None:
+def test_a_free_recording_stores_every_sample(server: ServerProcess) -> None:
     status, body = server.request("POST", "/api/recording/start", {})
     assert status == 200, body
     rec_id = body["recording_id"]
-    time.sleep(1.5)
+    wait_until(
+        lambda: server.health()["recording"]["written_samples"] >= RATE_HZ,
+        what="a second of samples written",
+    )
     status, summary = server.request("POST", "/api/recording/stop")
     assert status == 200 and summary["recording_id"] == rec_id
     assert summary["state"] == "complete" and summary["n_samples"] > 0

@@ -11,7 +11,7 @@ import numpy as np
 from websockets.asyncio.client import connect
 
 from server.runtime.fanout import decode_binary
-from tests.server.api.server_proc import TOKEN
+from tests.support.server import TOKEN
 
 
 class Telemetry:

@@ -15,21 +15,25 @@ from websockets.asyncio.client import connect
 
 from server.identification.calibration import StationCalibration, save_calibration
 from server.identification.estimator import SensorModel
-from tests.server.api.server_proc import Server
 from tests.server.api.wsclient import url
+from tests.support.server import ServerProcess
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-ident")
     # A stored station calibration is what the server must use (a wrong one would show).
     save_calibration(data, StationCalibration("default", SensorModel(r_series_m2k_w=5e-4)))
-    with Server(data, TELETHERM_RATE="250", TELETHERM_COUPLING="temperature-temperature") as srv:
+    with ServerProcess(
+        data, env={"TELETHERM_RATE": "250", "TELETHERM_COUPLING": "temperature-temperature"}
+    ) as srv:
         yield srv
 
 
 async def touch_and_listen(
-    server: Server, material: str, temp_c: float, timeout_s: float = 30.0
+    server: ServerProcess, material: str, temp_c: float, timeout_s: float = 30.0
 ) -> list[dict[str, Any]]:
     """Touch, then read frames until the identification event; the event frames seen."""
     seen: list[dict[str, Any]] = []
@@ -54,7 +58,7 @@ async def touch_and_listen(
     return seen
 
 
-def test_a_touch_yields_one_identification_event_on_the_telemetry(server: Server) -> None:
+def test_a_touch_yields_one_identification_event_on_the_telemetry(server: ServerProcess) -> None:
     seen = asyncio.run(touch_and_listen(server, "glass", 12.0))
     idents = [m for m in seen if m["type"] == "identification"]
     assert len(idents) == 1, seen
@@ -73,7 +77,7 @@ def test_a_touch_yields_one_identification_event_on_the_telemetry(server: Server
     assert ev["object_temp_c"] == pytest.approx(12.0, abs=2.0)
 
 
-def test_the_event_needs_the_experimenters_token(server: Server) -> None:
+def test_the_event_needs_the_experimenters_token(server: ServerProcess) -> None:
     async def without_token() -> None:
         async with connect(url(server.ws, token=None), max_size=None) as ws:
             await asyncio.wait_for(ws.recv(), 5)
