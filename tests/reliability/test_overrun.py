@@ -21,9 +21,10 @@ from tests.support.wait import wait_until
 
 pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
 
-#: 250 Hz, not 1 kHz: a SCHED_OTHER loop on a busy 2-core machine misses deadlines of its own, and
-#: at 1 kHz those alone can reach the overrun rule's threshold; at 250 Hz only the test's slow
-#: ticks do. The rule scales with the rate (server.control.loop.OverrunWatch).
+#: 250 Hz and real-time where permitted (SCHED_FIFO; tests/conftest.py turns it off for the other
+#: servers): a SCHED_OTHER loop on a busy 2-core machine misses deadlines of its own, and those
+#: can reach the overrun rule's threshold, which this test must reach only with its slow ticks.
+#: The rule scales with the rate (server.control.loop.OverrunWatch).
 RATE_HZ = 250.0
 SLOW_TICK_S = 0.2
 #: Every tick this long at RATE_HZ misses 2 of every 3 deadlines: over the rule's half.
@@ -41,6 +42,7 @@ def slow_server(tmp_path: Path) -> Iterator[tuple[ServerProcess, Path]]:
             "TELETHERM_TEST_SLOW_FILE": str(flag),
             "TELETHERM_COUPLING": "flux-temperature",
             "TELETHERM_RATE": str(RATE_HZ),
+            "TELETHERM_REALTIME": "true",
         },
     )
     try:
@@ -68,14 +70,16 @@ def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server
     flag.write_text(f"once {SLOW_TICK_S}")
     wait_until(lambda: not flag.exists(), what="the slow tick to run")
     # The health stats are published every 0.25 s (of the loop's time): wait for the one that
-    # shows the slow tick's skipped deadlines (~200 at 1 kHz).
+    # shows the slow tick's skipped deadlines (SLOW_TICK_S * RATE_HZ = 50).
+    expect_missed = 0.9 * SLOW_TICK_S * RATE_HZ
     after = wait_until(
         lambda: (
-            (loop := _loop(server))["missed_deadlines"] - before["missed_deadlines"] >= 150
+            (loop := _loop(server))["missed_deadlines"] - before["missed_deadlines"]
+            >= expect_missed
             and loop["overruns"] > before["overruns"]
             and loop
         ),
-        what="the 200 ms tick's missed deadlines and overrun in /api/health",
+        what="the slow tick's missed deadlines and overrun in /api/health",
     )
     missed = after["missed_deadlines"] - before["missed_deadlines"]
     overruns = after["overruns"] - before["overruns"]
@@ -93,7 +97,8 @@ def test_slow_tick_counted_reported_and_persistent_overrun_goes_safe(slow_server
     ticks = t1["ticks"] - t0["ticks"]
     allowed = t1["rate_hz"] * (t1["uptime_s"] - t0["uptime_s"]) + 5
     assert 0 < ticks <= allowed, f"{ticks} ticks in a window with room for {allowed:.0f}"
-    assert server.health()["safety"]["state"] == "ok", "one slow tick is not a fault"
+    safety = server.health()["safety"]
+    assert safety["state"] == "ok", f"one slow tick is not a fault: {safety} {t1}"
 
     # Persistent overrun: every tick 10 ms long at 250 Hz, until the loop gives up.
     flag.write_text(f"every {PERSISTENT_TICK_S}")

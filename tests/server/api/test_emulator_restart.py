@@ -94,7 +94,7 @@ class OffWatcher:
 def _driving(server: ServerProcess, emu: Emulator) -> bool:
     """Wait until the coupling drives the board. On this loaded machine the supervisor may trip
     on a late telemetry frame (stale/frozen): that is its job; reset it, as an operator would."""
-    end = time.monotonic() + 20
+    end = time.monotonic() + 90  # generous: a passing run takes what the condition takes
     while time.monotonic() < end:
         if server.get("/api/health", auth=False)["safety"]["state"] != "ok":
             server.request("POST", "/api/control/reset")
@@ -124,9 +124,8 @@ def test_serve_on_the_emulator_goes_safe_on_exit_and_restarts(
         assert link["connected"] and link["frames_rx"] > 0
         assert _driving(server, emulator), "the coupling never drove the board"
         with OffWatcher(emulator) as watcher:
-            assert (
-                server.stop(sig=signal.SIGINT) == 0
-            )  # Ctrl-C after a full, safe shutdown: a clean exit
+            # Ctrl-C after a full, safe shutdown: a clean exit
+            assert server.stop(sig=signal.SIGINT) == 0
     finally:
         server.stop()
     assert "Application shutdown complete" in server.log()
