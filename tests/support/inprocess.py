@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 
 import httpx
 
-from tests.support.server import TOKEN, parse_body
+from tests.support.server import TOKEN, parse_body, wait_loop_time
 
 T = TypeVar("T")
 
@@ -175,3 +175,7 @@ class InProcessServer:
 
     def health(self) -> dict[str, Any]:
         return dict(self.get("/api/health", auth=False))
+
+    def wait_loop_time(self, seconds: float) -> dict[str, Any]:
+        """Wait until the loop has run `seconds` more of its own time (see ServerProcess)."""
+        return wait_loop_time(self.health, seconds)

@@ -21,13 +21,14 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import httpx
 
 from tests.support.tiers import require_marker
+from tests.support.wait import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 TOKEN = "test-token-7f3c9a21d4e8b605"
@@ -227,8 +228,21 @@ class ServerProcess:
     def health(self) -> dict[str, Any]:
         return dict(self.get("/api/health", auth=False))
 
+    def wait_loop_time(self, seconds: float) -> dict[str, Any]:
+        """Wait until the loop has run `seconds` more of its own time (`loop.uptime_s`, published
+        every 0.25 s), not of the wall clock: a starved loop takes longer. Returns the health."""
+        return wait_loop_time(self.health, seconds)
+
     def client(self, authed: bool = True) -> httpx.Client:
         return httpx.Client(base_url=self.base, headers=self.auth if authed else {}, timeout=30.0)
+
+
+def wait_loop_time(health: Callable[[], dict[str, Any]], seconds: float) -> dict[str, Any]:
+    start = float(health()["loop"]["uptime_s"])
+    return wait_until(
+        lambda: (h := health())["loop"]["uptime_s"] >= start + seconds and h,
+        what=f"{seconds:g} s of the loop's time",
+    )
 
 
 def parse_body(r: httpx.Response) -> Any:

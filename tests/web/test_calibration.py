@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import re
+import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
@@ -53,7 +54,7 @@ def answer(page: Any) -> str:
     return page.text_content("[data-testid=cal-answer]") or ""
 
 
-def touch_until_complete(page: Any, material: str, temp_c: float, n: int) -> None:
+def touch_until_complete(page: Any, server: Server, material: str, temp_c: float, n: int) -> None:
     """Touch from the console, wait until the panel shows contact #n as complete, release."""
     page.select_option("#material", material)
     page.fill("#object-temp", str(temp_c))
@@ -63,7 +64,8 @@ def touch_until_complete(page: Any, material: str, temp_c: float, n: int) -> Non
     )
     page.click("[data-testid=release]")
     page.wait_for_function("document.querySelector('#touch-answer').textContent === 'released'")
-    page.wait_for_timeout(1000)  # a free second before the next touch (its noise estimate)
+    # a free second (of the loop's own time) before the next touch: its noise estimate
+    server.proc.wait_loop_time(1.25)
 
 
 def capture(page: Any, n_before: int) -> None:
@@ -83,16 +85,19 @@ def last_contact(page: Any) -> int:
     return int(match.group(1)) if match else 0
 
 
-def touch_and_capture(page: Any, material: str, temp_c: float, n_before: int) -> None:
-    """Touch until complete and capture; touched again (at most 3 times) when the server
-    refuses the contact because this shared machine's loop was late at the touch."""
-    for _ in range(3):
-        touch_until_complete(page, material, temp_c, last_contact(page) + 1)
+def touch_and_capture(
+    page: Any, server: Server, material: str, temp_c: float, n_before: int
+) -> None:
+    """Touch until complete and capture; touched again when the server refuses the contact
+    because the loop was late at the touch (a busy machine's SCHED_OTHER loop often is): polls
+    for an on-time touch, as an operator would touch again, until a generous deadline."""
+    end = time.monotonic() + 180.0
+    while True:
+        touch_until_complete(page, server, material, temp_c, last_contact(page) + 1)
         capture(page, n_before)
-        if "late at the touch" not in answer(page):
+        if "late at the touch" not in answer(page) or time.monotonic() > end:
             assert "captured contact" in answer(page), answer(page)
             return
-    raise AssertionError("the loop was late at every touch")
 
 
 def test_calibrate_station_from_the_console(context: Any, cal_server: Server) -> None:
@@ -113,7 +118,7 @@ def test_calibrate_station_from_the_console(context: Any, cal_server: Server) ->
     assert answer(page) == f"{code} {detail}"
 
     try:
-        touch_and_capture(page, "aluminum", 22.0, 0)
+        touch_and_capture(page, cal_server, "aluminum", 22.0, 0)
         assert re.search(r"captured contact #\d+ as aluminum", answer(page)), answer(page)
 
         # A custom object: a bad effusivity is refused (the field outlined), then accepted.
@@ -127,10 +132,10 @@ def test_calibrate_station_from_the_console(context: Any, cal_server: Server) ->
         )
         assert "field-error" in (page.get_attribute("#cal-effusivity", "class") or "")
         page.fill("#cal-effusivity", str(round(MATERIALS["glass"].effusivity)))
-        touch_and_capture(page, "glass", 42.0, 1)
+        touch_and_capture(page, cal_server, "glass", 42.0, 1)
 
         page.select_option("#cal-object", "acrylic")
-        touch_and_capture(page, "acrylic", 15.0, 2)
+        touch_and_capture(page, cal_server, "acrylic", 15.0, 2)
         items = page.eval_on_selector_all(
             "[data-testid=cal-contacts] li", "els => els.map(e => e.dataset.name)"
         )

@@ -42,8 +42,8 @@ from server.identification.subscriber import ContactRecorder, TelemetryIdentifie
 from server.settings import Settings
 from tests.server.api.wsclient import url
 from tests.support.server import TOKEN, ServerProcess
-
-pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
+from tests.support.tiers import tier
+from tests.support.wait import wait_until
 
 STATION = "bench-a"
 CAL = "/api/identification/calibration"
@@ -53,6 +53,7 @@ R_SIM = PlantConfig().object_contact_resistance_m2k_per_w
 
 
 @pytest.fixture(scope="module")
+@tier("process")  # the real `teletherm serve` subprocess: its users are `process` tests
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-cal")
     with ServerProcess(data, env={"TELETHERM_RATE": "500", "TELETHERM_STATION": STATION}) as srv:
@@ -63,14 +64,10 @@ def state(server: ServerProcess) -> dict[str, Any]:
     return server.get(CAL)  # type: ignore[no-any-return]
 
 
-def wait_until(cond: Any, timeout_s: float = 10.0) -> Any:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError("condition not met in time")
+def free_for_a_second(server: ServerProcess) -> None:
+    """Leave the finger free for a second of the loop's own time (the next contact's pre-contact
+    samples), not of the wall clock: a starved loop takes longer to record that second."""
+    server.wait_loop_time(1.25)  # the stats that carry the loop's uptime come every 0.25 s
 
 
 def last_seq(server: ServerProcess) -> int:
@@ -96,10 +93,12 @@ def complete_contact(server: ServerProcess, material: str, temp_c: float) -> int
     before = last_seq(server)
     touch(server, material, temp_c)
     try:
-        seq = wait_until(lambda: last_seq(server) > before and last_seq(server))
+        seq = wait_until(
+            lambda: last_seq(server) > before and last_seq(server), what="a complete contact"
+        )
     finally:
         release(server)
-    time.sleep(1.0)
+    free_for_a_second(server)
     return int(seq)
 
 
@@ -110,16 +109,20 @@ def capture(server: ServerProcess, label: dict[str, Any]) -> tuple[int, Any]:
 def touch_and_capture(
     server: ServerProcess, material: str, temp_c: float, label: dict[str, Any] | None = None
 ) -> dict[str, Any]:
-    """A complete contact, labelled; touched again (at most 3 times) when the server refuses
-    it because this shared machine's loop was late at the touch."""
-    for _ in range(3):
+    """A complete contact, labelled; touched again when the server refuses it because the loop
+    was late at the touch (its rule, server/api/identification.py: the touch instant is then
+    uncertain). A busy machine's SCHED_OTHER loop is often late: this polls for an on-time touch,
+    as an operator would touch again, until a generous deadline."""
+    end = time.monotonic() + 180.0
+    late = 0
+    while True:
         complete_contact(server, material, temp_c)
         status, body = capture(server, label or {"material": material})
-        if status == 422 and "late at the touch" in detail(body):
+        if status == 422 and "late at the touch" in detail(body) and time.monotonic() < end:
+            late += 1
             continue
-        assert status == 201, body
+        assert status == 201, (late, body)
         return body  # type: ignore[no-any-return]
-    raise AssertionError("the loop was late at every touch")
 
 
 def fit(server: ServerProcess) -> tuple[int, Any]:
@@ -197,17 +200,16 @@ def test_a_contact_in_progress_or_too_short_is_refused(server: ServerProcess) ->
     before = last_seq(server)
     touch(server, "glass", 15.0)
     try:
-        wait_until(lambda: state(server)["contact_in_progress"])
+        wait_until(lambda: state(server)["contact_in_progress"], what="the contact")
         status, body = capture(server, {"material": "glass"})
         assert status == 409 and "in progress" in detail(body), body
-        time.sleep(0.2)
     finally:
         release(server)
-    wait_until(lambda: last_seq(server) > before)
+    wait_until(lambda: last_seq(server) > before, what="the contact's end")
     status, body = capture(server, {"material": "glass"})
     assert status == 422 and "lasted" in detail(body) and "0.5 s" in detail(body), body
     assert state(server)["pending"] == []
-    time.sleep(1.0)
+    free_for_a_second(server)
 
 
 def test_one_contact_cannot_be_fitted_nor_captured_twice(server: ServerProcess) -> None:
@@ -232,9 +234,9 @@ def listen_for_identification(
         async with connect(url(server.ws, history=0, rate=10), max_size=None) as ws:
             await ws.recv()  # hello
             await asyncio.to_thread(touch, server, material, temp_c)
-            end = time.monotonic() + 20
+            end = time.monotonic() + 60
             while time.monotonic() < end:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 20))
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
                 if msg.get("type") == "identification":
                     return msg  # type: ignore[no-any-return]
         raise AssertionError("no identification event")
@@ -246,7 +248,7 @@ def listen_for_identification(
             return pool.submit(asyncio.run, run()).result()
     finally:
         release(server)
-        time.sleep(1.0)
+        free_for_a_second(server)
 
 
 def test_calibrate_save_and_apply(server: ServerProcess) -> None:
@@ -303,6 +305,7 @@ def test_a_mislabelled_set_is_refused_and_nothing_changes(server: ServerProcess)
     discard(server)
 
 
+@pytest.mark.process
 def test_the_saved_calibration_is_used_after_a_restart(
     server: ServerProcess, tmp_path: Path
 ) -> None:
@@ -387,14 +390,14 @@ def test_a_new_model_waits_for_the_contact_in_progress_to_end() -> None:
     data = rows(1.5, 0.8, 0.5)
     try:
         ident.offer(data[:800])  # 0.1 s into the contact
-        wait_until(lambda: ident.contacts.recording, 20)
+        wait_until(lambda: ident.contacts.recording)
         ident.set_model(new)
         assert ident.model == new and ident.model_pending
         ident.offer(data[800:1000])
-        wait_until(lambda: ident.contacts.last is None and ident._queue.empty(), 20)
+        wait_until(lambda: ident.contacts.last is None and ident._queue.empty())
         assert ident.identifier.model == old  # the contact keeps the model it began with
         ident.offer(data[1000:])
-        wait_until(lambda: not ident.model_pending, 20)
+        wait_until(lambda: not ident.model_pending)
         assert ident.identifier.model == new and ident.model == new
     finally:
         ident.close()
@@ -419,10 +422,10 @@ def test_a_declared_object_temperature_survives_the_model_swap() -> None:
         ident.declare_object_temperature(18.0)
         ident.set_model(SensorModel(flux_gain=1.1))
         ident.offer(first)
-        wait_until(lambda: len(events) == 1 and not ident.model_pending, 20)
+        wait_until(lambda: len(events) == 1 and not ident.model_pending)
         assert ident.identifier.model.flux_gain == 1.1  # renewed...
         ident.offer(second)
-        wait_until(lambda: len(events) == 2, 20)
+        wait_until(lambda: len(events) == 2)
         ident.declare_object_temperature(None)
         assert ident.identifier.object_temperature is None
     finally:

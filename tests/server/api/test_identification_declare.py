@@ -45,8 +45,7 @@ from server.identification.subscriber import TelemetryIdentifier
 from server.settings import Settings
 from tests.server.api.wsclient import url
 from tests.support.server import ServerProcess
-
-pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
+from tests.support.tiers import tier
 
 DECL = "/api/identification/object-temperature"
 LIB = "/api/identification/library"
@@ -56,6 +55,7 @@ COLD_C = 10.0
 
 
 @pytest.fixture(scope="module")
+@tier("process")  # the real `teletherm serve` subprocess: its users are `process` tests
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-declare")
     with ServerProcess(data, env={"TELETHERM_RATE": "500"}) as srv:
@@ -89,9 +89,9 @@ def identify(server: ServerProcess, material: str, temp_c: float) -> dict[str, A
                 "/api/sim/touch",
                 {"material": material, "object_temp_c": temp_c},
             )
-            end = time.monotonic() + 20
+            end = time.monotonic() + 60
             while time.monotonic() < end:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 20))
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
                 if msg.get("type") == "identification":
                     return msg  # type: ignore[no-any-return]
         raise AssertionError("no identification event")
@@ -103,7 +103,7 @@ def identify(server: ServerProcess, material: str, temp_c: float) -> dict[str, A
             return pool.submit(asyncio.run, run()).result()
     finally:
         ok(server, "POST", "/api/sim/release", {})
-        time.sleep(1.0)  # the next contact's pre-contact noise
+        server.wait_loop_time(1.25)  # the next contact's pre-contact second, of the loop's time
 
 
 def test_every_endpoint_needs_the_experimenter(server: ServerProcess) -> None:
@@ -282,6 +282,7 @@ def test_a_loose_estimate_is_no_lab_object(server: ServerProcess) -> None:
     assert ok(server, "GET", LIB)["source"] == "handbook"
 
 
+@pytest.mark.process
 def test_a_lab_file_is_loaded_at_start_and_a_corrupt_one_ignored(tmp_path: Path) -> None:
     lib_dir = tmp_path / "good" / "identification"
     lib_dir.mkdir(parents=True)

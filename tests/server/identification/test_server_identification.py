@@ -33,7 +33,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
 
 
 async def touch_and_listen(
-    server: ServerProcess, material: str, temp_c: float, timeout_s: float = 30.0
+    server: ServerProcess, material: str, temp_c: float, timeout_s: float = 90.0
 ) -> list[dict[str, Any]]:
     """Touch, then read frames until the identification event; the event frames seen."""
     seen: list[dict[str, Any]] = []
@@ -80,7 +80,7 @@ def test_a_touch_yields_one_identification_event_on_the_telemetry(server: Server
 def test_the_event_needs_the_experimenters_token(server: ServerProcess) -> None:
     async def without_token() -> None:
         async with connect(url(server.ws, token=None), max_size=None) as ws:
-            await asyncio.wait_for(ws.recv(), 5)
+            await asyncio.wait_for(ws.recv(), 60)
 
     with pytest.raises(Exception, match=r"403|1008"):
         asyncio.run(without_token())
