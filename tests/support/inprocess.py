@@ -24,7 +24,7 @@ from typing import Any, TypeVar
 
 import httpx
 
-from tests.support.server import TOKEN, parse_body, wait_loop_time
+from tests.support.server import JSON_HEADERS, TOKEN, json_body, parse_body, wait_loop_time
 
 T = TypeVar("T")
 
@@ -136,8 +136,8 @@ class InProcessServer:
         self, method: str, path: str, body: Any, auth: bool, headers: dict[str, str] | None
     ) -> tuple[int, Any, httpx.Response]:
         assert self._client is not None, "the in-process server is not running"
-        hdrs = {**(self.auth if auth else {}), **(headers or {})}
-        r = await self._client.request(method, path, json=body, headers=hdrs)
+        hdrs = {**(self.auth if auth else {}), **JSON_HEADERS, **(headers or {})}
+        r = await self._client.request(method, path, content=json_body(body), headers=hdrs)
         return r.status_code, parse_body(r), r
 
     def response(

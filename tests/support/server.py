@@ -207,8 +207,8 @@ class ServerProcess:
         r = httpx.request(
             method,
             self.base + path,
-            json=body,
-            headers=self.auth if auth else {},
+            content=json_body(body),
+            headers={**(self.auth if auth else {}), **JSON_HEADERS},
             timeout=timeout_s,
         )
         return r.status_code, parse_body(r)
@@ -243,6 +243,15 @@ def wait_loop_time(health: Callable[[], dict[str, Any]], seconds: float) -> dict
         lambda: (h := health())["loop"]["uptime_s"] >= start + seconds and h,
         what=f"{seconds:g} s of the loop's time",
     )
+
+
+JSON_HEADERS = {"Content-Type": "application/json"}
+
+
+def json_body(body: Any) -> bytes | None:
+    """The request body as JSON, NaN and Infinity included (tests send them on purpose: the
+    server must refuse them with a 422, and httpx's own `json=` would refuse to send them)."""
+    return None if body is None else json.dumps(body).encode()
 
 
 def parse_body(r: httpx.Response) -> Any:
