@@ -25,17 +25,11 @@ from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from server.control.limits import LimitsError, SafetyLimits, check_neutral
+from server.control.schemes import COUPLING_CHOICES
 
 #: The loop rates the runtime is built and measured for (issue 5: 100-2000 Hz).
 MIN_RATE_HZ = 100.0
 MAX_RATE_HZ = 2000.0
-KNOWN_COUPLINGS = (
-    "none",
-    "flux-flux",
-    "flux-temperature",
-    "temperature-temperature",
-    "temperature-flux",
-)
 
 
 class Settings(BaseSettings):
@@ -95,8 +89,8 @@ class Settings(BaseSettings):
     @field_validator("coupling")
     @classmethod
     def _known_coupling(cls, value: str) -> str:
-        if value not in KNOWN_COUPLINGS:
-            raise ValueError(f"unknown coupling {value!r}; known: {', '.join(KNOWN_COUPLINGS)}")
+        if value not in COUPLING_CHOICES:
+            raise ValueError(f"unknown coupling {value!r}; known: {', '.join(COUPLING_CHOICES)}")
         return value
 
     @field_validator("neutral_c")

@@ -36,14 +36,14 @@ from server.api.auth import is_experimenter
 from server.api.deps import Experimenter, RuntimeDep
 from server.api.subject import live_session_for_code
 from server.control.limits import FIELDS, LimitsError, SafetyLimits, check_neutral
+from server.control.schemes import COUPLING_CHOICES
 from server.runtime.service import Runtime
-from server.settings import KNOWN_COUPLINGS
 
 router = APIRouter(tags=["control"])
 
 
 class CouplingIn(BaseModel):
-    coupling: str = Field(description=f"one of {', '.join(KNOWN_COUPLINGS)}")
+    coupling: str = Field(description=f"one of {', '.join(COUPLING_CHOICES)}")
     gains: dict[str, Any] | None = Field(None, description="per loop: {kp, ki, kd, tau_d_s}")
 
 
@@ -89,7 +89,7 @@ def _current_limits(runtime: Runtime) -> SafetyLimits:
 def get_control(runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
     status = runtime.status()
     out = dict(status.get("control") or {})
-    out["couplings"] = list(KNOWN_COUPLINGS)
+    out["couplings"] = list(COUPLING_CHOICES)
     out["safety"] = status.get("safety")
     out["mode"] = status.get("mode")
     return out
@@ -97,9 +97,9 @@ def get_control(runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
 
 @router.put("/api/control/coupling", summary="Select the coupling scheme (and its gains)")
 async def put_coupling(body: CouplingIn, runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
-    if body.coupling not in KNOWN_COUPLINGS:
+    if body.coupling not in COUPLING_CHOICES:
         raise _unprocessable(
-            "coupling", f"unknown coupling {body.coupling!r}; known: {', '.join(KNOWN_COUPLINGS)}"
+            "coupling", f"unknown coupling {body.coupling!r}; known: {', '.join(COUPLING_CHOICES)}"
         )
     args: dict[str, Any] = {"coupling": body.coupling}
     if body.gains is not None:

@@ -65,13 +65,13 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     if service is None and factory is not None:
         runtime = getattr(app.state, "runtime", None)
         recorder = getattr(app.state, "recorder", None)
-        settings = getattr(app.state, "settings", None)
+        settings = app.state.settings
         identifier = getattr(app.state, "identifier", None)
         service = ExperimentService(
             factory,
             lambda: RuntimeStation(runtime, recorder, identifier=identifier),
             metrics_fn=trial_transparency,
-            default_coupling=getattr(settings, "coupling", None) or "flux-temperature",
+            default_coupling=settings.coupling,
         )
         if runtime is not None:
             runtime.event_listeners.append(service.on_runtime_event)

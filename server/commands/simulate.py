@@ -39,6 +39,8 @@ D = {
 
 
 def register(sub: Any) -> None:
+    from server.control.schemes import COUPLING_CHOICES  # pure and light: no numpy
+
     parser = sub.add_parser(
         "simulate",
         help="run the thermal teleoperator headless, faster than real time",
@@ -58,8 +60,7 @@ def register(sub: Any) -> None:
         "--coupling",
         default=D["coupling"],
         metavar="SCHEME",
-        help="none|flux-flux|flux-temperature|temperature-temperature|temperature-flux "
-        "(default: %(default)s)",
+        help=f"{'|'.join(COUPLING_CHOICES)} (default: %(default)s)",
     )
     add(
         "--material",
@@ -232,6 +233,8 @@ def run(args: argparse.Namespace) -> int:
     )
     out = _writable("--out", args.out, ".csv")
     png = _writable("--plot", args.plot, ".png")
+    if png is not None:
+        _require_matplotlib()
     bar = _ProgressBar()
     try:
         scenario.validate()
@@ -250,6 +253,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_summary(summary, out, png)
     return 0
+
+
+PLOT_EXTRA_HINT = "--plot needs matplotlib, an optional extra: pip install 'teletherm[plot]'"
+
+
+def _require_matplotlib() -> None:
+    """Refuse --plot before anything runs when matplotlib is missing (it is the `plot` extra,
+    not a runtime dependency: only --plot and the benchmarks draw)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise UsageError(PLOT_EXTRA_HINT) from None
 
 
 def plot(result: SimulationResult, path: str | Path, title: str | None = None) -> None:

@@ -34,10 +34,10 @@ import numpy as np
 from drivers.base import Side
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS, Material
-from drivers.sim.plant import Plant, PlantConfig
+from drivers.sim.plant import OUTPUTS, Plant, PlantConfig
 from server.control.loop import Controller, ControlLoop, SupervisorLike
 from server.control.metrics import transparency
-from server.control.schemes import COUPLINGS, make_controller
+from server.control.schemes import COUPLING_CHOICES, make_controller
 from server.control.supervisor import Supervisor
 
 #: The CSV columns, in order: the issue's ten first, then extras (docs/interfaces.md).
@@ -59,8 +59,6 @@ COLUMNS: tuple[str, ...] = (
     "phi_master_true_w",
     "phi_slave_true_w",
 )
-
-COUPLING_CHOICES: tuple[str, ...] = ("none", *COUPLINGS)
 
 #: What the model covers (flag, low, high, unit). Outside it the physics is not trusted.
 RANGES: dict[str, tuple[float, float]] = {
@@ -322,6 +320,16 @@ def _run_loop(
     last = loop.last_commands
     current_for = board.current_for
     truth = plant.truth_vector
+    # Every column found by name, once, before the loop (docs/interfaces.md "Sample columns"):
+    # the loop's row (`loop.columns`) and the plant's truth (`OUTPUTS`) are read by these indices,
+    # and each row is written in COLUMNS order.
+    at, true_at = loop.columns.index, OUTPUTS.index
+    l_display, l_robot = at("T_display_c"), at("T_robot_c")
+    l_phi_m, l_phi_s, l_contact = at("phi_master_w"), at("phi_slave_w"), at("contact")
+    l_plate_d, l_plate_r = at("T_display_plate_c"), at("T_robot_plate_c")
+    l_v_m, l_v_s = at("v_master_v"), at("v_slave_v")
+    y_finger, y_object = true_at("T_finger_c"), true_at("T_object_c")
+    y_phi_m, y_phi_s = true_at("phi_master_w"), true_at("phi_slave_w")
     try:
         for k in range(n_steps):
             now = k * dt
@@ -338,21 +346,21 @@ def _run_loop(
             y = truth()
             rows[k] = (
                 now,
-                y[0],
-                row[1],
-                row[2],
-                y[3],
-                row[3],
-                row[4],
+                y[y_finger],
+                row[l_display],
+                row[l_robot],
+                y[y_object],
+                row[l_phi_m],
+                row[l_phi_s],
                 current_for(Side.MASTER, last[Side.MASTER]),
                 current_for(Side.SLAVE, last[Side.SLAVE]),
-                row[7],
-                row[8],
-                row[9],
-                row[10],
-                row[11],
-                y[4],
-                y[5],
+                row[l_contact],
+                row[l_plate_d],
+                row[l_plate_r],
+                row[l_v_m],
+                row[l_v_s],
+                y[y_phi_m],
+                y[y_phi_s],
             )
             if progress is not None and k % report == 0:
                 progress(k, n_steps)

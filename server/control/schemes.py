@@ -41,6 +41,11 @@ COUPLINGS: tuple[str, ...] = (
 )
 """The four schemes, named as on the CLI (`teletherm simulate --coupling`); "none": drive off."""
 
+COUPLING_CHOICES: tuple[str, ...] = ("none", *COUPLINGS)
+"""Every coupling a loop can run, "none" (both drives off) first: the one list that settings,
+the REST API (`GET /api/control` "couplings"), protocol definitions, `teletherm simulate` and the
+console (which reads it from the API) accept."""
+
 CHANNELS: dict[str, Channels] = {
     "flux-flux": Channels(c1=1.0, c2=0.0, c3=0.0, c4=1.0),
     "flux-temperature": Channels(c1=0.0, c2=0.0, c3=1.0, c4=1.0),

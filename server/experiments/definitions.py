@@ -28,6 +28,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
+from server.control.schemes import COUPLING_CHOICES
 from server.experiments.errors import ExperimentError
 from server.experiments.quest import DEFAULT_DIM, Quest, QuestError
 from server.experiments.staircase import Staircase
@@ -40,13 +41,6 @@ from server.experiments.stimuli import (
     VirtualStimulus,
 )
 
-COUPLING_NAMES = (
-    "flux-flux",
-    "flux-temperature",
-    "temperature-temperature",
-    "temperature-flux",
-    "none",
-)
 #: Display temperature limits a ramp may reach, C (REFERENCES §3: display 15-43 C continuous;
 #: the QST cut-offs 0 and 50 C are outside what this station allows).
 DISPLAY_MIN_C = 15.0
@@ -109,8 +103,8 @@ class BlockSpec(_Model):
 
     @model_validator(mode="after")
     def _coupling(self) -> BlockSpec:
-        if self.coupling is not None and self.coupling not in COUPLING_NAMES:
-            raise ValueError(f"coupling must be one of {COUPLING_NAMES}, not {self.coupling!r}")
+        if self.coupling is not None and self.coupling not in COUPLING_CHOICES:
+            raise ValueError(f"coupling must be one of {COUPLING_CHOICES}, not {self.coupling!r}")
         return self
 
 

@@ -12,7 +12,6 @@ import { $, el, showAnswer } from "../lib/dom.js";
 import { EP } from "../lib/endpoints.js";
 import { declaredSd, declareTemperature } from "./objects.js";
 
-const SCHEMES = ["none", "flux-flux", "flux-temperature", "temperature-temperature", "temperature-flux"];
 
 /** Gains arrive per loop: {master_temp: {kp, ki, kd, tau_d_s}, ...}; inputs are named loop.gain. */
 function gainInputs(container, gains) {
@@ -68,8 +67,7 @@ function changedLimits(container) {
 async function loadControl() {
   const c = await get(EP.control);
   const sel = $("#scheme");
-  const schemes = c.couplings ?? SCHEMES;
-  sel.replaceChildren(...schemes.map((s) => el("option", { value: s, selected: s === c.coupling }, s)));
+  sel.replaceChildren(...c.couplings.map((s) => el("option", { value: s, selected: s === c.coupling }, s)));
   gainInputs($("#gains"), c.gains);
   if (c.neutral_c != null) $("#neutral-c").value = c.neutral_c;
   return c;
