@@ -6,10 +6,9 @@ the CPU figure much less; compare figures taken in one run). Figures:
 
 - step: `Plant.step` once per 1 ms tick for a 120 s run (the path a closed loop uses), drive off
   and drive on; and with the sample recorded (`truth_vector`) each tick;
-- simulate none: `run_scenario` of the Fig. 5 scenario (`teletherm simulate` without the CLI):
-  the live loop's tick with both drives off;
 - board: `SimBoard.read` + `command` per tick (what the runtime's loop calls, no controller);
-- closed loop: `run_scenario` with a coupling (needs server.control.schemes), 10 s;
+- closed loop: `run_scenario` (`teletherm simulate` without the CLI: the live loop's
+  `ControlLoop.tick` on a SimBoard) for each `--coupling`, aluminum, contact at 1 s, 10 s;
 - batch: `BatchPlant.step` over S scenarios: scenario-steps per second and the aggregate realtime
   factor (scenario-seconds simulated per wall second).
 
@@ -36,7 +35,7 @@ from drivers.sim.batch import BatchPlant
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS
 from drivers.sim.plant import Plant, PlantConfig
-from server.control.offline import Scenario, run_scenario
+from server.control.offline import COUPLING_CHOICES, Scenario, run_scenario
 
 FIG5 = PlantConfig(finger_temp_c=37, display_temp_c=25, robot_temp_c=17, object_temp_c=15)
 
@@ -117,30 +116,21 @@ def main() -> None:
         line(f"Plant.step, {run_s:g} s, {label}", wall, run_s)
     wall = bench_step(run_s, 0.8, record=True, repeat=repeat)
     line(f"Plant.step + truth_vector each tick, {run_s:g} s", wall, run_s)
-    scenario = Scenario(
-        finger_temp_c=37,
-        display_temp_c=25,
-        robot_temp_c=17,
-        object_temp_c=15,
-        contact_at_s=0.0,
-        duration_s=5.0,
-    )
-    wall = median_wall(lambda: run_scenario(scenario), max(1, repeat // 2))
-    line(
-        f"simulate --coupling none (Fig. 5), {scenario.duration_s:g} s, ControlLoop",
-        wall,
-        scenario.duration_s,
-    )
     board_s = 5.0 if quick else 20.0
     wall = bench_board(board_s, repeat)
     line(f"SimBoard.read + command per tick, {board_s:g} s", wall, board_s)
-    try:
-        closed = Scenario(coupling="temperature-temperature", material="nylon", duration_s=5.0)
-        wall = median_wall(lambda: run_scenario(closed), max(1, repeat // 2))
-        line("simulate --coupling temperature-temperature, 5 s", wall, 5.0)
-    except ValueError as exc:
-        print(f"closed loop: not measured ({exc})")
+    # The closed loop: `teletherm simulate` = the live loop's ControlLoop.tick on a SimBoard,
+    # per scheme (aluminum, contact at 1 s). Target (issue 15 item 5): >= 300x at 1 kHz.
+    loop_s = 3.0 if quick else 10.0
+    for coupling in COUPLING_CHOICES:
+        closed = Scenario(coupling=coupling, material="aluminum", duration_s=loop_s)
+        wall = median_wall(lambda closed=closed: run_scenario(closed), max(1, repeat // 2))
+        line(f"simulate --coupling {coupling}, {loop_s:g} s (ControlLoop)", wall, loop_s)
     print()
+    print(
+        "batched closed loop (controllers + supervisor over many scenarios): not implemented;"
+        " the batch below steps the plant only"
+    )
     print(
         f"{'batch (BatchPlant.step, drive on)':<40} {'scenario-steps/s':>17} {'aggregate':>10}"
         f" {'on CPU':>8}"

@@ -41,6 +41,8 @@ from drivers.sim.plant import Plant, PlantConfig
 _MAX_FINE_STEPS = 200_000
 _COARSE_STEP_S = 0.05
 _CHECK_PERIOD_S = 0.01
+_VOLTAGE_MODES = (DriveMode.VOLTAGE, DriveMode.PWM)
+_DISABLED = Fault.DRIVE_DISABLED
 
 
 def default_limits(plant: Plant) -> dict[Side, ChannelLimits]:
@@ -174,13 +176,13 @@ class SimBoard:
 
     def _changed(self) -> None:
         """Commands or faults changed: refresh the faults reported and the drive currents."""
+        cmds, faults = self._commands, self._faults
         self._reported = {
-            side: self._faults[side] if cmd.enabled else self._faults[side] | Fault.DRIVE_DISABLED
-            for side, cmd in self._commands.items()
+            side: faults[side] if cmd.mode is not DriveMode.OFF else faults[side] | _DISABLED
+            for side, cmd in cmds.items()
         }
-        self._voltage = any(
-            c.mode in (DriveMode.VOLTAGE, DriveMode.PWM) for c in self._commands.values()
-        )
+        cm, cs = cmds[Side.MASTER], cmds[Side.SLAVE]
+        self._voltage = cm.mode in _VOLTAGE_MODES or cs.mode in _VOLTAGE_MODES
         self._currents = (self._drive(Side.MASTER), self._drive(Side.SLAVE))
 
     def close(self) -> None:
@@ -199,6 +201,12 @@ class SimBoard:
 
     def release(self) -> None:
         self.plant.release()
+
+    @property
+    def drive_currents(self) -> tuple[float, float]:
+        """The currents (master, slave) the held commands drive now, A: clipped to the
+        channels' limits, 0 on a side its over-temperature trip holds off."""
+        return self._currents
 
     @property
     def commands(self) -> Mapping[Side, DriveCommand]:
@@ -222,8 +230,8 @@ class SimBoard:
 
     def _check_faults(self) -> None:
         changed = False
-        y = self.plant.truth_vector()
-        for side, face_c in ((Side.MASTER, float(y[1])), (Side.SLAVE, float(y[2]))):
+        y = self.plant.truth_values()
+        for side, face_c in ((Side.MASTER, y[1]), (Side.SLAVE, y[2])):
             lim = self._limits[side]
             hot = not lim.min_temp_c <= face_c <= lim.max_temp_c
             if hot != self._overtemp[side]:

@@ -110,6 +110,7 @@ class Plant:
         self._v = np.concatenate([x, inputs])
         self._w = self._v.copy()
         self._inputs_on = False
+        self._y: list[float] | None = None  # truth_values() of the current state, once computed
         self._m = self._matrix(1e-3)
         self._m_dt, self._m_contact, self._m_lay = 1e-3, self._contact, self._lay
 
@@ -215,6 +216,7 @@ class Plant:
         self._i_m = i_master_a
         self._i_s = i_slave_a
         self.time_s += dt_s
+        self._y = None
 
     def run_held(
         self, dt_s: float, steps: int, i_master_a: float = 0.0, i_slave_a: float = 0.0
@@ -277,6 +279,7 @@ class Plant:
         self._v[:n] = x_ss + to_state @ (np.exp(lam * steps * dt_s) * y0)
         self._i_m, self._i_s = i_master_a, i_slave_a
         self.time_s += steps * dt_s
+        self._y = None
         return result
 
     def touch(self, material: Material, object_temp_c: float) -> None:
@@ -309,12 +312,14 @@ class Plant:
         if not self._contact:
             self._contact_changed_s = self.time_s
         self._contact = True
+        self._y = None
 
     def release(self) -> None:
         """The slave breaks contact (the object stays where it is, cooling in the air)."""
         if self._contact:
             self._contact_changed_s = self.time_s
         self._contact = False
+        self._y = None
 
     # -- observation ------------------------------------------------------------------------
     def state(self) -> FloatArray:
@@ -324,6 +329,14 @@ class Plant:
     def truth_vector(self) -> FloatArray:
         """OUTPUTS at the current state, as one array (cheap: one matrix-vector product)."""
         return self._lay.out[self._contact] @ self._v[: self._lay.n]
+
+    def truth_values(self) -> list[float]:
+        """OUTPUTS at the current state as floats, computed once per state (a tick's read, its
+        fault check and its recorded sample share one product). Do not modify the list."""
+        y = self._y
+        if y is None:
+            y = self._y = (self._lay.out[self._contact] @ self._v[: self._lay.n]).tolist()
+        return y
 
     def output_matrix(self, contact: bool | None = None) -> FloatArray:
         """The matrix that maps `state()` to OUTPUTS (for the current contact state by default)."""
@@ -366,7 +379,7 @@ class Plant:
         return v.item(hs) - v.item(fs)
 
     def truth(self) -> PlantTruth:
-        y = self.truth_vector().tolist()
+        y = self.truth_values()
         vm, vs = self.voltages()
         return PlantTruth(
             time_s=self.time_s,
@@ -398,7 +411,7 @@ class Plant:
 
         The raw numbers behind `sense()`, for callers that build their own readings.
         """
-        y = self.truth_vector().tolist()
+        y = self.truth_values()
         vm, vs = self.voltages()
         tc, fsens = self.config.thermocouple, self.config.flux_sensor
         n1, n2, n3, n4, n5, n6 = self._noise.take(6)

@@ -304,12 +304,14 @@ class ControlLoop:
             Side.MASTER: DriveCommand.off(),
             Side.SLAVE: DriveCommand.off(),
         }
-        self.last_readings: dict[Side, ChannelReading] = {}
+        self.last_readings: Mapping[Side, ChannelReading] = {}
         self.ticks = 0
         #: The persistent-overrun rule, when the loop knows its rate (`rate_hz`).
         self.overrun = OverrunWatch(rate_hz) if rate_hz is not None else None
 
-    def read(self, now_s: float) -> dict[Side, ChannelReading]:
+    def read(self, now_s: float) -> Mapping[Side, ChannelReading]:
+        if len(self.boards) == 1:  # one two-sided board: its mapping as it is
+            return self.boards[0].read(now_s)
         readings: dict[Side, ChannelReading] = {}
         for board in self.boards:
             readings.update(board.read(now_s))

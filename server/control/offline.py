@@ -15,7 +15,7 @@ late (the overrun rule sees lateness 0), and each sample also keeps the plant's 
 `coupling="none"` goes through the same loop (both drives off unless the supervisor acts).
 
 Sample k is taken at t = k / rate_hz, before the tick's command reaches the plant; the CSV
-columns are `COLUMNS` (`i_*_a`: the current the tick's command drives).
+columns are `COLUMNS` (`i_*_a`: the current the tick's command drives, `SimBoard.drive_currents`).
 
 Imports drivers (base, sim), numpy and server.control only (no web, database or serial).
 """
@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 
-from drivers.base import Side
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS, Material
 from drivers.sim.plant import OUTPUTS, Plant, PlantConfig
@@ -317,9 +316,7 @@ def _run_loop(
     report = max(1, n_steps // 100)
     sup = loop.supervisor
     pop_events = sup.pop_events if isinstance(sup, Supervisor) else None
-    last = loop.last_commands
-    current_for = board.current_for
-    truth = plant.truth_vector
+    truth = plant.truth_values
     # Every column found by name, once, before the loop (docs/interfaces.md "Sample columns"):
     # the loop's row (`loop.columns`) and the plant's truth (`OUTPUTS`) are read by these indices,
     # and each row is written in COLUMNS order.
@@ -344,6 +341,7 @@ def _run_loop(
                 for event in pop_events():
                     events.append(event.as_dict())
             y = truth()
+            i_m, i_s = board.drive_currents
             rows[k] = (
                 now,
                 y[y_finger],
@@ -352,8 +350,8 @@ def _run_loop(
                 y[y_object],
                 row[l_phi_m],
                 row[l_phi_s],
-                current_for(Side.MASTER, last[Side.MASTER]),
-                current_for(Side.SLAVE, last[Side.SLAVE]),
+                i_m,
+                i_s,
                 row[l_contact],
                 row[l_plate_d],
                 row[l_plate_r],

@@ -53,9 +53,9 @@ def _truth_of(boards: Sequence[Board]) -> Callable[[], tuple[float, float]] | No
     for board in boards:
         if isinstance(board, SimBoard):
 
-            def truth(truth_vector: Any = board.plant.truth_vector) -> tuple[float, float]:
-                y = truth_vector()  # one matrix-vector product
-                return (float(y[i_f]), float(y[i_o]))
+            def truth(values: Any = board.plant.truth_values) -> tuple[float, float]:
+                y = values()  # the read's own product, shared
+                return (y[i_f], y[i_o])
 
             return truth
     return None
