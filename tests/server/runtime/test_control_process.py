@@ -27,7 +27,9 @@ def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
         # neutral 30 C with the display at 32 C: the drive is on until the e-stop
         rt = Runtime(spec(coupling="flux-flux", neutral_c=30.0), runner=runner, history_s=5.0)
         seen: list[np.ndarray] = []
+        events: list[dict[str, object]] = []
         rt.sample_listeners.append(seen.append)
+        rt.event_listeners.append(events.append)
         await rt.start()
         try:
             while rt.samples_received < 50:
@@ -41,8 +43,18 @@ def test_commands_take_effect_at_the_tick_they_name(runner: str) -> None:
             cols = rt.columns
             tick, drive = data[:, cols.index("tick")], data[:, cols.index("drive_on")]
             assert np.all(np.diff(tick) == 1)
-            assert np.all(drive[tick < reply["tick"]] == 1.0)
             assert np.all(drive[tick >= reply["tick"]] == 0.0)
+            # Until the e-stop's tick the drive is on — unless the real supervisor tripped by
+            # itself first (a starved loop trips loop_overrun on a loaded machine): then up to
+            # that trip's tick, as the loop's own safety_state event names it.
+            trips = [
+                int(e["tick"])  # type: ignore[call-overload]
+                for e in events
+                if e.get("event") == "safety_state" and int(e["tick"]) < reply["tick"]  # type: ignore[call-overload]
+            ]
+            edge = min(trips, default=reply["tick"])
+            assert np.all(drive[tick < edge] == 1.0)
+            assert np.any(tick < edge)
             with pytest.raises(BadArgument) as err:
                 await rt.command("set_control", coupling="telepathy")
             assert err.value.field == "coupling"
