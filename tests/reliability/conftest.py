@@ -5,24 +5,11 @@ Each is a `process`-tier fixture: the tests that use it are marked `process` at 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
 from tests.support.server import ServerProcess, free_port
 from tests.support.tiers import tier
-
-
-@pytest.fixture
-@tier("process")
-def server(tmp_path: Path) -> Iterator[ServerProcess]:
-    """`teletherm serve` on the simulator, on a free loopback port, with a known token."""
-    proc = ServerProcess(data_dir=tmp_path / "data", port=free_port())
-    try:
-        yield proc.start()
-    finally:
-        proc.stop()
-        proc.kill()
 
 
 @pytest.fixture(scope="session")

@@ -11,7 +11,6 @@ to the log, the 127.0.0.1 default bind and the warning when binding wider withou
 from __future__ import annotations
 
 import re
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ import pytest
 from starlette.routing import Mount, Route, WebSocketRoute
 
 from tests.support.server import REPO, ServerProcess, free_port
+from tests.support.wait import wait_until
 
 #: (method, path template) reachable without credentials, and why.
 PUBLIC: dict[tuple[str, str], str] = {
@@ -237,6 +237,7 @@ def test_token_never_reaches_the_log(shared_server) -> None:
     from websockets.sync.client import connect
 
     before = shared_server.log().count(shared_server.token)
+    closed_before = shared_server.log().count("connection closed")
     base = shared_server.base
     httpx.get(f"{base}/login", params={"token": shared_server.token}, timeout=10)
     httpx.get(f"{base}/api/control", headers=shared_server.auth, timeout=10)
@@ -247,7 +248,12 @@ def test_token_never_reaches_the_log(shared_server) -> None:
         open_timeout=10,
     ) as ws:
         ws.recv(timeout=10)
-    time.sleep(0.5)
+    # The server logs in order: once it has logged this websocket's close, everything the
+    # requests above could have logged is in the file.
+    wait_until(
+        lambda: shared_server.log().count("connection closed") > closed_before,
+        what="the server to log the websocket's close",
+    )
     text = shared_server.log()
     # The start-up banner prints the login URL once (issue 7: "printed with a ready login URL").
     assert before <= 1
@@ -284,9 +290,7 @@ def test_binding_wider_without_tls_warns(tmp_path: Path) -> None:
     try:
         proc.start()
         addrs = _listening_addresses(proc.port)
-        deadline = time.monotonic() + 10
-        while "teletherm: console" not in proc.log() and time.monotonic() < deadline:
-            time.sleep(0.1)
+        wait_until(lambda: "teletherm: console" in proc.log(), what="the start-up banner")
     finally:
         proc.stop()
         proc.kill()

@@ -60,16 +60,28 @@ def rig(tmp_path: Path) -> Iterator[tuple[Any, PtyRelay, ServerProcess]]:
         data_dir=tmp_path / "data",
         port=free_port(),
         args=("--master-port", relay.path),
-        env={"TELETHERM_RATE": str(RATE_HZ), "TELETHERM_COUPLING": "flux-temperature"},
+        # real-time where permitted: the loop's rate with and without faults is the point
+        env={
+            "TELETHERM_RATE": str(RATE_HZ),
+            "TELETHERM_COUPLING": "flux-temperature",
+            "TELETHERM_REALTIME": "true",
+        },
     )
     try:
-        server.start(timeout_s=90)
+        server.start()
         yield emu, relay, server
     finally:
         server.stop()
         server.kill()
         relay.close()
         emu.stop()
+
+
+def _kept(before: dict[str, Any], after: dict[str, Any]) -> float:
+    """The share of the loop's deadlines between two health reports that it ticked on time."""
+    ticks = int(after["loop"]["ticks"]) - int(before["loop"]["ticks"])
+    missed = int(after["loop"]["missed_deadlines"]) - int(before["loop"]["missed_deadlines"])
+    return ticks / max(1, ticks + missed)
 
 
 def _link(server: ServerProcess) -> dict[str, Any]:
@@ -110,36 +122,36 @@ def test_serial_faults_counted_safe_and_recovered(rig) -> None:
 
     # 0. The loop's own rate on this machine right now, without faults (a loaded CI machine
     # starves a SCHED_OTHER loop: the faults must not slow it further, whatever the load).
-    hb, tb = server.health(), time.monotonic()
-    time.sleep(2.0)
-    h0, l0 = server.health(), _link(server)
-    baseline_rate = (int(h0["loop"]["ticks"]) - int(hb["loop"]["ticks"])) / (time.monotonic() - tb)
+    # Judged on the loop's own numbers: the share of its deadlines it kept (ticked on time).
+    hb = server.health()
+    h0, l0 = server.wait_loop_time(2.0), _link(server)
+    baseline_kept = _kept(hb, h0)
 
     # 1. Corruption both ways (relay) and the emulator's own injected faults, for 4 s.
     emu.set_faults(FaultConfig(garbage_p=0.01, bitflip_p=0.01, drop_p=0.01))
     relay.set_faults(corrupt_p=2e-4, drop_p=2e-4, delay_s=0.002)
-    t0 = time.monotonic()
-    time.sleep(4.0)
-    h1, l1 = server.health(), _link(server)
-    elapsed_s = time.monotonic() - t0
+    h1, l1 = server.wait_loop_time(4.0), _link(server)
     relay.set_faults()
     emu.set_faults(FaultConfig())
     ticks = int(h1["loop"]["ticks"]) - int(h0["loop"]["ticks"])
     injected = emu.stats("board")
     counted = _errors(l1) - _errors(l0)
+    kept = _kept(h0, h1)
     print(
-        f"serial faults: {ticks / elapsed_s:.0f} ticks/s at {RATE_HZ:g} Hz; emulator injected "
+        f"serial faults: {kept:.1%} of deadlines kept at {RATE_HZ:g} Hz (before: "
+        f"{baseline_kept:.1%}, {h1['loop']['policy']}); emulator injected "
         f"{injected.garbage_bursts} garbage, {injected.bitflips} flips, {injected.dropped} "
         f"drops; relay {relay.stats.corrupted} corrupted, {relay.stats.dropped} dropped; "
         f"server counted {counted} (crc+decode+lost) and {l1['resyncs'] - l0['resyncs']} resyncs"
     )
-    rate = ticks / elapsed_s
-    # Faults must cost the loop nothing: within 25 % of its fault-free rate measured just before
-    # (the same load), and never under a third of the nominal rate (a blocked read would stall).
-    assert rate >= 0.75 * min(baseline_rate, RATE_HZ), (
-        f"the loop lost its rate under link faults: {rate:.0f}/s against {baseline_rate:.0f}/s"
+    # Faults must cost the loop nothing: it keeps within 25 % of the share of deadlines it kept
+    # without faults just before (the same load), and never under a third (a blocked read would
+    # stall it).
+    assert ticks > 0
+    assert kept >= 0.75 * baseline_kept, (
+        f"the loop lost its rate under link faults: kept {kept:.1%} against {baseline_kept:.1%}"
     )
-    assert rate >= RATE_HZ / 3, f"the loop nearly stopped under link faults: {rate:.0f}/s"
+    assert kept >= 1 / 3, f"the loop nearly stopped under link faults: kept {kept:.1%}"
     assert injected.bitflips + injected.dropped + relay.stats.corrupted > 0
     assert counted > 0, "faults went uncounted"
     assert l1["frames_rx"] > l0["frames_rx"], "no frame got through"

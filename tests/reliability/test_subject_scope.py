@@ -15,9 +15,10 @@ import time
 from typing import Any
 
 import httpx
+import pytest
 
 from tests.reliability.test_security import PUBLIC, _app_routes, _fill
-from tests.support.server import REPO, ServerProcess
+from tests.support.server import ServerProcess
 
 PROTOCOL = {
     "kind": "nafc",
@@ -112,6 +113,25 @@ def test_subject_sees_only_its_own_prompt_and_cannot_answer_another_session(
             api.post(f"/api/sessions/{other['id']}/abort", json={"reason": "test over"})
 
 
+def test_join_codes_come_from_secrets(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every character of a join code is drawn by `secrets` (the OS's CSPRNG), not `random`."""
+    import secrets
+
+    from server.experiments import service
+
+    drawn: list[str] = []
+    real_choice = secrets.choice
+
+    def choice(seq: str) -> str:
+        assert seq == service.JOIN_ALPHABET
+        drawn.append(real_choice(seq))
+        return drawn[-1]
+
+    monkeypatch.setattr(service.secrets, "choice", choice)
+    code = service.new_join_code()
+    assert code == "".join(drawn) and len(drawn) == service.JOIN_LENGTH
+
+
 def test_join_codes_are_unguessable_and_expire(shared_server) -> None:
     from server.experiments import service
 
@@ -123,8 +143,6 @@ def test_join_codes_are_unguessable_and_expire(shared_server) -> None:
         assert all(c in service.JOIN_ALPHABET for c in code)
     bits = service.JOIN_LENGTH * math.log2(len(service.JOIN_ALPHABET))
     assert bits >= 39, f"join codes carry only {bits:.1f} bits"
-    source = (REPO / "server" / "experiments" / "service.py").read_text()
-    assert "secrets.choice(JOIN_ALPHABET)" in source, "join codes must come from `secrets`"
     # expiry is set and bounded
     now = dt.datetime.now(dt.UTC)
     for s in sessions:

@@ -121,7 +121,8 @@ def test_declare_touch_and_see_the_declared_t0_and_lookalikes(
         assert oak["best"] in OAK_PVC, oak
         assert (OAK_PVC - {oak["best"]}) <= set(oak["lookalikes"]), oak
         assert oak["lookalikes_text"].startswith("cannot tell apart from: "), oak
-        assert "pvc" in oak["lookalikes_text"] or "oak" in oak["lookalikes_text"], oak
+        # the panel names the look-alike (the other of oak and pvc), not just any material
+        assert all(name in oak["lookalikes_text"] for name in OAK_PVC - {oak["best"]}), oak
 
         # Forgotten, and the touch box unticked: the panel says T0 was unknown.
         page.click("[data-testid=declare-forget]")

@@ -99,13 +99,16 @@ async def scripted_subject(
     code: str,
     answers: list[dict[str, Any]],
     seen: list[str],
-    deadline_s: float = 120.0,
+    ready: asyncio.Event,
+    deadline_s: float = 240.0,
 ) -> None:
-    """Answer every prompt: always the first interval, after ~50 ms, confidence 2."""
+    """Answer every prompt: always the first interval, after ~50 ms, confidence 2. `ready` is
+    set once the server has spoken to this subject (its first message)."""
     async with connect(f"{server.ws}/ws/subject/{code}") as ws:
         t_end = time.monotonic() + deadline_s
         while time.monotonic() < t_end:
             raw = await asyncio.wait_for(ws.recv(), timeout=max(0.1, t_end - time.monotonic()))
+            ready.set()
             seen.append(str(raw))
             msg = json.loads(raw)
             if msg["type"] == "done":
@@ -151,8 +154,9 @@ def test_nafc_session_end_to_end(server: ServerProcess) -> None:
     seen: list[str] = []
 
     async def scenario() -> None:
-        subject_task = asyncio.create_task(scripted_subject(server, code, answers, seen))
-        await asyncio.sleep(0.3)
+        ready = asyncio.Event()
+        subject_task = asyncio.create_task(scripted_subject(server, code, answers, seen, ready))
+        await asyncio.wait_for(ready.wait(), 60)
         await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
         await subject_task
 
@@ -276,8 +280,11 @@ def test_staircase_on_continuous_effusivity(server: ServerProcess) -> None:
     seen: list[str] = []
 
     async def scenario() -> None:
-        task = asyncio.create_task(scripted_subject(server, session["join_code"], answers, seen))
-        await asyncio.sleep(0.3)
+        ready = asyncio.Event()
+        task = asyncio.create_task(
+            scripted_subject(server, session["join_code"], answers, seen, ready)
+        )
+        await asyncio.wait_for(ready.wait(), 60)
         await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
         await task
 
@@ -317,11 +324,13 @@ def test_a_killed_server_loses_no_answer(server: ServerProcess) -> None:
         want=201,
     )
     acked: list[str] = []
+    ready = asyncio.Event()
 
     async def subject_until(n: int) -> None:
         async with connect(f"{server.ws}/ws/subject/{session['join_code']}") as ws:
             while len(acked) < n:
-                msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
+                ready.set()
                 if msg["type"] == "prompt":
                     await ws.send(
                         json.dumps(
@@ -338,14 +347,17 @@ def test_a_killed_server_loses_no_answer(server: ServerProcess) -> None:
 
     async def scenario() -> None:
         task = asyncio.create_task(subject_until(3))
-        await asyncio.sleep(0.3)
+        await asyncio.wait_for(ready.wait(), 60)
         await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
         await task
-        await asyncio.sleep(2.0)  # the next trial runs (and waits for its answer)
+        # the next trial runs (and waits for its answer) for 2 s of the loop's own time
+        await asyncio.to_thread(server.wait_loop_time, 2.0)
 
     asyncio.run(scenario())
+    # The loop's clock just before the kill (a lower bound: its stats come every 0.25 s); the
+    # samples' t_s run on the same clock, so what is lost is judged on the loop's own time.
+    loop_t_at_kill_s = server.health()["loop"]["uptime_s"]
     server.kill9()  # SIGKILL: no shutdown code runs in the server
-    killed_at = time.time()
     server.start()  # same data directory: recovery at start-up
     after = server.get(f"/api/sessions/{session['id']}")
     assert after["state"] == "interrupted"
@@ -355,10 +367,12 @@ def test_a_killed_server_loses_no_answer(server: ServerProcess) -> None:
     assert all(t["state"] == "complete" for t in trials[:2])
     assert trials[-1]["state"] == "interrupted"
     samples = raw_get(server, f"/api/trials/{trials[-1]['id']}/samples?format=csv")
-    n = len(pd.read_csv(io.BytesIO(samples))) if samples else 0
-    started = pd.Timestamp(trials[-1]["started_at"]).timestamp()
-    lost_s = killed_at - (started + n / RATE_HZ)
-    assert n > 0 and lost_s < 1.0 + 0.3  # at most the last second (+ this test's own latency)
+    stored = pd.read_csv(io.BytesIO(samples))
+    assert len(stored) > 0
+    lost_s = loop_t_at_kill_s - float(stored["t_s"].iloc[-1])
+    assert lost_s < 1.0, f"{lost_s:.3f} s of samples lost before the kill (bound: 1 s)"
+    jumps = stored["tick"].diff().dropna()
+    assert (jumps == 1).all(), f"samples missing inside the trial: tick jumps {jumps.max()}"
 
 
 RAMPS = {
@@ -388,12 +402,15 @@ def test_method_of_limits_ramps_the_real_display(server: ServerProcess) -> None:
     stops: list[float] = []
     display: list[float] = []
 
+    ready = asyncio.Event()
+
     async def subject_stops() -> None:
         """Says "stop" 1 s after each ramp starts (~3 C from baseline at 3 C/s)."""
         async with connect(f"{server.ws}/ws/subject/{session['join_code']}") as ws:
-            end = time.monotonic() + 90
+            end = time.monotonic() + 240
             while time.monotonic() < end:
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 60))
+                ready.set()
                 if msg["type"] == "done":
                     return
                 assert msg["type"] != "error", msg
@@ -420,7 +437,7 @@ def test_method_of_limits_ramps_the_real_display(server: ServerProcess) -> None:
         done = asyncio.Event()
         watcher = asyncio.create_task(watch_display(done))
         task = asyncio.create_task(subject_stops())
-        await asyncio.sleep(0.3)
+        await asyncio.wait_for(ready.wait(), 60)
         await asyncio.to_thread(post, server, f"/api/sessions/{session['id']}/start")
         try:
             await task

@@ -46,6 +46,7 @@ from server.settings import Settings
 from tests.server.api.wsclient import url
 from tests.support.server import ServerProcess
 from tests.support.tiers import tier
+from tests.support.wait import wait_until
 
 DECL = "/api/identification/object-temperature"
 LIB = "/api/identification/library"
@@ -330,16 +331,15 @@ def test_a_new_classifier_waits_for_the_contact_in_progress_to_end() -> None:
     ).start()
     try:
         ident.offer(data[:800])  # 0.1 s into the contact
-        deadline = time.monotonic() + 20
-        while not ident.identifier.in_contact and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: ident.identifier.in_contact, what="the worker to see the contact")
         ident.set_classifier(new, "lab")
         assert ident.classifier is new and ident.library_source == "lab"
         assert ident.identifier.classifier is old  # the contact keeps the classifier it began with
         ident.offer(data[800:])
-        while ident.identifier.classifier is not new and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert ident.identifier.classifier is new
+        wait_until(
+            lambda: ident.identifier.classifier is new,
+            what="the new classifier once the contact ended",
+        )
     finally:
         ident.close()
     assert ident.errors == 0

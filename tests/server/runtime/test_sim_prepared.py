@@ -35,12 +35,20 @@ def test_touch_and_release_compute_nothing_after_connect(monkeypatch: pytest.Mon
         if name == "skin":
             continue
         board.touch(name, 23.0)
-        t += 1e-3
-        assert board.read(t)[Side.SLAVE].contact is not None
+        t = _read_until(board, t, closed=True)  # the contact switch closes (its delay: ms)
         board.release()
-        t += 1e-3
-        board.read(t)
+        t = _read_until(board, t, closed=False)
     assert calls == []
+
+
+def _read_until(board: SimBoard, t: float, closed: bool) -> float:
+    """Read at 1 kHz until the slave's contact switch reads `closed` (at most 0.2 s of sim
+    time); the time then."""
+    for _ in range(200):
+        t += 1e-3
+        if board.read(t)[Side.SLAVE].contact is closed:
+            return t
+    raise AssertionError(f"the contact switch never read {closed} within 0.2 s")
 
 
 def test_prepared_plant_steps_exactly_as_an_unprepared_one() -> None:
