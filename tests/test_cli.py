@@ -10,6 +10,7 @@ import pytest
 from server.cli import COMMANDS
 
 
+@pytest.mark.process  # one `python -m server` per subcommand
 @pytest.mark.parametrize("module_name", [name for name, _ in COMMANDS])
 def test_subcommand_help(module_name: str) -> None:
     cli_name = module_name.replace("_", "-")
@@ -23,6 +24,7 @@ def test_subcommand_help(module_name: str) -> None:
     assert f"teletherm {cli_name}" in done.stdout
 
 
+@pytest.mark.process  # the CLI in a subprocess
 def test_top_level_help_lists_every_subcommand() -> None:
     done = subprocess.run(
         [sys.executable, "-m", "server", "--help"], capture_output=True, text=True, timeout=60

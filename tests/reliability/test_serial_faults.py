@@ -60,12 +60,7 @@ def rig(tmp_path: Path) -> Iterator[tuple[Any, PtyRelay, ServerProcess]]:
         data_dir=tmp_path / "data",
         port=free_port(),
         args=("--master-port", relay.path),
-        # real-time where permitted: the loop's rate with and without faults is the point
-        env={
-            "TELETHERM_RATE": str(RATE_HZ),
-            "TELETHERM_COUPLING": "flux-temperature",
-            "TELETHERM_REALTIME": "true",
-        },
+        env={"TELETHERM_RATE": str(RATE_HZ), "TELETHERM_COUPLING": "flux-temperature"},
     )
     try:
         server.start()

@@ -149,15 +149,18 @@ def test_oversized_frame_is_refused_cleanly(shared_server, path: str) -> None:
 N_READERS = 15
 N_STUCK = 5
 STUCK_FOR_S = 16.0
+BUSY_RATE_HZ = 200.0
+READER_RATE_HZ = 100.0  # each reader's ?rate=: every 2nd tick
 
 
 @pytest.fixture
 def busy_server(tmp_path: Path) -> Iterator[ServerProcess]:
-    # Real-time where permitted (tests/conftest.py turns it off for the other servers): the
-    # claim is that stuck clients cost the loop nothing, and a SCHED_OTHER loop on a busy
-    # machine misses deadlines for reasons of its own.
+    # 200 Hz, not 1 kHz: the claim is that stuck clients cost the loop nothing, judged against
+    # its own misses beside the readers alone; a SCHED_OTHER loop at 1 kHz on a busy machine
+    # misses half its deadlines for reasons of its own, which drowns the comparison. (Not
+    # SCHED_FIFO: a real-time loop that spins starves this machine's other test servers.)
     proc = ServerProcess(
-        data_dir=tmp_path / "data", port=free_port(), env={"TELETHERM_REALTIME": "true"}
+        data_dir=tmp_path / "data", port=free_port(), env={"TELETHERM_RATE": str(BUSY_RATE_HZ)}
     )
     try:
         yield proc.start()
@@ -283,7 +286,8 @@ def test_stuck_clients_do_not_disturb_the_loop_or_grow_memory(busy_server) -> No
         assert missed >= worst_gap_s * rate_hz * 0.9 - 20, (worst_gap_s, missed)
     # ...and each got (nearly) every one of the loop's ticks at 100 Hz in the window: judged on
     # the loop's own count, so a starved loop (fewer ticks) is not taken for a lossy fan-out.
-    assert min(readers.samples) >= 0.9 * ticks * 100 / rate_hz, (readers.samples, ticks)
+    decimation = round(rate_hz / READER_RATE_HZ)
+    assert min(readers.samples) >= 0.9 * ticks / decimation, (readers.samples, ticks)
     # Memory flat while 5 clients are stuck (an unbounded queue grows ~1.4 MB/s here).
     assert growth_mb < 5.0, f"server RSS grew {growth_mb:.1f} MB with stuck clients"
     # Told: a drop notice with a positive count.

@@ -60,6 +60,7 @@ JSON_KEYS = {
 }
 
 
+@pytest.mark.process  # the `teletherm` console script in a subprocess
 def test_fig5_through_the_console_script(tmp_path: Path) -> None:
     out, png = tmp_path / "fig5.csv", tmp_path / "fig5.png"
     done = subprocess.run(
@@ -97,6 +98,7 @@ def test_fig5_through_the_console_script(tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow  # a 2-minute closed-loop run on a loaded machine
 def test_fig5_shape_matches_the_seed() -> None:
     # Seed Fig. 5 (no control law): in each pair the warmer body cools and the cooler one warms,
     # the master pair converging (finger 37 -> down, display 25 -> up), heat flowing finger ->

@@ -152,9 +152,9 @@ class InProcessServer:
         return self.run(self._request(method, path, body, auth, headers))[2]
 
     def request(
-        self, method: str, path: str, body: Any = None, auth: bool = True
+        self, method: str, path: str, body: Any = None, auth: bool = True, timeout_s: float = 60.0
     ) -> tuple[int, Any]:
-        status, out, _ = self.run(self._request(method, path, body, auth, None))
+        status, out, _ = self.run(self._request(method, path, body, auth, None), timeout_s)
         return status, out
 
     async def arequest(

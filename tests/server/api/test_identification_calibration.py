@@ -21,8 +21,6 @@ import json
 import math
 import shutil
 import time
-import urllib.error
-import urllib.request
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -41,15 +39,26 @@ from server.identification.online import OnlineIdentifier
 from server.identification.subscriber import ContactRecorder, TelemetryIdentifier
 from server.settings import Settings
 from tests.server.api.wsclient import url
-from tests.support.server import TOKEN, ServerProcess
+from tests.support.inprocess import InProcessServer
+from tests.support.server import ServerProcess
 from tests.support.tiers import tier
 from tests.support.wait import wait_until
 
 STATION = "bench-a"
+#: Either server answers the same REST calls (tests/support).
+Station = ServerProcess | InProcessServer
 CAL = "/api/identification/calibration"
 CONTACTS = CAL + "/contacts"
 FIT = CAL + "/fit"
 R_SIM = PlantConfig().object_contact_resistance_m2k_per_w
+
+
+@pytest.fixture(scope="module")
+def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[InProcessServer]:
+    """The app in-process, for the HTTP contract (refusals, auth) on a station never touched."""
+    data: Path = tmp_path_factory.mktemp("app-cal")
+    with InProcessServer(data, rate=100, station=STATION, loop_runner="thread") as srv:
+        yield srv
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +69,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
         yield srv
 
 
-def state(server: ServerProcess) -> dict[str, Any]:
+def state(server: Station) -> dict[str, Any]:
     return server.get(CAL)  # type: ignore[no-any-return]
 
 
@@ -70,7 +79,7 @@ def free_for_a_second(server: ServerProcess) -> None:
     server.wait_loop_time(1.25)  # the stats that carry the loop's uptime come every 0.25 s
 
 
-def last_seq(server: ServerProcess) -> int:
+def last_seq(server: Station) -> int:
     last = state(server)["last_contact"]
     return 0 if last is None else int(last["seq"])
 
@@ -125,19 +134,12 @@ def touch_and_capture(
         return body  # type: ignore[no-any-return]
 
 
-def fit(server: ServerProcess) -> tuple[int, Any]:
+def fit(server: Station) -> tuple[int, Any]:
     """POST .../fit with a generous timeout (~1 s on a quiet machine, several when loaded)."""
-    req = urllib.request.Request(server.base + FIT, data=b"{}", method="POST")
-    req.add_header("Content-Type", "application/json")
-    req.add_header("Authorization", f"Bearer {TOKEN}")
-    try:
-        with urllib.request.urlopen(req, timeout=60) as resp:
-            return resp.status, json.loads(resp.read())
-    except urllib.error.HTTPError as exc:
-        return exc.code, json.loads(exc.read())
+    return server.request("POST", FIT, {}, timeout_s=120.0)
 
 
-def discard(server: ServerProcess) -> None:
+def discard(server: Station) -> None:
     status, _ = server.request("DELETE", CONTACTS)
     assert status == 200
 
@@ -146,7 +148,8 @@ def detail(body: Any) -> str:
     return json.dumps(body["detail"]) if isinstance(body, dict) else str(body)
 
 
-def test_nothing_to_capture_before_the_first_contact(server: ServerProcess) -> None:
+def test_nothing_to_capture_before_the_first_contact(app: InProcessServer) -> None:
+    server = app
     body = state(server)
     assert body["station"] == STATION and body["calibrated"] is False
     assert body["flux_gain"] == 1.0 and body["pending"] == [] and body["last_contact"] is None
@@ -156,7 +159,8 @@ def test_nothing_to_capture_before_the_first_contact(server: ServerProcess) -> N
     assert status == 409 and "at least 2 contacts" in detail(body), body
 
 
-def test_every_endpoint_needs_the_experimenter(server: ServerProcess) -> None:
+def test_every_endpoint_needs_the_experimenter(app: InProcessServer) -> None:
+    server = app
     for method, path, body in (
         ("GET", CAL, None),
         ("POST", CONTACTS, {"material": "glass"}),
@@ -185,8 +189,9 @@ def test_every_endpoint_needs_the_experimenter(server: ServerProcess) -> None:
     ],
 )
 def test_bad_labels_are_422_naming_the_field(
-    server: ServerProcess, label: dict[str, Any], field: str, words: str
+    app: InProcessServer, label: dict[str, Any], field: str, words: str
 ) -> None:
+    server = app
     status, body = capture(server, label)
     assert status == 422, body
     (err,) = body["detail"]

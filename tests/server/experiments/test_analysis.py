@@ -67,6 +67,7 @@ def test_confusion_matrix() -> None:
     assert m.tolist() == [[1, 1], [1, 2]]
 
 
+@pytest.mark.slow  # a Monte-Carlo of fits
 @pytest.mark.parametrize("family", ["logistic", "normal", "weibull"])
 def test_fit_recovers_known_parameters(family: A.Family) -> None:
     rng = np.random.default_rng(42)

@@ -125,6 +125,7 @@ def held_face_contact(seed: int, contact_time_s: float = 0.0):  # type: ignore[n
     )
 
 
+@pytest.mark.slow  # many simulated contacts
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_declared_object_temperature_resolves_what_the_transient_cannot(seed: int) -> None:
     c = held_face_contact(seed)

@@ -104,6 +104,7 @@ def test_far_apart_materials_are_named_within_a_second(material: str, object_c: 
     assert event["contrast_k"] == pytest.approx(abs(32.0 - object_c), abs=1.0)
 
 
+@pytest.mark.slow  # many simulated contacts
 def test_declaring_the_temperature_sharpens_an_open_loop_oak() -> None:
     """Open loop at 100 Hz is where T0 and e trade most (docs/identification.md): declared, the
     uncertainty shrinks several-fold and the estimate lands near oak's 470."""
