@@ -33,7 +33,7 @@ from tests.support.wait import wait_until
 REPO = Path(__file__).resolve().parents[2]
 TOKEN = "test-token-7f3c9a21d4e8b605"
 #: A start is bounded: the shared 2-core machine can take tens of seconds under load.
-START_TIMEOUT_S = 120.0
+START_TIMEOUT_S = 180.0
 
 
 def free_port() -> int:
@@ -135,7 +135,7 @@ class ServerProcess:
                     f"teletherm serve exited with {self.proc.returncode}:\n{self.log()[-3000:]}"
                 )
             try:
-                r = httpx.get(f"{self.base}/api/health", timeout=5.0)
+                r = httpx.get(f"{self.base}/api/health", timeout=15.0)
                 if r.status_code == 200:
                     health = dict(r.json())
                     if (health.get("loop") or {}).get("ticks", 0) > 0:
