@@ -98,7 +98,7 @@ def _check_db(db: Path) -> tuple[str, list[tuple[int, int, int]]]:
 def test_disk_full_while_recording(small_fs: Path) -> None:
     server = ServerProcess(data_dir=small_fs / "data", port=free_port())
     try:
-        server.start(timeout_s=90)
+        server.start()
         with server.client() as api:
             r = api.post("/api/recording/start", json={})
             assert r.status_code == 200, r.text
