@@ -40,6 +40,8 @@ from server.control.schemes import COUPLING_CHOICES
 from server.runtime.service import Runtime
 
 router = APIRouter(tags=["control"])
+#: What an e-stop answers a caller who is not the experimenter: nothing about the stimulus.
+SUBJECT_ESTOP_KEYS = ("ok", "op", "tick")
 
 
 class CouplingIn(BaseModel):
@@ -165,6 +167,10 @@ async def estop(
                 headers={"WWW-Authenticate": "Bearer"},
             )
         reason = f"subject of session {session_id}: {reason}"
+        reply = await _send(runtime, "estop", reason=reason)
+        # Blindness (issue 14 item 5): the loop's reply carries the safety and control state
+        # (the display setpoint of a ramp); a subject learns only that the stop is in force.
+        return {key: reply[key] for key in SUBJECT_ESTOP_KEYS if key in reply}
     return await _send(runtime, "estop", reason=reason)
 
 

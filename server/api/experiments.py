@@ -12,6 +12,7 @@ sessions end as interrupted, the station safe) before the runtime stops.
 
 from __future__ import annotations
 
+import asyncio
 import secrets
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager
@@ -389,9 +390,17 @@ def list_events(
 
 
 @router.get("/sessions/{session_id}/report")
-def get_report(session_id: int, _: Experimenter, factory: Factory) -> dict[str, Any]:
+async def get_report(
+    session_id: int, _: Experimenter, factory: Factory, service: Service
+) -> dict[str, Any]:
+    """The analysis; a running staircase's/QUEST's thresholds are the live ones (taken here,
+    on the event loop the runner mutates them on, then the report is built off it)."""
+    runner = service.runners.get(session_id)
+    live = None
+    if runner is not None and runner.state in (SessionState.RUNNING, SessionState.PAUSED):
+        live = runner.protocol.summary()
     try:
-        return session_report(factory, session_id)
+        return await asyncio.to_thread(session_report, factory, session_id, live)
     except LookupError as exc:
         raise HTTPException(404, str(exc)) from exc
 

@@ -1,9 +1,22 @@
 """`GET /api/health`: is the station working? No authentication (monitoring must reach it).
 
-`status` is `ok` when the loop runs and the supervisor is not tripped, `degraded` when the loop
-runs but the drive is held safe (e-stop, trip) or a link reports errors, `error` when the loop is
-not running. The figures come from the control process's own measurement (server.control.loop):
-lateness is how late each tick started after its deadline, over the last `window_s`.
+`status`:
+- `error`: the loop is not running;
+- `stalled`: the loop's process is alive but its ticks have not advanced for more than
+  `loop.progress` allows (server.runtime.progress: judged from the loop's own tick numbers
+  against the server's clock, not from whether the process exists);
+- `degraded`: the loop ticks but is late (deadlines missed, rate low, a long gap), or the drive
+  is held safe (e-stop, trip);
+- `ok` otherwise. `reasons` says why in words (empty when `ok`).
+
+The figures come from the control process's own measurement (server.control.loop): lateness is
+how late each tick started after its deadline, over the last `window_s`.
+
+Blindness (issue 14 item 5): without the experimenter's credentials the answer carries the
+status, the mode, the loop's timing and the safety state only — nothing about the stimulus (no
+setpoints, temperatures, gains, limits, faults' details, recordings or telemetry clients), since
+a subject's device on the station's network can reach this route. With the token or the login
+cookie it carries everything (`control`, `links`, `safety.faults`, `telemetry`, `recording`).
 """
 
 from __future__ import annotations
@@ -13,10 +26,31 @@ from typing import Any
 from fastapi import APIRouter, Request
 
 from server import __version__
+from server.api.auth import is_experimenter
 
 router = APIRouter(tags=["health"])
 
 _NORMAL_STATES = {"ok", "normal", "running", "armed", "idle"}
+#: Loop figures withheld from a caller without credentials (free text: it may name anything).
+PRIVATE_LOOP_KEYS = frozenset({"last_error"})
+
+
+def assess(body: dict[str, Any]) -> tuple[str, list[str]]:
+    """(status, reasons) from a runtime status (the keys of `Runtime.status()`)."""
+    loop = body.get("loop") or {}
+    safety = body.get("safety") or {}
+    if not loop.get("running"):
+        return "error", ["the loop is not running"]
+    progress = loop.get("progress") or {}
+    starting = progress.get("state") == "starting"  # the first ticks are due any moment
+    reasons = [] if starting else [str(r) for r in progress.get("reasons") or []]
+    if progress.get("state") == "stalled":
+        return "stalled", reasons
+    if safety.get("estop"):
+        reasons.append("e-stop engaged")
+    elif str(safety.get("state")) not in _NORMAL_STATES:
+        reasons.append(f"safety {safety.get('state')}")
+    return ("degraded" if reasons else "ok"), reasons
 
 
 @router.get("/api/health", summary="Station health: loop timing, board links, safety state")
@@ -24,16 +58,28 @@ def health(request: Request) -> dict[str, Any]:
     runtime = getattr(request.app.state, "runtime", None)
     recorder = getattr(request.app.state, "recorder", None)
     if runtime is None:
-        return {"status": "error", "version": __version__, "detail": "the loop is not running"}
+        return {
+            "status": "error",
+            "version": __version__,
+            "detail": "the loop is not running",
+            "reasons": ["the loop is not running"],
+        }
     body = runtime.status()
-    safety = body["safety"]
-    if not body["loop"].get("running"):
-        state = "error"
-    elif safety.get("estop") or str(safety.get("state")) not in _NORMAL_STATES:
-        state = "degraded"
-    else:
-        state = "ok"
+    state, reasons = assess(body)
+    if not is_experimenter(request):
+        safety = body.get("safety") or {}
+        return {
+            "status": state,
+            "reasons": reasons,
+            "version": __version__,
+            "mode": body.get("mode"),
+            "loop": {
+                k: v for k, v in (body.get("loop") or {}).items() if k not in PRIVATE_LOOP_KEYS
+            },
+            "safety": {"state": safety.get("state"), "estop": bool(safety.get("estop"))},
+        }
     body["status"] = state
+    body["reasons"] = reasons
     body["version"] = __version__
     body["recording"] = recorder.status() if recorder is not None else None
     return body

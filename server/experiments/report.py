@@ -4,8 +4,14 @@
 the protocol's kind asks: percent correct per condition and per coupling for every kind with a
 right answer, d' (2AFC/m-AFC from Pc; same-different by the yes/no approximation with
 "different" as signal), the confusion matrix for identification, a psychometric fit for
-constant stimuli, thresholds and tracks for staircases/QUEST (from the protocol's stored
-summary), QST thresholds for method of limits, and mean transparency metrics per coupling.
+constant stimuli, thresholds and tracks for staircases/QUEST (from the running protocol's own
+summary while the session runs — `live_summary` — else from the summary stored at its end),
+QST thresholds for method of limits, and mean transparency metrics per coupling.
+
+Every rate that enters a d' is corrected by the log-linear rule (Hautus 1995, Behav. Res.
+Methods Instrum. Comput. 27, 46-51: add 0.5 to the count and 1 to the number of trials, every
+cell alike), so that a condition or level answered 1/1 or 0/1 gets a finite, non-zero d' (the
+1/(2N) rule turns 1/1 into 0.5, i.e. d' = 0, exactly wrong).
 
 `trial_transparency(factory, trial_id)` computes one trial's metrics from its recorded samples
 (`server.control.metrics.transparency`); the runner stores them on the trial when it completes.
@@ -96,7 +102,16 @@ def trial_rows(factory: sessionmaker[Session], session_id: int) -> list[dict[str
         return rows
 
 
-def session_report(factory: sessionmaker[Session], session_id: int) -> dict[str, Any]:
+#: The correction of every rate in a d' (module docstring; analysis._rate).
+DPRIME_CORRECTION = "loglinear"
+
+
+def session_report(
+    factory: sessionmaker[Session],
+    session_id: int,
+    live_summary: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The report; `live_summary` is the running protocol's `summary()` (while it runs)."""
     with factory() as db:
         session = db.get(ExperimentSession, session_id)
         if session is None:
@@ -131,9 +146,9 @@ def session_report(factory: sessionmaker[Session], session_id: int) -> dict[str,
         dprimes = {}
         for cond, pc in report["percent_correct"].items():
             if n_alt == 2:
-                dprimes[cond] = A.dprime_2afc(pc["n_correct"], pc["n"])
+                dprimes[cond] = A.dprime_2afc(pc["n_correct"], pc["n"], DPRIME_CORRECTION)
             else:
-                rate = A._rate(pc["n_correct"], pc["n"], "half")
+                rate = A._rate(pc["n_correct"], pc["n"], DPRIME_CORRECTION)
                 dprimes[cond] = A.dprime_nafc(rate, n_alt)
         report["dprime"] = dprimes
     if kind == "same_different" and answered:
@@ -142,7 +157,9 @@ def session_report(factory: sessionmaker[Session], session_id: int) -> dict[str,
         if sig and noise:
             hits = sum(r["answer"] == "different" for r in sig)
             fas = sum(r["answer"] == "different" for r in noise)
-            report["dprime"] = {"all": A.dprime_yes_no(hits, len(sig), fas, len(noise))}
+            report["dprime"] = {
+                "all": A.dprime_yes_no(hits, len(sig), fas, len(noise), DPRIME_CORRECTION)
+            }
     if kind == "identification":
         labels = (
             [c.value for c in definition.prompt.choices]
@@ -182,8 +199,11 @@ def session_report(factory: sessionmaker[Session], session_id: int) -> dict[str,
                 report["psychometric_fit"] = fit.as_dict()
             except (ValueError, RuntimeError) as exc:
                 report["psychometric_fit"] = {"error": str(exc)}
+    if live_summary is not None:
+        summary = live_summary
     if kind in ("staircase", "quest") and summary:
         report["adaptive"] = summary.get("blocks", [])
+        report["adaptive_live"] = live_summary is not None
     if kind == "method_of_limits":
         report["qst"] = A.qst_thresholds(scored, definition.baseline_c)  # type: ignore[union-attr]
     by_coupling: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))

@@ -16,6 +16,21 @@ session (reason logged as an event) and `close()` always runs the station's tear
 Experimenter actions: start, pause, resume, confirm, repeat, skip, abort, answer (on the
 subject's behalf). Anything out of order raises `server.experiments.errors.Conflict`, a bad
 value `InvalidArgument`, a failed station step `StationFailed` (the session is aborted).
+
+Holds (issue 14 items 1 and 3): an e-stop, any supervisor trip or loop error (the loop's safety
+events, `on_safety`), or a control loop that stops ticking (`Station.loop_progress()` "stalled",
+or a command the loop did not answer, `StationTimeout`) PAUSES the session at once — it never
+goes on as if the stimulus had been rendered, and a stall no longer aborts it:
+
+- the live trial, unless it is already in its inter-trial interval (stimulus rendered, answer or
+  timeout booked: it completes as it was), ends `aborted` with outcome `safety_stop` (or
+  `loop_stalled`) and the cause in its transition; it is not scored, and its plan is presented
+  again, as a new trial with `repeat_of_id`, when the session resumes;
+- the subject's page shows "please wait" (nothing about why), the station goes safe;
+- every safety event of the loop is stored (`events` kind "safety", with the live trial), and so
+  is the hold itself (kind "safety", name "hold"); the snapshot's `hold` says why.
+Only the experimenter resumes (`resume`), and only once the supervisor is reset and the loop
+ticks: until then `resume` is a 409 that says what is still wrong.
 """
 
 from __future__ import annotations
@@ -35,7 +50,7 @@ from server.experiments.errors import Conflict, InvalidArgument, StationFailed
 from server.experiments.hub import SubjectChannel
 from server.experiments.plan import PlannedTrial
 from server.experiments.protocols import ExperimentProtocol, ProtocolStatus
-from server.experiments.station import Station, StationError
+from server.experiments.station import Station, StationError, StationTimeout
 from server.experiments.trial import Effect, TrialMachine
 from server.states import SessionState, TrialState
 from server.storage.models import Block, Event, ExperimentSession, Response, Trial, utcnow
@@ -78,11 +93,13 @@ class SessionRunner:
         self._recording = False
         self._presented = False
         self._coupling: str | None = None
-        self._repeat: tuple[PlannedTrial, int] | None = None
+        self._repeat: tuple[PlannedTrial, int | None] | None = None
         self._blocks: dict[int, int] = {}  # block index -> blocks.id
         self._lock = asyncio.Lock()
         self._task: asyncio.Task[None] | None = None
         self.finished = asyncio.Event()
+        #: why the session is held (a safety stop or a stalled loop), None when it is not
+        self.hold: dict[str, Any] | None = None
 
     # -- clocks ---------------------------------------------------------------------------------
     def _wall(self, mono_ns: int) -> dt.datetime:
@@ -93,6 +110,9 @@ class SessionRunner:
         async with self._lock:
             if self.state is not SessionState.CREATED:
                 raise Conflict(f"session is {self.state.value}, not created")
+            problem = self._station_problem()
+            if problem is not None:
+                raise Conflict(f"{problem}; the session was not started")
             self.state = SessionState.RUNNING
             now = self.clock_ns()
             with self.factory() as db, db.begin():
@@ -107,17 +127,25 @@ class SessionRunner:
         await self._set_live(SessionState.PAUSED, "pause", {SessionState.RUNNING})
 
     async def resume(self) -> None:
+        """Resume a paused session; after a hold only once the station is fit again."""
         await self._set_live(SessionState.RUNNING, "resume", {SessionState.PAUSED})
 
     async def _set_live(self, to: SessionState, action: str, allowed: set[SessionState]) -> None:
         async with self._lock:
             if self.state not in allowed:
                 raise Conflict(f"cannot {action} a session that is {self.state.value}")
+            message = ""
+            if action == "resume" and self.hold is not None:
+                problem = self._station_problem()
+                if problem is not None:
+                    raise Conflict(f"{problem}; the session stays paused")
+                message = f"after a hold: {self.hold['cause']}"
+                self.hold = None
             self.state = to
             now = self.clock_ns()
             with self.factory() as db, db.begin():
                 db.get_one(ExperimentSession, self.session_id).state = to.value
-                db.add(self._event("action", action, now))
+                db.add(self._event("action", action, now, message))
 
     async def confirm(self) -> None:
         """The experimenter placed the physical object the console asked for."""
@@ -178,6 +206,10 @@ class SessionRunner:
             m = self._live_machine()
             if source == "subject" and (prompt_id is None or prompt_id != self.prompt_id):
                 raise Conflict("this prompt is no longer open")
+            problem = self._station_problem()
+            if problem is not None:  # the stop's event may still be on its way: hold now
+                await self._hold("safety", "station", problem)
+                raise Conflict("the session is paused; this answer was not booked")
             scale = m.plan.confidence
             if confidence is not None and (
                 scale is None or not scale.min <= confidence <= scale.max
@@ -238,6 +270,7 @@ class SessionRunner:
             "awaiting_confirm": self.awaiting_confirm,
             "trial": trial,
             "error": self.error,
+            "hold": self.hold,
         }
 
     # -- the ticker -------------------------------------------------------------------------------
@@ -263,14 +296,26 @@ class SessionRunner:
     async def _tick(self) -> None:
         if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
             return
-        if self.machine is not None and not self.machine.done:
-            await self._apply(self.machine.tick(self.clock_ns()))
-        await self._after_trial()
+        if self.hold is None:
+            progress = self.station.loop_progress()
+            if progress.get("state") == "stalled":
+                why = "; ".join(progress.get("reasons") or []) or "the loop stopped ticking"
+                await self._hold("stall", "loop_stalled", why)
+                return
+        try:
+            if self.machine is not None and not self.machine.done:
+                await self._apply(self.machine.tick(self.clock_ns()))
+            await self._after_trial()
+        except StationTimeout as exc:
+            await self._hold("stall", "loop_timeout", str(exc))
 
     async def _guarded(self, coro: Any) -> None:
-        """Run a step; a station failure aborts the session cleanly instead of hanging it."""
+        """Run a step; a loop that does not answer holds the session (it may recover); any
+        other station failure aborts it cleanly instead of hanging it."""
         try:
             await coro
+        except StationTimeout as exc:
+            await self._hold("stall", "loop_timeout", str(exc))
         except StationError as exc:
             self.error = str(exc)
             await self._end_session(SessionState.ABORTED, f"station: {exc}")
@@ -297,7 +342,11 @@ class SessionRunner:
             plan, repeat_of = next_plan, None
         coupling = plan.coupling or self.default_coupling
         if plan.ramp is None and coupling != self._coupling:
-            await self.station.set_coupling(coupling)
+            try:
+                await self.station.set_coupling(coupling)
+            except StationError:
+                self._repeat = (plan, repeat_of)  # not presented: it comes again on resume
+                raise
             self._coupling = coupling
         now = self.clock_ns()
         with self.factory() as db, db.begin():
@@ -468,9 +517,12 @@ class SessionRunner:
                 self._persisted = len(m.transitions)
 
     def _event(self, kind: str, name: str, now: int, message: str = "") -> Event:
+        trial_id = self.trial_id if self.machine is not None else None
+        if trial_id is None and self.hold is not None:
+            trial_id = self.hold.get("trial_id")  # events of a hold go with the trial it stopped
         return Event(
             session_id=self.session_id,
-            trial_id=self.trial_id if self.machine is not None else None,
+            trial_id=trial_id,
             kind=kind,
             name=name,
             mono_ns=now,
@@ -498,6 +550,92 @@ class SessionRunner:
         if self.machine is None or self.machine.done:
             raise Conflict("no trial is running")
         return self.machine
+
+    # -- holds: safety stops and a stalled loop ---------------------------------------------------
+    async def on_safety(self, msg: dict[str, Any]) -> None:
+        """A safety event of the loop (docs/api.md, telemetry events: `estop`, `safety`,
+        `safety_state`, `reset`, `loop_error`, `loop_ended`): stored with the session (and the
+        live or held trial) while the session is live; one that takes the drive off holds it."""
+        async with self._lock:
+            if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
+                return
+            name = str(msg.get("event") or "safety")
+            cause, message = _safety_cause(msg)
+            row = self._event("safety", name, self.clock_ns(), message)
+            row.source = "loop"
+            row.data = _jsonable(msg)
+            with self.factory() as db, db.begin():
+                db.add(row)
+            if cause is None:
+                return
+            hold = self.hold
+            if hold is not None and hold["kind"] == "safety" and hold["cause"] in STATE_NAMES:
+                # held on the state change; the supervisor's own event names the cause
+                hold["cause"], hold["message"] = cause, message
+                return
+            await self._hold("safety", cause, message)
+
+    def _station_problem(self) -> str | None:
+        """What keeps the station from rendering a stimulus now, in words (None: nothing)."""
+        progress = self.station.loop_progress()
+        if progress.get("state") == "stalled":  # then its last safety state is stale too
+            why = "; ".join(progress.get("reasons") or []) or "it does not tick"
+            return f"the control loop is stalled ({why})"
+        safety = self.station.safety_state()
+        if safety.get("estop"):
+            return "the e-stop is engaged: reset it first (POST /api/control/reset)"
+        state = str(safety.get("state", "ok"))
+        if state not in ("ok", "unknown"):
+            faults = ", ".join(str(f) for f in safety.get("faults") or []) or state
+            return f"the supervisor is {state} ({faults}): reset it first"
+        return None
+
+    async def _hold(self, kind: str, cause: str, message: str) -> None:
+        """Pause at once for a safety stop (`kind` "safety") or a stalled loop ("stall")."""
+        if self.state not in (SessionState.RUNNING, SessionState.PAUSED) or self.hold is not None:
+            return
+        now = self.clock_ns()
+        m = self.machine
+        live = m is not None and not m.done
+        trial_id = self.trial_id if m is not None else None
+        repeat = False
+        if m is not None and live:
+            why = f"{kind}: {cause}" + (f": {message}" if message else "")
+            if m.state is TrialState.INTER_TRIAL:
+                m.cut_short(now, f"{why} (during the inter-trial interval)")
+            else:
+                repeat = True
+                self._repeat = (m.plan, trial_id)
+                outcome = "safety_stop" if kind == "safety" else "loop_stalled"
+                m.abort(now, why, outcome)
+        self.state = SessionState.PAUSED
+        self.hold = {
+            "kind": kind,
+            "cause": cause,
+            "message": message,
+            "trial_id": trial_id,
+            "trial_outcome": None if m is None else m.outcome,
+            "trial_repeated": repeat,
+            "since": self._wall(now).isoformat(),
+        }
+        self._persist()
+        self.prompt_id = None
+        self.instruction = None
+        self.awaiting_confirm = False
+        self.channel.publish({"type": "wait", "message": "please wait"})
+        with self.factory() as db, db.begin():
+            db.get_one(ExperimentSession, self.session_id).state = SessionState.PAUSED.value
+            row = self._event("safety", "hold", now, f"session paused: {kind}: {cause}")
+            row.data = _jsonable(self.hold)
+            db.add(row)
+        log.warning("session %s held: %s: %s %s", self.session_id, kind, cause, message)
+        # The machine's own teardown effects (withdraw, clear the prompt, release the display)
+        # are covered here: the station's teardown cannot be refused and never raises.
+        await self.station.safe()  # withdraw, hand the display back, stop recording; no raise
+        self._recording = False
+        self._presented = False
+        if m is not None and m.done:
+            await self._finish_trial(m)
 
     # -- the end --------------------------------------------------------------------------------
     async def _end_session(self, to: SessionState, reason: str) -> None:
@@ -541,6 +679,7 @@ class SessionRunner:
         self.machine = None
         self.prompt_id = None
         self.instruction = None
+        self.hold = None
         self.channel.publish({"type": "done", "message": "thank you"})
         self.finished.set()
 
@@ -556,6 +695,31 @@ class SessionRunner:
 
 
 TERMINAL = (TrialState.COMPLETE, TrialState.SKIPPED, TrialState.ABORTED, TrialState.INTERRUPTED)
+
+
+#: Causes that only name the supervisor's state (its `safety_state` event comes first).
+STATE_NAMES = frozenset({"tripped", "estop", "station"})
+
+
+def _safety_cause(msg: dict[str, Any]) -> tuple[str | None, str]:
+    """(the cause, when the event takes the drive off — else None; a message in words)."""
+    name = msg.get("event")
+    if name == "estop":
+        return "estop", str(msg.get("reason") or "e-stop")
+    if name == "safety":
+        kind = str(msg.get("kind"))
+        text = str(msg.get("message") or "")
+        return (str(msg.get("cause") or kind) if kind in ("trip", "estop") else None), text
+    if name == "safety_state":
+        state = str(msg.get("state"))
+        return (None if state == "ok" else state), f"safety state {state}"
+    if name == "loop_error":
+        return "loop_error", str(msg.get("error") or "")
+    if name == "loop_ended":
+        return "loop_ended", str(msg.get("reason") or "the control loop ended")
+    if name == "reset":
+        return None, "reset " + ("done" if msg.get("ok") else "refused")
+    return None, str(msg.get("message") or "")
 
 
 def _jsonable(value: Any) -> Any:

@@ -35,6 +35,9 @@ log = logging.getLogger("teletherm.experiments")
 JOIN_ALPHABET = "23456789ABCDEFGHJKMNPQRSTUVWXYZ"
 JOIN_LENGTH = 8
 JOIN_TTL = dt.timedelta(hours=12)
+#: The loop's events that concern safety (docs/api.md, telemetry): stored with the live session,
+#: and those that take the drive off hold it (runner.py, "Holds").
+SAFETY_EVENTS = frozenset({"estop", "safety", "safety_state", "reset", "loop_error", "loop_ended"})
 
 
 def new_join_code() -> str:
@@ -79,6 +82,9 @@ class ExperimentService:
 
     async def start(self, session_id: int) -> SessionRunner:
         live = self.active()
+        if live is not None and live.session_id == session_id:
+            verb = "resume it" if live.state is SessionState.PAUSED else "pause or abort it"
+            raise Conflict(f"session {session_id} is already {live.state.value}; {verb}")
         if live is not None:
             raise Conflict(f"session {live.session_id} is running; one at a time per station")
         with self.factory() as db, db.begin():
@@ -133,12 +139,22 @@ class ExperimentService:
             if live is not None:
                 live.record_identification(msg)
             return
+        if msg.get("event") in SAFETY_EVENTS:
+            live = self.active()
+            if live is not None:
+                self._spawn(live.on_safety(msg))
+            return
         if msg.get("event") != "contact":
             return
         runner = self.active()
         if runner is None:
             return
-        task = asyncio.get_running_loop().create_task(runner.on_contact(bool(msg.get("contact"))))
+        self._spawn(runner.on_contact(bool(msg.get("contact"))))
+
+    def _spawn(self, coro: Any) -> None:
+        """Run a runner's handler on the event loop; handlers queue on the runner's lock (FIFO),
+        so the loop's events are handled in the order they came."""
+        task = asyncio.get_running_loop().create_task(coro)
         self._contact_tasks.add(task)
         task.add_done_callback(self._contact_tasks.discard)
 

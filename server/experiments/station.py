@@ -18,6 +18,7 @@ Runtime commands used (docs/interfaces.md, "Experiment station"):
 from __future__ import annotations
 
 import logging
+import time
 from typing import Any, Protocol
 
 from drivers.sim.materials import MATERIALS
@@ -31,6 +32,11 @@ RETRIES = 3
 
 class StationError(ExperimentError):
     """The station refused or failed an action the trial needs."""
+
+
+class StationTimeout(StationError):
+    """The control loop did not answer in time (stalled or starved): the runner pauses the
+    session instead of ending it, since the loop may recover (issue 14 item 3)."""
 
 
 class Station(Protocol):
@@ -50,6 +56,14 @@ class Station(Protocol):
     async def start_recording(self, session_id: int, trial_id: int) -> int | None: ...
     async def stop_recording(self) -> None: ...
     async def safe(self) -> None: ...
+    def safety_state(self) -> dict[str, Any]:
+        """The supervisor's last reported state, `{state, estop, faults}` (cached, never blocks)."""
+        ...
+
+    def loop_progress(self) -> dict[str, Any]:
+        """Whether the loop ticks (server.runtime.progress: `{state, since_tick_s, reasons...}`;
+        `state` "stalled" when its ticks stopped advancing). Cached, never blocks."""
+        ...
 
 
 def material_payload(stimulus: VirtualStimulus) -> str | dict[str, Any]:
@@ -95,10 +109,11 @@ class RuntimeStation:
                 )
                 return reply
             except LoopTimedOut as exc:
-                if attempt + 1 < RETRIES:
+                stalled = self.loop_progress().get("state") == "stalled"
+                if attempt + 1 < RETRIES and not stalled:
                     log.warning("%s: no reply from the loop, retrying", op)
                     continue
-                raise StationError(f"{op}: {exc}") from exc
+                raise StationTimeout(f"{op}: {exc}") from exc
             except Exception as exc:  # refused, loop down, anything: one error for the runner
                 raise StationError(f"{op}: {exc}") from exc
         raise StationError(f"{op}: no reply")  # pragma: no cover (the loop above returns)
@@ -138,6 +153,16 @@ class RuntimeStation:
     async def stop_recording(self) -> None:
         if self.recorder is not None:
             await self.recorder.astop()
+
+    def safety_state(self) -> dict[str, Any]:
+        status = self.runtime.status()
+        return dict(status.get("safety") or {})
+
+    def loop_progress(self) -> dict[str, Any]:
+        progress = getattr(self.runtime, "progress", None)
+        if progress is None:
+            return {"state": "unknown", "reasons": []}
+        return dict(progress.assess(time.monotonic()))
 
     async def safe(self) -> None:
         """Withdraw any virtual object and hand the display back; never raises."""

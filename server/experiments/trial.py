@@ -252,6 +252,14 @@ class TrialMachine:
     def interrupt(self, now_ns: int, cause: str = "server shutting down") -> list[Effect]:
         return self._end(TrialState.INTERRUPTED, now_ns, cause, "interrupted")
 
+    def cut_short(self, now_ns: int, cause: str) -> list[Effect]:
+        """End the inter-trial interval now: the stimulus was rendered and the answer (or its
+        timeout) is in, so the trial completes with its outcome (a safety hold, runner.py)."""
+        if self.state is not TrialState.INTER_TRIAL:
+            raise TrialError(f"no inter-trial interval to cut short while {self.state.value}")
+        self._go(TrialState.COMPLETE, now_ns, cause)
+        return [Effect("display_release")] if self.plan.ramp is not None else []
+
     def _end(self, to: TrialState, now_ns: int, cause: str, outcome: str) -> list[Effect]:
         if self.done:
             return []

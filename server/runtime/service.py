@@ -37,6 +37,7 @@ from server.runtime import wire
 from server.runtime.errors import CommandRefused, LoopTimedOut, LoopUnavailable
 from server.runtime.fanout import Broadcaster
 from server.runtime.parts import LoopSpec
+from server.runtime.progress import LoopProgress
 from server.runtime.ring import SampleRing
 
 log = logging.getLogger("teletherm.runtime")
@@ -87,6 +88,9 @@ class Runtime:
         self._aloop: asyncio.AbstractEventLoop | None = None
         self.ring: SampleRing | None = None
         self.broadcaster: Broadcaster | None = None
+        #: the loop's own tick progress against wall time (stalled? late?), for health/runner
+        self.progress = LoopProgress(spec.rate_hz)
+        self._tick_col = -1
 
     # -- start -----------------------------------------------------------------------------------
     async def start(self) -> None:
@@ -127,6 +131,7 @@ class Runtime:
             raise LoopUnavailable(f"the control loop could not start: {hello.get('error', kind)}")
         self.hello = hello
         self.columns = tuple(hello["columns"])
+        self._tick_col = self.columns.index("tick") if "tick" in self.columns else -1
         ncols = len(self.columns)
         self.ring = SampleRing(int(self.history_s * self.spec.rate_hz) + 1, ncols)
         self.broadcaster = Broadcaster(
@@ -173,6 +178,11 @@ class Runtime:
                 self._on_samples(msg)
             elif kind == "stats":
                 self.stats = msg
+                loop = msg.get("loop") or {}
+                with contextlib.suppress(KeyError, TypeError, ValueError):
+                    self.progress.observe_stats(
+                        time.monotonic(), int(loop["ticks"]), int(loop["missed_deadlines"])
+                    )
             elif kind == "event":
                 self._on_event(msg)
             elif kind == "reply":
@@ -191,6 +201,8 @@ class Runtime:
         self.ring.append(rows)
         self.samples_received += rows.shape[0]
         self.batches_received += 1
+        if self._tick_col >= 0 and rows.shape[0]:
+            self.progress.observe_tick(time.monotonic(), int(rows[-1, self._tick_col]))
         for listener in self.sample_listeners:
             try:
                 listener(rows)
@@ -270,6 +282,7 @@ class Runtime:
         loop["samples_received"] = self.samples_received
         loop["runner"] = self.runner
         loop["running"] = self.running
+        loop["progress"] = self.progress.assess(time.monotonic())
         bc = self.broadcaster
         return {
             "mode": self.hello.get("mode", "sim" if self.spec.simulated else "hardware"),

@@ -118,7 +118,7 @@ def test_serve_on_the_emulator_goes_safe_on_exit_and_restarts(
     path = emulator.path("board")
     server = _serve(tmp_path, path).start()
     try:
-        health = server.get("/api/health", auth=False)
+        health = server.get("/api/health")  # links: the experimenter's view
         assert health["mode"] == "hardware"
         (link,) = health["links"].values()
         assert link["connected"] and link["frames_rx"] > 0

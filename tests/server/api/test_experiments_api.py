@@ -70,6 +70,12 @@ class AutoContactStation:
     async def safe(self) -> None:
         self.calls.append("safe")
 
+    def safety_state(self) -> dict[str, Any]:
+        return {"state": "ok", "estop": False, "faults": []}
+
+    def loop_progress(self) -> dict[str, Any]:
+        return {"state": "ok", "reasons": []}
+
 
 @pytest.fixture
 async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
@@ -261,3 +267,67 @@ async def test_abort_tells_the_subject(client: httpx.AsyncClient) -> None:
     assert (await client.get(f"/api/subject/{code}")).json()["type"] == "done"
     events = (await client.get(f"/api/sessions/{sid}/events?kind=action", headers=AUTH)).json()
     assert [e["name"] for e in events] == ["start", "abort"] and events[1]["message"] == "test"
+
+
+STAIRS = {
+    "kind": "staircase",
+    "name": "stairs",
+    "timing": {"stimulus_window_s": 0.02, "iti_s": 0.01, "interval_gap_s": 0.0},
+    "template": {"type": "virtual", "material": "pine", "effusivity": 100.0},
+    "reference": {"type": "virtual", "effusivity": 20.0},
+    # issue 14 item 7: 100 -> 50 -> 0 in steps of 50 killed the session
+    "staircases": [{"name": "s", "start_val": 100.0, "step_sizes": [50.0], "n_reversals": 20}],
+}
+
+
+async def _answer_right(client: httpx.AsyncClient, sid: int, n: int) -> list[dict[str, Any]]:
+    """Enter `n` right answers on the subject's behalf as their prompts open; the answers."""
+    out: list[dict[str, Any]] = []
+    for _ in range(2000):
+        if len(out) == n:
+            return out
+        live = (await client.get(f"/api/sessions/{sid}/live", headers=AUTH)).json()
+        trial = live["trial"]
+        if live["state"] != "running" or trial is None or trial["state"] != "response":
+            await asyncio.sleep(0.005)
+            continue
+        r = await client.post(
+            f"/api/sessions/{sid}/answer", json={"answer": trial["correct_answer"]}, headers=AUTH
+        )
+        assert r.status_code == 200, r.text
+        out.append(r.json())
+    raise AssertionError(f"only {len(out)} of {n} prompts came")
+
+
+async def test_a_staircase_that_would_leave_the_range_is_clipped_and_keeps_running(
+    client: httpx.AsyncClient,
+) -> None:
+    bad = {**STAIRS, "staircases": [{**STAIRS["staircases"][0], "step_sizes": [-5.0]}]}
+    r = await client.post("/api/protocols", json={"definition": bad}, headers=AUTH)
+    assert r.status_code == 422 and "step_sizes" in r.json()["detail"][0]["loc"], r.text
+    session = await make_session(client, STAIRS)
+    stored = session["protocol"]["definition"]["staircases"][0]
+    assert (stored["min_val"], stored["max_val"]) == (10.0, 100_000.0)  # says where it clips
+    sid = session["id"]
+    assert (await client.post(f"/api/sessions/{sid}/start", headers=AUTH)).status_code == 200
+    answers = await _answer_right(client, sid, 5)
+    # item 19: the experimenter's answer is {accepted, trial_index}, as docs/api.md says
+    assert all(set(a) == {"accepted", "trial_index"} and a["accepted"] for a in answers)
+    trials = (await client.get(f"/api/sessions/{sid}/trials", headers=AUTH)).json()
+    levels = [t["intensity"] for t in trials if t["response"]]
+    assert levels[:4] == [100.0, 50.0, 10.0, 10.0], levels
+    live = (await client.get(f"/api/sessions/{sid}", headers=AUTH)).json()
+    assert live["state"] == "running" and live["live"]["error"] is None
+
+    # item 18: the report's thresholds are live, and a level answered 1/1 has a d' above 0
+    report = (await client.get(f"/api/sessions/{sid}/report", headers=AUTH)).json()
+    assert report["adaptive_live"] is True
+    handler = report["adaptive"][0]["handlers"]["s"]
+    assert handler["intensities"][:4] == [100.0, 50.0, 10.0, 10.0]
+    assert report["percent_correct"]["100"] == {**report["percent_correct"]["100"], "n": 1}
+    assert report["dprime"]["100"] == pytest.approx(0.9539, abs=1e-3)  # log-linear: z(0.75)*√2
+
+    # item 18: restarting the running session says so (not "one at a time per station")
+    r = await client.post(f"/api/sessions/{sid}/start", headers=AUTH)
+    assert r.status_code == 409 and "already running" in r.text and "one at a time" not in r.text
+    await client.post(f"/api/sessions/{sid}/abort", headers=AUTH)

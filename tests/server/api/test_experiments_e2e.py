@@ -459,7 +459,7 @@ def test_method_of_limits_ramps_the_real_display(server: ServerProcess) -> None:
     assert temps.size > 50
     assert temps.min() < 30.5 and temps.max() > 33.5, (temps.min(), temps.max())
     assert temps.min() > 26.0 - 0.5 and temps.max() < 38.0 + 0.5  # never past the cut-offs
-    health = server.get("/api/health", auth=False)
+    health = server.get("/api/health")  # the experimenter's view has the control block
     assert health["control"]["display_setpoint_c"] is None  # handed back to the coupling
     # tests/conftest.py: test servers inherit TELETHERM_REALTIME=false unless they ask (several
     # SCHED_FIFO spinning loops at once exhaust this 2-core machine's real-time budget)

@@ -106,7 +106,7 @@ def test_health_needs_no_token_and_reports_the_loop(server: ServerProcess) -> No
         assert loop["policy"] == "SCHED_OTHER", loop
         assert "SCHED_FIFO was refused" in server.log(), server.log()[-2000:]
     assert health["safety"]["state"] == "ok" and health["safety"]["estop"] is False
-    (link,) = health["links"].values()
+    (link,) = server.get("/api/health")["links"].values()  # links: the experimenter's view
     assert link["connected"] is True and link["frames_rx"] > 0
 
 

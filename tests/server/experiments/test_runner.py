@@ -17,7 +17,7 @@ from server.experiments.definitions import load_definition
 from server.experiments.errors import Conflict, InvalidArgument, StationFailed
 from server.experiments.protocols import ExperimentProtocol
 from server.experiments.runner import SessionRunner
-from server.experiments.station import StationError
+from server.experiments.station import StationError, StationTimeout
 from server.experiments.trial import NS
 from server.storage import db
 from server.storage.models import (
@@ -71,14 +71,28 @@ class Clock:
 
 
 class StubStation:
+    """Records each call; `fail_on` refuses an op, `timeout_on` lets it time out (a stalled
+    loop); `safety` and `progress` are what the supervisor and the loop's ticks report."""
+
     def __init__(self, fail_on: str | None = None) -> None:
         self.calls: list[tuple[str, Any]] = []
         self.fail_on = fail_on
+        self.timeout_on: str | None = None
+        self.safety: dict[str, Any] = {"state": "ok", "estop": False, "faults": []}
+        self.progress: dict[str, Any] = {"state": "ok", "reasons": []}
 
     async def _do(self, op: str, arg: Any = None) -> None:
         self.calls.append((op, arg))
+        if op == self.timeout_on:
+            raise StationTimeout(f"{op}: the control loop did not answer in time")
         if op == self.fail_on:
             raise StationError(f"{op} refused")
+
+    def safety_state(self) -> dict[str, Any]:
+        return dict(self.safety)
+
+    def loop_progress(self) -> dict[str, Any]:
+        return dict(self.progress)
 
     async def present(self, stimulus: Any) -> None:
         await self._do("present", stimulus.name)

@@ -51,19 +51,34 @@ export function renderHealth(h) {
   } else banner.hidden = true;
 
   const loop = h.loop || {};
+  const progress = loop.progress || {};
+  const stall = $("#stall-banner");
+  if (stall) {
+    const late = h.status === "stalled";
+    stall.hidden = !late;
+    stall.textContent = late
+      ? `Control loop STALLED: ${(h.reasons || progress.reasons || []).join(" · ")} — a running session is paused.`
+      : "";
+  }
   const lat = loop.lateness_us || {};
   const ticks = loop.ticks ?? 0;
   const missed = loop.missed_deadlines ?? 0;
   const missedPct = ticks ? (100 * missed) / ticks : 0;
+  const stalled = h.status === "stalled";
   badge(
     "#loop-badge",
-    `loop ${fmt(loop.rate_hz, 0)} Hz · p99 ${fmt(lat.p99, 0)} µs · missed ${missed}`,
-    missedPct > 1 ? "bad" : missedPct > 0.1 ? "warn" : "ok",
+    stalled
+      ? `loop STALLED · no tick for ${fmt(progress.since_tick_s, 1)} s`
+      : `loop ${fmt(loop.rate_hz, 0)} Hz · p99 ${fmt(lat.p99, 0)} µs · missed ${missed}`,
+    stalled || missedPct > 1 || progress.state === "late" ? "bad" : missedPct > 0.1 ? "warn" : "ok",
   );
   const rows = [
     ["status", h.status],
+    ["progress", progress.state],
+    ["measured (Hz)", progress.tick_rate_hz],
+    ["missed (last 5 s)", progress.missed_fraction == null ? undefined : `${(100 * progress.missed_fraction).toFixed(2)} %`],
+    ["since last tick (s)", progress.since_tick_s],
     ["rate (Hz)", loop.rate_hz],
-    ["measured (Hz)", loop.measured_rate_hz ?? loop.actual_rate_hz],
     ["ticks", ticks],
     ["missed deadlines", `${missed} (${missedPct.toFixed(3)} %)`],
     ["overruns", loop.overruns],

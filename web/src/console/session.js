@@ -88,6 +88,14 @@ export async function selectSession(id) {
   await refresh();
 }
 
+/** Why a session is held (runner.py "Holds"), and what the experimenter must do. */
+export function holdText(h) {
+  const why = h.kind === "stall" ? "the control loop stopped ticking" : `safety stop (${h.cause})`;
+  const trial = h.trial_id == null ? "" : h.trial_repeated ? " The interrupted trial is not scored and will be presented again." : " The trial in its inter-trial interval was kept.";
+  const next = h.kind === "stall" ? "Resume once the loop ticks again (see the status bar)." : "Reset the e-stop/trip in the Safety panel, then Resume.";
+  return `PAUSED — ${why}${h.message ? `: ${h.message}` : ""}.${trial}\n${next}`;
+}
+
 function setButtons(snap) {
   const st = snap?.state;
   const trial = snap?.trial;
@@ -112,6 +120,9 @@ function renderSnapshot(snap) {
   if (!place) place = snap.state === "created" ? "Press Start when the subject has joined." : snap.state;
   if (snap.error) place += `\nerror: ${snap.error}`;
   $("#place-next").textContent = place;
+  const hold = $("#session-hold");
+  hold.hidden = !snap.hold;
+  hold.textContent = snap.hold ? holdText(snap.hold) : "";
   $("#place-next").classList.toggle("confirm", Boolean(snap.awaiting_confirm));
   setButtons(snap);
 }
@@ -218,6 +229,7 @@ export function initSession() {
   }
   setButtons(null);
   window.teletherm.currentSession = () => cur.id;
+  window.teletherm.selectSession = selectSession; // tests and the report tab pick a session
   cur.timer = setInterval(() => {
     if (cur.id != null && (LIVE.has(cur.snapshot?.state) || !$("[data-panel=session]").hidden)) refresh();
   }, 500);
