@@ -27,9 +27,11 @@ from typing import Any
 import pytest
 from websockets.asyncio.client import connect
 
-from tests.server.api.server_proc import Server
+from tests.support.server import ServerProcess as Server
 
-RATE_HZ = 200.0
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
+
+RATE_HZ = 100.0  # the lowest rate: the shared machine loses fewer deadlines
 NAFC = {
     "kind": "nafc",
     "name": "holds",
@@ -58,16 +60,17 @@ STIMULUS_WORDS = ("setpoint", "temp", '_c"', "material", "copper", "oak", "coupl
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    srv = Server(tmp_path_factory.mktemp("holds"), TELETHERM_RATE=str(RATE_HZ))
-    srv.start(timeout_s=120.0)  # a shared machine: start-up can take a while
+    srv = Server(tmp_path_factory.mktemp("holds"), env={"TELETHERM_RATE": str(RATE_HZ)})
+    srv.start()
     try:
         yield srv
     finally:
         srv.stop()
+        srv.kill()
 
 
 def post(server: Server, path: str, body: Any = None, want: int | None = 200, **kw: Any) -> Any:
-    status, out = server.request("POST", path, body if body is not None else {}, **kw)
+    status, out = server.request("POST", path, body, **kw)
     if want is not None:
         assert status == want, (path, status, out, server.log()[-3000:])
     return out if want is not None else (status, out)
