@@ -6,14 +6,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 PY := $(BIN)/python
 
-.PHONY: help run test check setup setup-dev web browser lint format check-format typecheck pytest bench clean postgres lint-docker
+.PHONY: help run test check setup setup-dev web browser lint format check-format typecheck pytest bench clean postgres lint-docker firmware
 
 ## run: set up, then start the main job (the server on the simulator)
 run: setup web
 	$(BIN)/teletherm serve
 
 ## test: set up with test-only dependencies, then lint, type-check and run the whole suite
-test: setup-dev web browser postgres lint lint-docker typecheck pytest
+test: setup-dev web browser postgres firmware lint lint-docker typecheck pytest
 
 ## check: the fast tier for every edit: lint, types and the unit and in-process contract tests
 ## (no subprocess server, browser, PostgreSQL or soak: markers, tests/support/tiers.py)
@@ -76,6 +76,19 @@ pytest:
 	else echo "!!! PostgreSQL could not start: its storage test cases will be SKIPPED"; fi; \
 	$(BIN)/pytest
 
+## firmware: the reference firmware (firmware/), natively (gcc, for the tests on a pty) and for its
+## STM32F405 target with Debian's arm-none-eabi toolchain (installed when missing); prints flash/RAM
+firmware:
+	@{ command -v arm-none-eabi-gcc >/dev/null 2>&1 && \
+	   test -d /usr/lib/arm-none-eabi/newlib; } || { \
+	  echo "installing Debian's gcc-arm-none-eabi + libnewlib-arm-none-eabi for the firmware target"; \
+	  if [ "$$(id -u)" = 0 ]; then SUDO=; else SUDO=sudo; fi; \
+	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq --no-install-recommends \
+	    gcc-arm-none-eabi libnewlib-arm-none-eabi binutils-arm-none-eabi >/dev/null; }
+	$(MAKE) --no-print-directory -C firmware host stm32
+	@echo "firmware footprint (STM32F405, arm-none-eabi-size -A): flash = .isr_vector + .text + .rodata + .data, RAM = .data + .bss + .stack"
+	@$(MAKE) --no-print-directory -C firmware size
+
 ## postgres: Debian's postgresql for the PostgreSQL storage tests, where its binaries are missing
 postgres:
 	@tools/pg_test_server.sh install || echo "!!! PostgreSQL not installed: its tests will be skipped"
@@ -89,4 +102,4 @@ bench: setup-dev
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf $(VENV) web/node_modules web/dist .mypy_cache .ruff_cache .pytest_cache
+	rm -rf $(VENV) web/node_modules web/dist .mypy_cache .ruff_cache .pytest_cache firmware/build
