@@ -4,6 +4,7 @@ at the end, the framing and the sequence numbers of every frame it sent."""
 
 from __future__ import annotations
 
+import statistics
 import time
 from itertools import pairwise
 
@@ -19,6 +20,7 @@ from drivers.protocol.messages import (
 
 HANDSHAKE_S = 1.0  # docs/protocol.md 5.2: the host's default timeout
 RESERVED_FAULTS = 0xFF80  # bit 7 (LINK, the host's) and bits 8-15
+MIN_SINGLE_STEPS = 5  # of the ~1 s window: a board at another rate has none
 RATE_TOLERANCE = 0.05  # median telemetry period within 5 % of 1/rate, on the board's clock
 
 
@@ -111,33 +113,55 @@ def layout_and_bits(s: Session, tel: list[Telemetry], *, drive_off: bool) -> Non
 
 
 def rate(s: Session, arrivals: list[Arrival], rate_hz: float, label: str) -> None:
-    """5.3 on the board's own clock: the median board-time step between frames of
-    consecutive seq numbers, and the jitter around the nominal period. A loaded host loses
-    frames in between, never shifts the board's timestamps, so this is load-tolerant."""
+    """5.3 on the board's own clock. Frames are stamped at their period's start, so the
+    board-time step between frames of consecutive seq numbers is a whole number of periods:
+    one when the board keeps up, more when it skipped periods (a starved process, a full
+    TX buffer). Judged: every step within 5 % (+20 us) of a whole number >= 1 of periods,
+    and at least MIN_SINGLE_STEPS steps of exactly one period (so a board streaming at another
+    rate fails; a board, or an emulator process on a loaded host, that skips periods does
+    not). A loaded host loses frames in between, never shifts the board's timestamps."""
     v = s.verdicts["5.3"]
     period_us = 1e6 / rate_hz
+    tol_us = RATE_TOLERANCE * period_us + 20.0
     seqs = [(a.seq, a.message) for a in arrivals if isinstance(a.message, Telemetry)]
     steps = []
     for (q1, m1), (q2, m2) in pairwise(seqs):
         if (q2 - q1) % SEQ_MODULO == 1:
             steps.append(float((m2.board_time_us - m1.board_time_us) & 0xFFFFFFFF))
+    offs = [abs(x - max(1, round(x / period_us)) * period_us) for x in steps]
+    skipping = sum(round(x / period_us) > 1 for x in steps)
     span_us = (seqs[-1][1].board_time_us - seqs[0][1].board_time_us) & 0xFFFFFFFF if seqs else 0
-    key = f"{rate_hz:g}Hz"
-    v.figures[key] = {
+    v.figures[f"{rate_hz:g}Hz"] = {
         "frames": len(seqs),
         "consecutive_pairs": len(steps),
-        "period_median_us": round(median(steps), 1),
-        "jitter_p50_us": round(median([abs(x - period_us) for x in steps]), 1),
-        "jitter_p99_us": round(p99([abs(x - period_us) for x in steps]), 1),
+        "steps_of_one_period": sum(abs(x - period_us) <= tol_us for x in steps),
+        "step_p10_us": round(p10(steps), 1),
+        "step_median_us": round(median(steps), 1),
+        "off_grid_p50_us": round(median(offs), 1),
+        "off_grid_p99_us": round(p99(offs), 1),
+        "steps_skipping_periods": skipping,
         "frames_per_board_s": round(len(seqs) / (span_us * 1e-6), 1) if span_us else None,
     }
     if len(steps) < 5:
         v.fail(f"{label}: only {len(steps)} pairs of consecutive Telemetry frames in 1 s")
         return
-    med = median(steps)
-    if abs(med - period_us) > RATE_TOLERANCE * period_us + 20.0:
-        v.fail(f"{label}: median period {med:.0f} us on the board clock, expected "
-               f"{period_us:.0f} us ({rate_hz:g} Hz) within {RATE_TOLERANCE:.0%}")  # fmt: skip
+    single = sum(abs(x - period_us) <= tol_us for x in steps)
+    if single < MIN_SINGLE_STEPS:
+        v.fail(
+            f"{label}: {single} of {len(steps)} steps between consecutive frames are one "
+            f"period ({period_us:.0f} us at {rate_hz:g} Hz); the board clock's steps are "
+            f"{p10(steps):.0f} us (10th percentile), {median(steps):.0f} us (median)"
+        )
+    off_grid = sum(o > tol_us for o in offs)
+    if off_grid:
+        v.fail(f"{label}: {off_grid} of {len(steps)} steps are not a whole number of periods "
+               f"(worst {max(offs):.0f} us off)")  # fmt: skip
+
+
+def p10(values: list[float]) -> float:
+    if len(values) < 2:
+        return values[0] if values else float("nan")
+    return statistics.quantiles(values, n=10, method="inclusive")[0]
 
 
 def framing_and_sequence(s: Session, segments: list[list[Arrival]]) -> None:

@@ -23,6 +23,7 @@ attributes so a test can build a deliberately defective board by subclassing.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -130,14 +131,17 @@ class BoardFirmware:
     def telemetry_slot(self, now_s: float) -> bool:
         """Whether a telemetry period starts now (and advance the schedule). A period that
         is more than one period late is not caught up: stale telemetry is never queued.
-        The frame is stamped with its period's start (`slot_s`), as a timer interrupt would
-        sample it, so the board clock shows the schedule even when this process runs late."""
+        The frame is stamped with its period's start (`slot_s`, on the grid of periods), as a
+        timer interrupt would sample it, so the board clock shows the schedule even when this
+        process runs late: consecutive frames' board times differ by whole periods."""
         if not self.streaming or now_s < self.next_due_s:
             return False
         period = 1.0 / self.rate_hz
-        if now_s - self.next_due_s > 2.0 * period:
+        late_s = now_s - self.next_due_s
+        self.slot_s = self.next_due_s
+        if late_s > 2.0 * period:  # skip whole periods, staying on the grid
             self.stats.late_ticks += 1
-        self.slot_s = max(self.next_due_s, now_s - 2.0 * period)
+            self.slot_s += period * (math.floor(late_s / period) - 1)
         self.next_due_s = self.slot_s + period
         return True
 

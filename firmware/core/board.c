@@ -269,9 +269,9 @@ void tt_board_tick(tt_board *b, uint32_t now_us) {
 bool tt_board_telemetry_slot(tt_board *b, uint32_t now_us) {
     if (!b->streaming || since(now_us, b->next_due_us) < 0) return false;
     uint32_t period = 1000000u / b->rate_hz;
-    /* a late period is not caught up: at most two periods back, then the schedule resumes */
-    b->slot_us = since(now_us, b->next_due_us) > (int32_t)(2 * period) ? now_us - 2 * period
-                                                                       : b->next_due_us;
+    uint32_t late = (uint32_t)since(now_us, b->next_due_us);
+    b->slot_us = b->next_due_us;
+    if (late > 2 * period) b->slot_us += period * (late / period - 1); /* whole periods skipped */
     b->next_due_us = b->slot_us + period;
     return true;
 }

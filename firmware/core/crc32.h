@@ -1,6 +1,6 @@
 /* CRC-32/ISO-HDLC (zlib): poly 0x04C11DB7 reflected, init and xorout 0xFFFFFFFF; check value
  * 0xCBF43926 for "123456789" (docs/protocol.md clause 2.3). Half-byte table: 64 bytes of flash,
- * two lookups per byte (~0.5 us per 61-byte telemetry frame at 168 MHz). */
+ * two lookups per byte (~600 cycles, ~4 us at 168 MHz, for a telemetry frame). */
 #ifndef TT_CRC32_H
 #define TT_CRC32_H
 #include <stddef.h>

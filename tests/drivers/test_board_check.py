@@ -60,9 +60,7 @@ def test_the_reference_emulator_passes_every_clause(
         clauses = {c["clause"]: c for c in board["clauses"]}
         assert len(clauses) == 23  # every clause of docs/protocol.md but 3.4 (the pair's)
         assert clauses["5.4"]["figures"]["detail_ms"] >= 100
-        assert clauses["5.3"]["figures"]["1000Hz"]["period_median_us"] == pytest.approx(
-            1000, rel=0.05
-        )
+        assert clauses["5.3"]["figures"]["1000Hz"]["steps_of_one_period"] >= 5
 
 
 def test_a_bad_port_is_a_failure_not_a_crash() -> None:
