@@ -317,7 +317,8 @@ def _print_summary(s: dict[str, Any], out: Path | None, png: Path | None) -> Non
     )
     print(
         f"  display {s['display_temp_min_c']:.2f}..{s['display_temp_max_c']:.2f} C; "
-        f"stable: {'yes' if s['stable'] else 'NO'}; safety events: {s['safety_events']}"
+        f"stable: {'yes' if s['stable'] else 'NO'}; safety events: {s['safety_events']}; "
+        f"limited: {s['limited_events']} ({s['limited_s']:.2f} s clipped by the supervisor)"
     )
     print(
         f"  in contact: rms temperature error {fmt(s['rms_temperature_error_c'], 'C')}, "

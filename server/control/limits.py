@@ -17,7 +17,14 @@ Where the defaults come from (see /work/shared/REFERENCES.md section 3 for the s
 * 15-43 C continuous: ISO 13732-1 puts the contact burn threshold at ~43 C for >= 8 h of contact;
   cold pain starts at ~10-15 C (ISO 13732-3). IEC 60601-1 allows 43 C on applied parts >= 10 min.
 * 5-48 C absolute: IEC 60601-1 allows 48 C for 1-10 min; numbness at ~7 C (ISO 13732-3).
-* 10 C/s ramp: Medoc Pathway ATS ramps at up to 8 C/s; QST protocols use 1-5 C/s.
+* heating and cooling rates limited separately (the display's face, sensed): heating 10 C/s by
+  default (Medoc Pathway ATS ramps at up to 8 C/s, QST protocols 1-5 C/s; heat is the burn risk),
+  cooling 20 C/s (a fingertip's skin on a metal block drops several kelvin in its first 0.1-0.5 s,
+  Ho & Jones 2006 via REFERENCES.md section 1, so rendering metal is a fast cooling transient,
+  and cooling towards an object's temperature cannot burn). Caps a runtime change may not pass:
+  heating 70 C/s (the Medoc CHEPS contact heat-evoked potential stimulator heats at up to 70 C/s),
+  cooling 300 C/s (the QST.Lab TCS II is used at up to 300 C/s cooling) - both inside the
+  unchanged absolute 5-48 C, which bounds where any ramp can go.
 * 40 C for at most 60 s: "warm" dwell guard, well inside ISO 13732-1 (48 C is tolerated 10 min).
 * 2.8 A / 3.7 V: the seed's Table I module (31 couples) gives Imax 2.87 A and Vmax ~3.76 V at
   Th = 300 K (Mechanical Engineers' Handbook vol. 4 p. 422 balance, computed in REFERENCES.md 2).
@@ -74,7 +81,12 @@ FIELDS: dict[str, FieldSpec] = {
     "absolute_max_c": FieldSpec("C", HARD_MIN_C, HARD_MAX_C, True, "bound on display_max_c"),
     "robot_min_c": FieldSpec("C", -40.0, 150.0, doc="robot face: not driven colder than this"),
     "robot_max_c": FieldSpec("C", -40.0, 150.0, doc="robot face: not driven hotter than this"),
-    "max_rate_c_per_s": FieldSpec("C/s", 0.1, 20.0, doc="display face rate of change"),
+    "max_heat_rate_c_per_s": FieldSpec(
+        "C/s", 0.1, 70.0, doc="display face heating rate (cap: Medoc CHEPS 70 C/s)"
+    ),
+    "max_cool_rate_c_per_s": FieldSpec(
+        "C/s", 0.1, 300.0, doc="display face cooling rate (cap: QST.Lab TCS II 300 C/s)"
+    ),
     "max_current_a": FieldSpec("A", 0.0, 2.87, doc="Peltier current magnitude (Table I Imax)"),
     "max_voltage_v": FieldSpec("V", 0.0, 3.76, doc="Peltier voltage magnitude (Table I Vmax)"),
     "warm_c": FieldSpec("C", 30.0, 48.0, doc="threshold of the warm-dwell guard"),
@@ -109,7 +121,8 @@ class SafetyLimits:
     absolute_max_c: float = 48.0
     robot_min_c: float = 0.0
     robot_max_c: float = 60.0
-    max_rate_c_per_s: float = 10.0
+    max_heat_rate_c_per_s: float = 10.0
+    max_cool_rate_c_per_s: float = 20.0
     max_current_a: float = 2.8
     max_voltage_v: float = 3.7
     warm_c: float = 40.0

@@ -36,6 +36,8 @@ from drivers.sim.materials import MATERIALS, Material
 from drivers.sim.plant import OUTPUTS, Plant, PlantConfig
 from server.control.loop import Controller, ControlLoop, SupervisorLike
 from server.control.metrics import transparency
+from server.control.rendering import MODEL_NAME as RENDERING_MODEL
+from server.control.rendering import ImpedanceRendering
 from server.control.schemes import COUPLING_CHOICES, make_controller
 from server.control.supervisor import Supervisor
 
@@ -176,6 +178,7 @@ class SimulationResult:
     wall_s: float
     metrics: dict[str, Any]
     safety_events: list[dict[str, Any]] = field(default_factory=list)
+    limited_events: list[dict[str, Any]] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The `--json` object: the issue's keys first, then the rest of the metrics."""
@@ -192,6 +195,18 @@ class SimulationResult:
             "realtime_factor": sim_s / self.wall_s if self.wall_s > 0 else math.inf,
             "stable": bool(self.metrics["stable"]),
             "safety_events": len(self.safety_events),
+            # Stretches where the supervisor clipped the rendering (server/control/limiting.py);
+            # an `ongoing` report of a long stretch is not counted twice.
+            "limited_events": sum(
+                1 for e in self.limited_events if not e.get("values", {}).get("ongoing")
+            ),
+            "limited_s": float(
+                sum(
+                    e.get("values", {}).get("duration_s", 0.0)
+                    for e in self.limited_events
+                    if not e.get("values", {}).get("ongoing")
+                )
+            ),
             "display_temp_min_c": float(np.min(display)),
             "display_temp_max_c": float(np.max(display)),
             "rms_temperature_error_c": self.metrics["rms_temperature_error_c"],
@@ -201,6 +216,7 @@ class SimulationResult:
             out.setdefault(key, value)
         out["scenario"] = asdict(s)
         out["safety_event_list"] = self.safety_events
+        out["limited_event_list"] = self.limited_events
         return _json_safe(out)
 
     def write_csv(self, path: str | Path) -> None:
@@ -258,7 +274,9 @@ def run_scenario(
         columns["phi_slave_w"],
         columns["contact"],
     )
-    return SimulationResult(scenario, columns, wall, metrics, events)
+    limited = [e for e in events if e.get("kind") == "limited"]
+    safety = [e for e in events if e.get("kind") != "limited"]
+    return SimulationResult(scenario, columns, wall, metrics, safety, limited)
 
 
 def _event_ticks(s: Scenario) -> tuple[int | None, int | None]:
@@ -287,6 +305,9 @@ def build_loop(
     board = SimBoard(plant, step_s=1.0 / s.rate_hz)
     if controller is None:
         controller = make_controller(s.coupling, rate_hz=s.rate_hz)
+        if isinstance(controller, ImpedanceRendering) and s.coupling == RENDERING_MODEL:
+            # model-mediated: the object as identification would report it (rendering.py)
+            controller.set_object(s.object_temp_c, s.object_material.effusivity)
     if supervisor is None:
         supervisor = Supervisor(rate_hz=s.rate_hz)
     loop = ControlLoop([board], controller, supervisor, rate_hz=s.rate_hz)
@@ -367,4 +388,7 @@ def _run_loop(
         board.close()
     if progress is not None:
         progress(n_steps, n_steps)
+    if isinstance(sup, Supervisor):  # a stretch of clipping still going at the end of the run
+        sup.finish_limiting(n_steps * dt)
+        events.extend(event.as_dict() for event in sup.pop_events())
     return {name: rows[:, i].copy() for i, name in enumerate(COLUMNS)}, events

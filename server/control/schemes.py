@@ -32,6 +32,9 @@ from drivers.base import ChannelReading, DriveCommand
 from server.control.fourchannel import LOOPS, Channels, CouplingGains, FourChannel
 from server.control.limits import check_neutral
 from server.control.pid import PIDGains
+from server.control.rendering import MODEL_NAME as RENDERING_MODEL
+from server.control.rendering import NAME as RENDERING
+from server.control.rendering import ImpedanceRendering
 
 COUPLINGS: tuple[str, ...] = (
     "flux-flux",
@@ -41,8 +44,9 @@ COUPLINGS: tuple[str, ...] = (
 )
 """The four schemes, named as on the CLI (`teletherm simulate --coupling`); "none": drive off."""
 
-COUPLING_CHOICES: tuple[str, ...] = ("none", *COUPLINGS)
-"""Every coupling a loop can run, "none" (both drives off) first: the one list that settings,
+COUPLING_CHOICES: tuple[str, ...] = ("none", *COUPLINGS, RENDERING, RENDERING_MODEL)
+"""Every coupling a loop can run, "none" (both drives off) first, then the seed's four and the
+two impedance renderings (rendering.py, not seed laws): the one list that settings,
 the REST API (`GET /api/control` "couplings"), protocol definitions, `teletherm simulate` and the
 console (which reads it from the API) accept."""
 
@@ -221,12 +225,18 @@ def make_controller(
     rate_hz: float,
     gains: GainsLike | None = None,
     neutral_c: float = 32.0,
-) -> CouplingController | NoCoupling:
-    """The controller for a coupling name (`COUPLINGS` or "none"); ValueError names a bad one."""
+) -> CouplingController | NoCoupling | ImpedanceRendering:
+    """The controller for a coupling name (`COUPLINGS`, "impedance" - rendering.py - or
+    "none"); ValueError names a bad one."""
     if not (isinstance(rate_hz, int | float) and 0 < rate_hz <= 100_000):
         raise ValueError(f"rate_hz must be a positive number of hertz, got {rate_hz!r}")
     if coupling == "none":
         return NoCoupling(neutral_c)
+    if coupling in (RENDERING, RENDERING_MODEL):
+        ctl = ImpedanceRendering(rate_hz=rate_hz, neutral_c=neutral_c, name=coupling)
+        if gains:
+            ctl.set_gains(gains)
+        return ctl
     if coupling not in CHANNELS:
         raise ValueError(f"unknown coupling {coupling!r}; known: none, {', '.join(COUPLINGS)}")
     return CouplingController(coupling, rate_hz=rate_hz, gains=gains, neutral_c=neutral_c)

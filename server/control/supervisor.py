@@ -16,7 +16,8 @@ What it enforces (figures in `SafetyLimits`, declared once in limits.py):
    drives OFF.
 2. Display temperature: outside `display_min_c..display_max_c` trips to NEUTRAL (slave off, the
    display driven gently back to `neutral_c` at `return_rate_c_per_s` with at most
-   `return_current_a`); a rate beyond 1.5 x `max_rate_c_per_s` for 0.2 s trips to OFF (the drive
+   `return_current_a`); a heating rate beyond 1.5 x `max_heat_rate_c_per_s` (cooling beyond
+   1.5 x `max_cool_rate_c_per_s`) for 0.2 s trips to OFF (the drive
    is not doing what it is told); more than `max_time_warm_s` above `warm_c` (a leaky
    accumulator: +1 s/s above, -1 s/s below) trips to NEUTRAL.
 3. The envelope, applied to every command that passes: magnitude clipped to `max_current_a` /
@@ -24,9 +25,13 @@ What it enforces (figures in `SafetyLimits`, declared once in limits.py):
    `display_max_c - guard_c` and cooling likewise above `display_min_c + guard_c`, judged on the
    temperature predicted `lookahead_s` ahead from the measured rate; past the guard it demands
    a cooling (heating) current proportional to the excess; heating (cooling) also fades out as
-   the rate approaches `max_rate_c_per_s`; once the warm dwell is 80 % used, heating fades out
+   the rate approaches `max_heat_rate_c_per_s` (`max_cool_rate_c_per_s`); once the warm dwell is
+   80 % used, heating fades out
    below `warm_c`. On the robot, heating fades out below `robot_max_c - guard_c`, cooling above
    `robot_min_c + guard_c` (the robot finger may still be pushed past them by the object).
+   Every change the envelope makes to the display's command is tracked (limiting.py): each
+   stretch of clipping becomes a `limited` event (cause current / fade_out / heat_rate /
+   cool_rate, requested vs rendered, duration); `limited_count` counts the stretches.
 4. A latched e-stop (drives off). `reset()` clears the latch only if no trip condition holds in
    the last check; it returns whether it did. The caller should reset its controllers too.
 
@@ -41,6 +46,7 @@ from collections.abc import Mapping
 
 from drivers.base import ChannelReading, DriveCommand, DriveMode, Fault, Side
 from server.control.events import ACTION, Cause, SafeAction, SafetyEvent, SafetyState
+from server.control.limiting import LimitCause, LimitTracker
 from server.control.limits import LimitsError, SafetyLimits
 
 #: Board fault bits that mean the channel cannot be trusted (WATCHDOG and DRIVE_DISABLED only say
@@ -75,6 +81,8 @@ class Supervisor:
         self._estop = False
         self._faults: list[Cause] = []
         self._action = SafeAction.NONE
+        self._limited = LimitTracker(str(Side.MASTER))
+        self._clip_cause: LimitCause | None = None
         self._rearm()
 
     def _rearm(self) -> None:
@@ -133,6 +141,23 @@ class Supervisor:
     @property
     def warm_dwell_s(self) -> float:
         return self._warm_s
+
+    @property
+    def limited_count(self) -> int:
+        """Stretches of the display's rendering clipped by the envelope so far (limiting.py)."""
+        return self._limited.count
+
+    @property
+    def limiting(self) -> bool:
+        """Whether the display's rendering is being clipped now."""
+        return self._limited.active
+
+    def finish_limiting(self, now_s: float) -> None:
+        """Close a stretch of clipping still in progress (end of a run): its `limited` event
+        goes out with the next `pop_events`."""
+        event = self._limited.flush(now_s)
+        if event is not None:
+            self._events.append(event)
 
     def pop_events(self) -> list[SafetyEvent]:
         out, self._events = self._events, []
@@ -330,7 +355,9 @@ class Supervisor:
 
     def _check_rate(self, now_s: float) -> None:
         lim = self._limits
-        if abs(self._rate_c_per_s) <= RATE_TRIP_FACTOR * lim.max_rate_c_per_s:
+        rate = self._rate_c_per_s
+        limit = lim.max_heat_rate_c_per_s if rate >= 0 else lim.max_cool_rate_c_per_s
+        if abs(rate) <= RATE_TRIP_FACTOR * limit:
             self._rate_over_since = None
             return
         if self._rate_over_since is None:
@@ -342,7 +369,7 @@ class Supervisor:
                 Side.MASTER,
                 f"display changing at {self._rate_c_per_s:.1f} C/s despite the limit",
                 rate_c_per_s=self._rate_c_per_s,
-                limit_c_per_s=lim.max_rate_c_per_s,
+                limit_c_per_s=limit,
             )
 
     # -- filter ---------------------------------------------------------------------------------
@@ -362,6 +389,10 @@ class Supervisor:
         )
         self._last_filter_s = now_s
         action = self.action
+        if action is not SafeAction.NONE:
+            ended = self._limited.flush(now_s)  # a trip is reported as a trip, not a clip
+            if ended is not None:
+                self._events.append(ended)
         if action is SafeAction.OFF:
             return {Side.MASTER: _OFF, Side.SLAVE: _OFF}
         master = readings.get(Side.MASTER)
@@ -382,7 +413,22 @@ class Supervisor:
                 )
                 return {Side.MASTER: _OFF, Side.SLAVE: _OFF}
             out[side] = self._envelope(side, reading.face_temp_c, cmd)
+            if side is Side.MASTER:
+                self._track_limit(now_s, cmd, out[side])
         return out
+
+    def _track_limit(self, now_s: float, requested: DriveCommand, rendered: DriveCommand) -> None:
+        lim = self._limits
+        if requested.mode is DriveMode.CURRENT:
+            full = lim.max_current_a
+        elif requested.mode is DriveMode.VOLTAGE:
+            full = lim.max_voltage_v
+        else:
+            full = 1.0
+        cause = self._clip_cause if rendered.value != requested.value else None
+        event = self._limited.update(now_s, cause, requested.value, rendered.value, full)
+        if event is not None:
+            self._events.append(event)
 
     def _return_command(self, temp_c: float, dt: float) -> DriveCommand:
         """The safe state's gentle return: P control to a setpoint ramping to neutral."""
@@ -418,11 +464,31 @@ class Supervisor:
             bottom = lim.display_min_c + lim.guard_c
             heat = _clamp((top - t_pred) / lim.taper_c, 0.0, 1.0)
             cool = _clamp((t_pred - bottom) / lim.taper_c, 0.0, 1.0)
-            edge = 0.7 * lim.max_rate_c_per_s
-            if rate > edge:
-                heat *= _clamp((lim.max_rate_c_per_s - rate) / (0.3 * lim.max_rate_c_per_s), 0, 1)
-            if rate < -edge:
-                cool *= _clamp((lim.max_rate_c_per_s + rate) / (0.3 * lim.max_rate_c_per_s), 0, 1)
+            heat_rate = cool_rate = 1.0
+            up, down = lim.max_heat_rate_c_per_s, lim.max_cool_rate_c_per_s
+            if rate > 0.7 * up:
+                heat_rate = _clamp((up - rate) / (0.3 * up), 0, 1)
+            if rate < -0.7 * down:
+                cool_rate = _clamp((down + rate) / (0.3 * down), 0, 1)
+            # What clips a command that is clipped: the smallest factor on its side (limiting.py).
+            if cmd.value < 0:  # heating
+                self._clip_cause = (
+                    LimitCause.FADE_OUT
+                    if heat < min(heat_rate, 1.0)
+                    else LimitCause.HEAT_RATE
+                    if heat_rate < 1.0
+                    else LimitCause.CURRENT
+                )
+            else:
+                self._clip_cause = (
+                    LimitCause.FADE_OUT
+                    if cool < min(cool_rate, 1.0)
+                    else LimitCause.COOL_RATE
+                    if cool_rate < 1.0
+                    else LimitCause.CURRENT
+                )
+            heat *= heat_rate
+            cool *= cool_rate
             lo, hi = -full * heat, full * cool
             if cmd.mode is DriveMode.CURRENT:
                 push = lim.return_current_a

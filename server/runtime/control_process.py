@@ -261,7 +261,9 @@ class ControlRuntime:
             self._state = state
             self._next_stats = 0.0  # health should show it now, not in 250 ms
         for ev in sup.pop_events():
-            self.event("safety", **ev.as_dict())
+            # A clip of the rendering (server/control/limiting.py) is its own event, for the
+            # console and the trial; trips, e-stops and resets are `safety` events.
+            self.event("limited" if ev.kind == "limited" else "safety", **ev.as_dict())
 
     def after_tick(self, slack_s: float) -> None:
         now = time.monotonic()

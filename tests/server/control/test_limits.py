@@ -28,7 +28,9 @@ def test_defaults_are_the_issues_figures() -> None:
         ({"absolute_min_c": 40.0, "absolute_max_c": 30.0}, "absolute_min_c"),
         ({"neutral_c": 40.0}, "neutral_c"),
         ({"robot_min_c": 70.0}, "robot_min_c"),
-        ({"max_rate_c_per_s": "fast"}, "max_rate_c_per_s"),
+        ({"max_heat_rate_c_per_s": "fast"}, "max_heat_rate_c_per_s"),
+        ({"max_cool_rate_c_per_s": 301.0}, "max_cool_rate_c_per_s"),
+        ({"max_heat_rate_c_per_s": 71.0}, "max_heat_rate_c_per_s"),
     ],
 )
 def test_bad_values_name_the_field(changes: dict[str, object], field: str) -> None:
