@@ -6,8 +6,8 @@ import pytest
 
 from drivers.base import DriveCommand, Side
 from server.control.limiting import LimitCause, LimitTracker
-from server.control.supervisor import Supervisor
 from server.control.offline import Scenario, run_scenario
+from server.control.supervisor import Supervisor
 from tests.server.control.test_supervisor import DT, RATE, Feed
 
 COOL = {Side.MASTER: DriveCommand.current(2.0), Side.SLAVE: DriveCommand.current(0.0)}

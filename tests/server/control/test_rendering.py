@@ -11,8 +11,8 @@ import pytest
 from drivers.sim.contact import surface_temperatures_rc
 from drivers.sim.materials import MATERIALS
 from server.control.contact_model import HalfIntegrator, ObjectEstimate, object_surface_c
-from server.control.rendering import ImpedanceRendering
 from server.control.offline import Scenario, run_scenario
+from server.control.rendering import ImpedanceRendering
 
 SKIN = MATERIALS["skin"]
 
