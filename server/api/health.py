@@ -82,4 +82,7 @@ def health(request: Request) -> dict[str, Any]:
     body["reasons"] = reasons
     body["version"] = __version__
     body["recording"] = recorder.status() if recorder is not None else None
+    # The identifier's worker: backlog, holes, abandoned contacts, decision latency (subscriber).
+    identifier = getattr(request.app.state, "identifier", None)
+    body["identification"] = identifier.status() if identifier is not None else None
     return body

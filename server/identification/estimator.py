@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.linalg import solve_triangular
+from scipy.linalg.lapack import dtrtrs as _dtrtrs
 from threadpoolctl import ThreadpoolController
 
 from server.identification.profile import PROFILE_ABOVE, profile_log_e
@@ -355,34 +355,77 @@ def forward(
     differences and the object flux q solves one lower-triangular system per pair,
         [c D (R I + w A) + M] q = M m   (rows k >= 1),     R q_0 = y_0 - T0   (row 0),
     D the divided difference and M the two-point mean. q, hence y, is affine in T0.
+
+    Cost: the matrix is c w (D A) plus a bidiagonal part, so a pair costs one scaled copy of D A
+    and one LAPACK triangular solve (`_solve_pairs`); from `BATCH_PAIRS` pairs on, one forward
+    substitution runs over all pairs at once (`_solve_batched`, the profile's and the grid's
+    dozens of pairs): both solve the same system, to rounding.
     """
     r = np.atleast_1d(np.asarray(r_m2k_w, dtype=float))
     ww = np.atleast_1d(np.asarray(w, dtype=float))
     p = max(r.size, ww.size)
-    r = np.broadcast_to(r, (p,))
-    ww = np.broadcast_to(ww, (p,))
+    r = np.ascontiguousarray(np.broadcast_to(r, (p,)))
+    ww = np.ascontiguousarray(np.broadcast_to(ww, (p,)))
     m, a = data.flux_w_m2, data.duhamel
     n = m.size
     c = layer_capacity_j_m2k
     if c <= 0:
         q = np.broadcast_to(m, (p, n))
         return np.ones((p, n)), r[:, None] * q + ww[:, None] * (q @ a.T)
-    d, mean, da = data.diff_op, data.mean_op, data.diff_duhamel
     rhs = np.zeros((n, 2))
-    rhs[1:, 0] = mean[1:] @ m
+    rhs[1:, 0] = 0.5 * (m[1:] + m[:-1])  # M m
     rhs[0, 0] = data.temp0_c
     rhs[0, 1] = -1.0
-    y_t = np.empty((p, n))
-    y_c = np.empty((p, n))
-    for i in range(p):
-        lower = c * (r[i] * d + ww[i] * da) + mean
+    inv_h = 1.0 / np.diff(data.tau_s)
+    solve = _solve_batched if p >= BATCH_PAIRS else _solve_pairs
+    q = solve(data.diff_duhamel, inv_h, rhs, r, ww, c)  # (n, p, 2)
+    y = r[None, :, None] * q + ww[None, :, None] * (a @ q.reshape(n, 2 * p)).reshape(n, p, 2)
+    return 1.0 + y[:, :, 1].T, np.ascontiguousarray(y[:, :, 0].T)
+
+
+#: From this many parameter pairs on, `forward` substitutes over all pairs at once.
+BATCH_PAIRS = 32
+
+
+def _solve_pairs(
+    da: FloatArray, inv_h: FloatArray, rhs: FloatArray, r: FloatArray, w: FloatArray, c: float
+) -> FloatArray:
+    """q (n, p, 2) for each pair by LAPACK's triangular solve (dtrtrs, no checks)."""
+    n = rhs.shape[0]
+    k = np.arange(1, n)
+    out = np.empty((n, r.size, 2))
+    cda = c * da
+    for i in range(r.size):
+        lower = w[i] * cda
+        lower[k, k] += c * r[i] * inv_h + 0.5
+        lower[k, k - 1] += 0.5 - c * r[i] * inv_h
         lower[0, :] = 0.0
         lower[0, 0] = r[i]
-        q = solve_triangular(lower, rhs, lower=True, check_finite=False)
-        y = r[i] * q + ww[i] * (a @ q)
-        y_c[i] = y[:, 0]
-        y_t[i] = 1.0 + y[:, 1]
-    return y_t, y_c
+        q, info = _dtrtrs(lower.T, rhs, lower=0, trans=1)  # L^T, F-ordered: no copy
+        if info != 0:  # a zero pivot: R = 0 (the search box excludes it)
+            q = np.full_like(rhs, np.nan)
+        out[:, i, :] = q
+    return out
+
+
+def _solve_batched(
+    da: FloatArray, inv_h: FloatArray, rhs: FloatArray, r: FloatArray, w: FloatArray, c: float
+) -> FloatArray:
+    """q (n, p, 2) by one forward substitution over all pairs: row k of pair i is
+    c w_i (D A)[k, :k+1] q + (c R_i/h_k + 1/2) q_k + (1/2 - c R_i/h_k) q_(k-1) = rhs_k."""
+    n, p = rhs.shape[0], r.size
+    q = np.empty((n, p, 2))
+    q[0] = rhs[0][None, :] / r[:, None]
+    flat = q.reshape(n, 2 * p)
+    cw = c * w
+    cr_h = np.outer(inv_h, c * r)  # (n-1, p)
+    inv_diag = (1.0 / (np.outer(np.diag(da)[1:], cw) + cr_h + 0.5))[:, :, None]
+    sub = (0.5 - cr_h)[:, :, None]
+    cw2 = np.repeat(cw, 2)
+    for k in range(1, n):
+        coupled = cw2 * (da[k, :k] @ flat[:k])
+        q[k] = (rhs[k] - coupled.reshape(p, 2) - sub[k - 1] * q[k - 1]) * inv_diag[k - 1]
+    return q
 
 
 class FitProblem:
@@ -457,6 +500,7 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
     res = evaluate(x[None, :])[0]
     cost = float(res @ res)
     lam = 1e-2
+    done = False
     for _ in range(max_iter):
         pts = x + np.array([[step, 0.0], [0.0, step]])
         jac = ((evaluate(pts) - res) / step).T
@@ -470,6 +514,12 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
                 lam *= 10.0
                 continue
             trial = np.clip(x + delta, _LO, _HI)
+            if float(np.max(np.abs(trial - x))) < 1e-5:
+                # Converged (or pinned at the box): a step of < 1e-5 in log R and log e changes
+                # e by < 0.001 %, far inside its 1 % model floor; trying it costs evaluations
+                # (up to 8 failed ones at the minimum) and cannot change the answer.
+                done = True
+                break
             res_t = evaluate(trial[None, :])[0]
             cost_t = float(res_t @ res_t)
             if cost_t < cost:

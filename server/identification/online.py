@@ -19,7 +19,20 @@ and T0 apart: with the face held near constant temperature the flux is e (T_face
 whatever the split (bench/identification_limits.py measures it: with T0 unknown, sd(log e) is
 ~13 % in open loop, ~3 % in the temperature-controlled schemes). A lab that conditions its objects
 knows T0 (a plate's set point, a logged room temperature): `set_object_temperature` makes it the
-prior of T0 for the contacts that start after it, and every event says which prior it used.
+prior of T0 for the contacts that start after it, and every event says which prior it used. A
+declaration carries the samples' time it was made at (`from_t_s`): a contact takes the prior in
+force at its touch, however far behind the samples the identifier is fed (a worker that lags must
+not hand a declaration made after the release to the contact it is still working on).
+
+Holes. `abandon` forgets the contact in progress (no event) and ignores contact samples up to the
+next release: after a hole in the samples (dropped batches) a contact whose touch was not seen
+must not be taken for a new touch and identified from its middle. The next contact is accepted
+only with `MIN_HISTORY_S` of free samples before it (the touch instant and the face's trend are
+extrapolated from them).
+
+Bounded cost. `feed_batch` makes at most one intermediate check per batch (a worker catching up
+on a backlog feeds one long batch and skips the checks it overtakes), and `decide_now` decides at
+once with the samples fed so far (the caller's clock says the answer is due).
 
 Time is a parameter (the samples' own `t_s`); nothing here sleeps or reads a clock. Imports:
 numpy and the identification package only.
@@ -27,6 +40,7 @@ numpy and the identification package only.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from collections.abc import Iterable
@@ -45,6 +59,13 @@ from server.identification.estimator import (
     Window,
     estimate,
 )
+
+#: Free samples a contact needs before its touch after a hole (s): `bin_contact` extrapolates the
+#: face temperature and flux at the touch from the 0.1 s before it.
+MIN_HISTORY_S = 0.1
+
+#: At most this many declarations are remembered ahead of the samples being fed.
+MAX_DECLARATIONS = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,8 +178,14 @@ class OnlineIdentifier:
         self._last_est: EffusivityEstimate | None = None
         self._contact_range = (0.0, 0.0)
         self._tc_fixed = True
-        self._declared: ObjectTemperature | None = None
+        # Declarations as (from_t_s, value), sorted by time; the first is in force now.
+        self._declarations: list[tuple[float, ObjectTemperature | None]] = [(-math.inf, None)]
         self._contact_declared: ObjectTemperature | None = None
+        self._skipping = False  # after a hole: contact samples are ignored up to a release
+        self._history_from: float | None = None  # after a hole: free samples since then
+        self._hurry = False  # `decide_now`: the next check is final
+        #: Contacts given no answer because their touch (or the second before it) was not seen.
+        self.contacts_abandoned = 0
         self._contact_model = self.model
         empty = np.zeros(0)
         self._pre_arrays: tuple[np.ndarray, ...] = (empty, empty, empty)
@@ -169,30 +196,118 @@ class OnlineIdentifier:
 
     @property
     def object_temperature(self) -> ObjectTemperature | None:
-        return self._declared
+        """The latest declaration (in force for the contacts after every one fed so far)."""
+        return self._declarations[-1][1]
 
-    def set_object_temperature(self, declared: ObjectTemperature | None) -> None:
-        """Declare (or, with None, forget) the temperature of the objects touched from now on.
+    @property
+    def declarations(self) -> tuple[tuple[float, ObjectTemperature | None], ...]:
+        """(from_t_s, declared) in time order, the first in force at the samples fed last."""
+        return tuple(self._declarations)
 
-        Takes effect at the next contact (a contact in progress keeps the prior it started
-        with). A single attribute store: safe to call from another thread than `feed`'s.
+    def set_object_temperature(
+        self, declared: ObjectTemperature | None, from_t_s: float = -math.inf
+    ) -> None:
+        """Declare (or, with None, forget) the temperature of the objects touched from
+        `from_t_s` on (the samples' clock, s; by default from every contact not yet begun).
+
+        A contact takes the declaration in force at its touch; one in progress keeps the prior
+        it started with. Call from the thread that feeds (`TelemetryIdentifier` does).
         """
-        self._declared = declared
+        t = float(from_t_s)
+        if math.isnan(t):
+            raise ValueError("a declaration's time must be a number")
+        keep = [d for d in self._declarations if d[0] < t]
+        if not keep:
+            keep = [(-math.inf, self._declarations[0][1])] if t > -math.inf else []
+        keep.append((t, declared))
+        self._declarations = keep[-MAX_DECLARATIONS:]
+
+    def _declared_at(self, t_s: float) -> ObjectTemperature | None:
+        """The declaration in force at `t_s`; the ones before it are forgotten."""
+        times = [d[0] for d in self._declarations]
+        k = max(bisect.bisect_right(times, t_s) - 1, 0)
+        del self._declarations[:k]
+        return self._declarations[0][1]
+
+    def abandon(self) -> None:
+        """A hole in the samples: forget the contact in progress without an answer, ignore
+        contact samples up to the next release, and accept the next touch only after
+        `MIN_HISTORY_S` of free samples (the pre-contact history has the hole in it)."""
+        if self.deciding:
+            self.contacts_abandoned += 1
+        # In contact: the rest of it is skipped; out of it, the next touch meets the history rule.
+        self._skipping = self._contact_t is not None
+        self._contact_t = None
+        self._decided = False
+        self._pre.clear()
+        self._last_free_t = None
+        self._history_from = None
+        self._hurry = False
+
+    def decide_now(self) -> dict[str, Any] | None:
+        """The answer is due (the caller's clock): decide now with what there is. That is the
+        latest check's estimate when there is one (no new fit: the answer costs a
+        classification), else one final fit on the samples fed so far, or, with less than
+        `min_after_s` of contact yet, the first check that has it. Returns the event when
+        decided now."""
+        if self._contact_t is None or self._decided:
+            return None
+        self._hurry = True
+        if self._last_est is not None:
+            return self._conclude(self._last_est, final=True)
+        if not self._post_t:
+            return None
+        after = self._post_t[-1] - self._contact_t
+        if after + 1e-9 < self.rule.min_after_s:
+            self._next_check = self.rule.min_after_s
+            return None
+        return self._check(after, final=True)
+
+    @property
+    def contact_first_t_s(self) -> float | None:
+        """The first contact sample's time of the contact being decided (None: none)."""
+        if self._contact_t is None or self._decided or not self._post_t:
+            return None
+        return self._post_t[0]
+
+    @property
+    def hurried(self) -> bool:
+        """`decide_now` was called and waits for `min_after_s` of contact samples."""
+        return self._hurry and self.deciding
+
+    @property
+    def deciding(self) -> bool:
+        """In a contact whose answer is not given yet."""
+        return self._contact_t is not None and not self._decided
 
     def feed(
         self, t_s: float, face_temp_c: float, flux_w: float, contact: bool
     ) -> dict[str, Any] | None:
         """One slave sample. Returns the identification event when this sample decides it."""
+        return self._feed(t_s, face_temp_c, flux_w, contact, -math.inf)
+
+    def _feed(
+        self, t_s: float, face_temp_c: float, flux_w: float, contact: bool, batch_end_t_s: float
+    ) -> dict[str, Any] | None:
         if not (math.isfinite(t_s) and math.isfinite(face_temp_c) and math.isfinite(flux_w)):
             return None
         if not contact:
             event = self._release(t_s) if self._contact_t is not None else None
+            self._skipping = False
+            if self._history_from is None:
+                self._history_from = t_s
             self._pre.append((t_s, face_temp_c, flux_w))
             while self._pre and self._pre[0][0] < t_s - self.precontact_s:
                 self._pre.popleft()
             self._last_free_t = t_s
             return event
+        if self._skipping:
+            return None
         if self._contact_t is None:
+            if self._history_from is None or t_s - self._history_from < MIN_HISTORY_S - 1e-9:
+                self._skipping = True  # too little seen before this touch: not identified
+                self.contacts_abandoned += 1
+                return None
             self._start(t_s)
         if self._decided:
             return None
@@ -203,8 +318,11 @@ class OnlineIdentifier:
         after = t_s - self._contact_t
         if after + 1e-9 < self._next_check:
             return None
+        final = self._hurry or after >= self.rule.deadline_s - 1e-9
         self._next_check = min(after + self.rule.check_every_s, self.rule.deadline_s)
-        return self._check(after, final=after >= self.rule.deadline_s - 1e-9)
+        if not final and self._contact_t + self._next_check <= batch_end_t_s + 1e-9:
+            return None  # the next check falls inside this batch: this one is overtaken
+        return self._check(after, final=final)
 
     def feed_batch(
         self,
@@ -213,10 +331,21 @@ class OnlineIdentifier:
         flux_w: Iterable[float],
         contact: Iterable[bool],
     ) -> list[dict[str, Any]]:
-        """Many samples at once (e.g. a telemetry batch); returns the events in order."""
+        """Many samples at once (e.g. a telemetry batch); returns the events in order.
+
+        A check is skipped when the next one falls due inside the same batch (the deadline's and
+        the release's are always made): at most one intermediate check per batch, so a worker
+        catching up on a backlog in one long batch does a bounded amount of work. A batch shorter
+        than `DecisionRule.check_every_s` gives exactly what feeding one by one gives."""
+        rows = [
+            (float(t), float(temp), float(flux), bool(c))
+            for t, temp, flux, c in zip(t_s, face_temp_c, flux_w, contact, strict=True)
+        ]
+        finite = [r[0] for r in rows if math.isfinite(r[0])]
+        end = finite[-1] if finite else -math.inf
         events = []
-        for t, temp, flux, c in zip(t_s, face_temp_c, flux_w, contact, strict=True):
-            event = self.feed(float(t), float(temp), float(flux), bool(c))
+        for t, temp, flux, c in rows:
+            event = self._feed(t, temp, flux, c, end)
             if event is not None:
                 events.append(event)
         return events
@@ -230,7 +359,8 @@ class OnlineIdentifier:
         lo = hi if last is None or t_s - last > 0.05 else last - delay
         self._contact_range = (lo, hi)
         self._contact_t = 0.5 * (lo + hi)
-        self._contact_declared = declared = self._declared
+        # The declaration in force at the touch (the first contact sample's time).
+        self._contact_declared = declared = self._declared_at(t_s)
         self._contact_model = (
             self.model
             if declared is None
@@ -244,6 +374,7 @@ class OnlineIdentifier:
         )
         self._post_t, self._post_temp, self._post_flux = [], [], []
         self._decided = False
+        self._hurry = False
         self._last_best = None
         self._last_est = None
         self._next_check = self.rule.min_after_s
@@ -255,6 +386,7 @@ class OnlineIdentifier:
             if after >= self.rule.min_after_s - 1e-9:
                 event = self._check(after, final=True)
         self._contact_t = None
+        self._hurry = False
         self._pre.clear()
         return event
 
@@ -398,7 +530,11 @@ class OnlineIdentifier:
 
     def _check(self, after_s: float, final: bool) -> dict[str, Any] | None:
         assert self._contact_t is not None
-        est = self._estimate(after_s, final)
+        return self._conclude(self._estimate(after_s, final), final)
+
+    def _conclude(self, est: EffusivityEstimate | None, final: bool) -> dict[str, Any] | None:
+        """Classify `est` and return the event if it decides (always when `final`)."""
+        assert self._contact_t is not None
         if est is None:
             if not final:
                 return None

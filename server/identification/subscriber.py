@@ -8,8 +8,23 @@ hands each identification event to `publish` (which the composition root points 
 runtime's event path: the experimenter's `/ws/telemetry`, the event listeners that store it with
 the trial; never the subject's channel).
 
-A full queue (the worker fell > `max_batches` behind) drops the batch and abandons the contact in
-progress, rather than identifying from a transient with a hole in it.
+A hole in the samples abandons the contact in progress (no answer is sent for it) and any contact
+whose touch fell in the hole: a full queue (the worker fell > `max_batches` behind) drops a batch,
+and a jump in the loop's `tick` column (when the runtime sends it) is samples lost upstream. The
+hole is marked on the first batch after it, so the worker abandons exactly there.
+
+The deadline. The answer is due `deadline_wall_s` (1.2 s) after the touch reached the server, on
+the server's clock, whatever the load: the worker takes all queued batches at once (one feed, at
+most one intermediate check: `OnlineIdentifier.feed_batch`), and when the deadline (less
+`DECIDE_MARGIN_S`) has come it decides with what it has (`decide_now`: the latest check's
+estimate, or one fit on the samples fed), waking for it even when no batch comes. `status()`
+reports the backlog, the holes, the abandoned contacts, the decision latency (touch reaching the
+server -> event handed to `publish`) and the CPU per contact: `/api/health` shows them under
+`identification`.
+
+Declarations. A declared object temperature is stamped with the loop's time (the newest sample
+offered, `t_s`), handed to the worker in order, and applies to the contacts whose touch comes after
+it (`OnlineIdentifier.set_object_temperature`), however far behind the worker is.
 
 For the station calibration (`server.api.identification`), the worker also keeps the slave samples
 of the last completed contact exactly as the identifier saw them (`ContactRecorder`: ~1 s before
@@ -30,10 +45,13 @@ package.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import contextlib
 import logging
+import math
 import queue
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -52,6 +70,31 @@ log = logging.getLogger("teletherm.identification")
 
 #: The sample columns the identifier reads (docs/interfaces.md "Sample columns").
 COLUMNS = ("t_s", "T_robot_c", "phi_slave_w", "contact")
+#: Optional: the loop's tick number; a jump in it is samples lost before they reached the server.
+TICK_COLUMN = "tick"
+
+#: The answer is due this long after the touch reached the server, s. The identifier decides on
+#: 0.95 s of samples (`DecisionRule.deadline_s`), which reach the server ~1 s after the touch, and
+#: its last fit takes ~0.05-0.2 s: on a machine that keeps up the answer comes at ~1-1.15 s from
+#: its own deadline; the wall-clock one only acts when the worker is late beyond that.
+DEADLINE_WALL_S = 1.2
+#: What a forced decision costs at most, s (a classification of the latest estimate, or, without
+#: one, a fit: the margin is kept small, a fit is late anyway).
+DECIDE_MARGIN_S = 0.05
+#: How many recent contacts the latency and CPU figures of `status()` are taken over.
+STATS_CONTACTS = 100
+#: The worker takes at most this many queued batches into one feed (bounded memory and work).
+MAX_COALESCE = 400
+
+
+@dataclass(frozen=True, slots=True)
+class _Batch:
+    """One queued batch: the identifier's columns, whether a hole precedes it, when it came."""
+
+    rows: np.ndarray
+    gap_before: bool
+    arrived_s: float  # time.monotonic() at offer
+
 
 Publish = Callable[[dict[str, Any]], None]
 
@@ -226,41 +269,80 @@ class TelemetryIdentifier:
         identifier: OnlineIdentifier | None = None,
         max_batches: int = 2000,
         library_source: str = "handbook",
+        deadline_wall_s: float = DEADLINE_WALL_S,
     ) -> None:
         """`library_source`: where `identifier`'s classifier candidates come from ("handbook"
-        or "lab"), as `library_source` reports it."""
+        or "lab"), as `library_source` reports it; `deadline_wall_s`: when the answer is due
+        after the touch reached the server (s, its monotonic clock)."""
         missing = [c for c in COLUMNS if c not in columns]
         if missing:
             raise ValueError(f"sample columns lack {', '.join(missing)}: cannot identify")
         self._idx = [list(columns).index(c) for c in COLUMNS]
+        self._tick_idx = list(columns).index(TICK_COLUMN) if TICK_COLUMN in columns else None
         self._publish = publish
         self.identifier = identifier or OnlineIdentifier()
-        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(maxsize=max_batches)
+        self._queue: queue.Queue[_Batch | None] = queue.Queue(maxsize=max_batches)
         self._thread = threading.Thread(target=self._run, name="identification", daemon=True)
-        self._gap = False
+        self._gap = False  # a batch was dropped: the next one queued starts after a hole
+        self._last_tick: float | None = None
+        self._loop_t_s = -math.inf  # the newest sample time offered: the loop's "now"
         self.contacts = ContactRecorder()
         self._model_lock = threading.Lock()
         self._pending_model: SensorModel | None = None
         self._pending_classifier: Classifier | None = None
         self._library_source = library_source
         self._declared: ObjectTemperature | None = self.identifier.object_temperature
+        self._pending_declarations: list[tuple[float, ObjectTemperature | None]] = []
+        self.deadline_wall_s = deadline_wall_s
         #: The last identification event published (any thread may read it; replaced whole).
         self.last_event: dict[str, Any] | None = None
         self.dropped_batches = 0
+        self.holes = 0
         self.events_published = 0
         self.errors = 0
+        self.decided_at_deadline = 0
+        self._abandoned_before = 0  # contacts abandoned by identifiers renewed since
+        #: (newest t_s, time.monotonic() at offer) of the batches of the last 10 s fed.
+        self._arrivals: deque[tuple[float, float]] = deque()
+        self._contact_cpu_s = 0.0
+        self._latencies: deque[float] = deque(maxlen=STATS_CONTACTS)
+        self._cpu: deque[float] = deque(maxlen=STATS_CONTACTS)
+        self._busy_since: float | None = None
 
     def start(self) -> TelemetryIdentifier:
         self._thread.start()
         return self
 
     def offer(self, rows: np.ndarray) -> None:
-        """Sample listener: never blocks."""
-        try:
-            self._queue.put_nowait(np.array(rows[:, self._idx], dtype=float))
-        except queue.Full:
-            self.dropped_batches += 1
-            self._gap = True
+        """Sample listener: never blocks. Call from one thread (the runtime's event loop)."""
+        if rows.shape[0] == 0:
+            return
+        now = time.monotonic()
+        cols = np.array(rows[:, self._idx], dtype=float)
+        parts = [cols]
+        jumps = [False]
+        if self._tick_idx is not None:
+            ticks = np.asarray(rows[:, self._tick_idx], dtype=float)
+            first_jump = self._last_tick is not None and ticks[0] != self._last_tick + 1
+            cuts = np.flatnonzero(np.diff(ticks) != 1) + 1
+            parts = np.split(cols, cuts)
+            jumps = [bool(first_jump)] + [True] * cuts.size
+            self._last_tick = float(ticks[-1])
+        for part, jump in zip(parts, jumps, strict=True):
+            if jump:
+                self._gap = True
+            try:
+                self._queue.put_nowait(_Batch(part, self._gap, now))
+            except queue.Full:
+                self.dropped_batches += 1
+                self._gap = True
+            else:
+                if self._gap:
+                    self.holes += 1
+                self._gap = False
+        t_last = float(cols[-1, 0])
+        if math.isfinite(t_last):
+            self._loop_t_s = t_last
 
     @property
     def model(self) -> SensorModel:
@@ -306,14 +388,16 @@ class TelemetryIdentifier:
             return self._declared
 
     def declare_object_temperature(self, temp_c: float | None, sd_c: float = 0.3) -> None:
-        """The temperature (C, +- `sd_c` K) of the objects touched from the next contact on, as
-        the identifier's prior of T0 (`OnlineIdentifier.set_object_temperature`), or None to
-        forget it. Any thread; kept across the identifier's renewals (a model swap, a gap).
-        Raises ValueError for a temperature outside -20..80 C (`ObjectTemperature`)."""
+        """The temperature (C, +- `sd_c` K) of the objects touched from now on, as the
+        identifier's prior of T0 (`OnlineIdentifier.set_object_temperature`), or None to forget
+        it. "Now" is the loop's time (the newest sample offered): the contacts whose touch comes
+        after it take it, however far behind the worker is. Any thread; kept across the
+        identifier's renewals (a model swap). Raises ValueError for a temperature outside
+        -20..80 C (`ObjectTemperature`)."""
         declared = None if temp_c is None else ObjectTemperature(float(temp_c), sd_c)
         with self._model_lock:
             self._declared = declared
-            self.identifier.set_object_temperature(declared)
+            self._pending_declarations.append((self._loop_t_s, declared))
 
     def last_contact(self) -> CapturedContact | None:
         """The most recent completed contact's samples (any thread)."""
@@ -327,23 +411,108 @@ class TelemetryIdentifier:
             self._queue.put(None, timeout=timeout_s)
         self._thread.join(timeout_s)
 
+    def status(self) -> dict[str, Any]:
+        """The worker's figures for `/api/health` (any thread; JSON-safe).
+
+        `backlog_batches`/`backlog_s`: batches queued and how long the oldest has waited;
+        `dropped_batches`: batches the full queue refused; `holes`: gaps in the samples (drops
+        and tick jumps); `contacts_abandoned`: contacts given no answer (their touch, or the
+        0.1 s before it, fell in a hole); `decided_at_deadline`: answers forced by the wall-clock
+        deadline; `latency_s`: touch reaching the server -> event handed out, over the last
+        contacts (median, p95, max); `cpu_s_per_contact`: the worker's CPU per contact (median,
+        max); `errors`: batches or events that raised (logged)."""
+        with self._queue.mutex:
+            oldest = self._queue.queue[0] if self._queue.queue else None
+            backlog = len(self._queue.queue)
+        now = time.monotonic()
+        busy = self._busy_since
+        waited = [now - b for b in (busy, getattr(oldest, "arrived_s", None)) if b is not None]
+        lat = np.array(self._latencies)
+        cpu = np.array(self._cpu)
+
+        def stat(x: np.ndarray, q: float) -> float | None:
+            return round(float(np.quantile(x, q)), 4) if x.size else None
+
+        return {
+            "running": self._thread.is_alive(),
+            "backlog_batches": backlog,
+            "backlog_s": round(max(waited), 4) if waited else 0.0,
+            "dropped_batches": self.dropped_batches,
+            "holes": self.holes,
+            "contacts_abandoned": self._abandoned_before + self.identifier.contacts_abandoned,
+            "events_published": self.events_published,
+            "decided_at_deadline": self.decided_at_deadline,
+            "errors": self.errors,
+            "deadline_s": self.deadline_wall_s,
+            "latency_s": {
+                "n": int(lat.size),
+                "median": stat(lat, 0.5),
+                "p95": stat(lat, 0.95),
+                "max": stat(lat, 1.0),
+            },
+            "cpu_s_per_contact": {"median": stat(cpu, 0.5), "max": stat(cpu, 1.0)},
+        }
+
+    def _arrival_of(self, t_s: float) -> float | None:
+        """When the batch holding the sample at loop time `t_s` (or the next one) was offered."""
+        arrivals = self._arrivals
+        k = bisect.bisect_left(arrivals, (t_s, -math.inf))
+        return arrivals[k][1] if k < len(arrivals) else None
+
+    def _due_in(self) -> float | None:
+        """Seconds until the answer of the contact being decided must be forced (None: none)."""
+        first = self.identifier.contact_first_t_s
+        if first is None or self.identifier.hurried:
+            return None  # nothing to decide, or deciding at the next samples
+        arrived = self._arrival_of(first)
+        if arrived is None:
+            return None
+        due = arrived + self.deadline_wall_s - DECIDE_MARGIN_S
+        return max(due - time.monotonic(), 0.0)
+
+    def _take(self) -> list[_Batch] | None:
+        """The next batches: one (waiting at most until the deadline), then all queued behind it
+        (up to `MAX_COALESCE`). None: closing."""
+        try:
+            first = self._queue.get(timeout=self._due_in())
+        except queue.Empty:
+            return []
+        if first is None:
+            return None
+        out = [first]
+        while len(out) < MAX_COALESCE:
+            try:
+                nxt = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if nxt is None:
+                self._queue.put(None)  # close after these (the queue has room: one was taken)
+                break
+            out.append(nxt)
+        return out
+
     def _run(self) -> None:
         while True:
-            batch = self._queue.get()
-            if batch is None:
+            taken = self._take()
+            if taken is None:
                 return
-            if self._gap:
-                self._gap = False
-                self.contacts.abandon()
-                self._renew(self.identifier.model)
+            self._busy_since = taken[0].arrived_s if taken else None
+            cpu0 = time.thread_time()
+            was_deciding = self.identifier.deciding
+            events: list[dict[str, Any]] = []
             try:
-                self.contacts.feed(batch)
-                events = self._identify(batch)
+                self._apply_declarations()
+                for group in _runs(taken):
+                    events += self._process(group)
+                events += self._at_deadline()
             except Exception:  # a bug here must never take the server down
                 self.errors += 1
                 log.exception("identification failed on a sample batch")
-                continue
+            if was_deciding or events or self.identifier.deciding:
+                self._contact_cpu_s += time.thread_time() - cpu0
+            self._busy_since = None
             for event in events:
+                self._note_decision(event)
                 self.last_event = event
                 try:
                     self._publish(event)
@@ -352,13 +521,54 @@ class TelemetryIdentifier:
                     self.errors += 1
                     log.exception("publishing an identification event failed")
 
+    def _process(self, group: list[_Batch]) -> list[dict[str, Any]]:
+        """Batches without a hole between them, fed as one."""
+        if group[0].gap_before:
+            self.contacts.abandon()
+            self.identifier.abandon()
+            self._contact_cpu_s = 0.0
+        for b in group:
+            self._arrivals.append((float(b.rows[-1, 0]), b.arrived_s))
+        horizon = self._arrivals[-1][0] - 10.0
+        while self._arrivals and self._arrivals[0][0] < horizon:
+            self._arrivals.popleft()
+        rows = group[0].rows if len(group) == 1 else np.concatenate([b.rows for b in group])
+        self.contacts.feed(rows)
+        return self._identify(rows)
+
+    def _at_deadline(self) -> list[dict[str, Any]]:
+        """Decide now if the contact being decided is due (see the module's docstring)."""
+        due = self._due_in()
+        if due is None or due > 0:
+            return []
+        event = self.identifier.decide_now()
+        if event is None:
+            return []
+        self.decided_at_deadline += 1
+        return [event]
+
+    def _note_decision(self, event: dict[str, Any]) -> None:
+        """The event's latency (its touch reaching the server -> now) and its contact's CPU."""
+        arrived = self._arrival_of(float(event.get("contact_t_s", math.nan)))
+        if arrived is not None:
+            self._latencies.append(time.monotonic() - arrived)
+        self._cpu.append(self._contact_cpu_s)
+        self._contact_cpu_s = 0.0
+
+    def _apply_declarations(self) -> None:
+        """Hand the declarations made since the last batch to the identifier, in order."""
+        with self._model_lock:
+            pending, self._pending_declarations = self._pending_declarations, []
+        for stamp, declared in pending:
+            self.identifier.set_object_temperature(declared, stamp)
+
     def _renew(self, model: SensorModel) -> None:
-        new = OnlineIdentifier(
-            model, self.identifier.classifier, self.identifier.window, self.identifier.rule
-        )
-        with self._model_lock:  # a declaration made meanwhile is not lost
-            new.set_object_temperature(self._declared)
-            self.identifier = new
+        old = self.identifier
+        new = OnlineIdentifier(model, old.classifier, old.window, old.rule)
+        for stamp, declared in old.declarations:  # the declarations ahead carry over
+            new.set_object_temperature(declared, stamp)
+        self._abandoned_before += old.contacts_abandoned
+        self.identifier = new
 
     def _apply(self) -> None:
         """Swap the pending model and classifier in (out of contact only); each stops being
@@ -402,6 +612,17 @@ class TelemetryIdentifier:
                 tail[:, 0], tail[:, 1], tail[:, 2], touching[split:]
             )
         return events
+
+
+def _runs(batches: list[_Batch]) -> list[list[_Batch]]:
+    """Split at the holes: each run starts with the batch after a hole (or the first)."""
+    runs: list[list[_Batch]] = []
+    for b in batches:
+        if b.gap_before or not runs:
+            runs.append([b])
+        else:
+            runs[-1].append(b)
+    return runs
 
 
 def lab_classifier(data_dir: Path | None) -> tuple[Classifier, str]:

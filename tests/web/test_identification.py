@@ -91,5 +91,15 @@ def test_panel_names_the_touched_material(console_100hz: Any, server: Server) ->
         assert 60 < shown < 400, cork
         # The decision is within the 1 s of contact.
         assert float(cork["after"].split()[1]) <= 1.0, cork
+        # The worker's figures (health's `identification`) are on the panel: two answers timed.
+        page.wait_for_function(
+            "(document.querySelector('[data-testid=id-worker]').textContent || '')"
+            ".includes('answer after p50')",
+            timeout=30_000,
+        )
+        worker = page.text_content("[data-testid=id-worker]") or ""
+        assert "dropped 0" in worker and "abandoned 0" in worker, worker
+        health = server.request("GET", "/api/health")
+        assert health["identification"]["latency_s"]["n"] >= 2, health["identification"]
     finally:
         server.request("POST", "/api/sim/release", {})

@@ -432,7 +432,7 @@ def test_a_declared_object_temperature_survives_the_model_swap() -> None:
         ident.offer(second)
         wait_until(lambda: len(events) == 2)
         ident.declare_object_temperature(None)
-        assert ident.identifier.object_temperature is None
+        assert ident.object_temperature is None  # the worker hands it on with its next batch
     finally:
         ident.close()
     # ...and both contacts used the declared prior.

@@ -101,8 +101,33 @@ def test_feed_batch_equals_feeding_one_by_one() -> None:
         570.0, 18.0, 31.0, 2e-3, extra_flux_w_m2=-6000.0, noise_c=0.01, seed=9, rate_hz=200.0
     )
     one = [e for _, e in run(OnlineIdentifier(BARE), c)]
-    batch = OnlineIdentifier(BARE).feed_batch(c.time_s, c.face_temp_c, c.flux_w, c.contact)
+    ident = OnlineIdentifier(BARE)
+    size = 4  # 20 ms at 200 Hz: a loop's batch, shorter than the checks' interval
+    batch: list[dict] = []  # type: ignore[type-arg]
+    for i in range(0, c.time_s.size, size):
+        sl = slice(i, i + size)
+        batch += ident.feed_batch(c.time_s[sl], c.face_temp_c[sl], c.flux_w[sl], c.contact[sl])
     assert batch == one
+
+
+def test_a_long_batch_costs_one_check_not_one_per_due_time(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A worker catching up on a backlog feeds it as one batch: the checks it overtakes are
+    skipped (on today's main every due check ran: four estimates for this contact)."""
+    c = analytic_contact(
+        570.0, 18.0, 31.0, 2e-3, extra_flux_w_m2=-6000.0, noise_c=0.01, seed=9, rate_hz=200.0
+    )
+    ident = OnlineIdentifier(BARE, rule=DecisionRule(group_probability=1.01))  # never early
+    calls: list[float] = []
+    real = ident._estimate
+
+    def counting(after_s: float, final: bool):  # type: ignore[no-untyped-def]
+        calls.append(after_s)
+        return real(after_s, final)
+
+    monkeypatch.setattr(ident, "_estimate", counting)
+    events = ident.feed_batch(c.time_s, c.face_temp_c, c.flux_w, c.contact)
+    assert len(events) == 1 and events[0]["group"] == "polymer"
+    assert len(calls) == 1 and calls[0] == pytest.approx(ident.rule.deadline_s, abs=0.01)
 
 
 #: The analytic contacts report the touch with no switch delay.

@@ -30,8 +30,39 @@ const SHORT = {
   reconnects: "reconn",
 };
 
+/**
+ * The identifier's worker (health's `identification`): how far behind the samples it is, what it
+ * dropped or abandoned, and how late its answers came (touch reaching the server -> event).
+ * "warn" when answers come later than the deadline or samples were lost; "bad" on errors.
+ */
+export function renderIdentifierHealth(ident) {
+  const box = $("#id-worker");
+  if (!box) return;
+  if (!ident) {
+    box.textContent = "";
+    box.dataset.level = "";
+    return;
+  }
+  const lat = ident.latency_s || {};
+  const cpu = ident.cpu_s_per_contact || {};
+  const parts = [
+    `identifier: backlog ${fmt(ident.backlog_s, 2)} s (${ident.backlog_batches ?? 0} batches)`,
+    lat.n ? `answer after p50 ${fmt(lat.median, 2)} / p95 ${fmt(lat.p95, 2)} / max ${fmt(lat.max, 2)} s` : "no answer yet",
+    cpu.median != null ? `CPU ${fmt(cpu.median, 2)} s/contact` : null,
+    `dropped ${ident.dropped_batches ?? 0} · holes ${ident.holes ?? 0} · abandoned ${ident.contacts_abandoned ?? 0}`,
+    ident.decided_at_deadline ? `forced at deadline ${ident.decided_at_deadline}` : null,
+    ident.errors ? `ERRORS ${ident.errors}` : null,
+    ident.running === false ? "WORKER STOPPED" : null,
+  ].filter(Boolean);
+  box.textContent = parts.join(" · ");
+  const late = lat.max != null && ident.deadline_s != null && lat.max > ident.deadline_s + 0.25;
+  box.dataset.level =
+    ident.errors || ident.running === false ? "bad" : late || ident.holes || ident.backlog_s > 0.5 ? "warn" : "ok";
+}
+
 export function renderHealth(h) {
   if (!h) return;
+  renderIdentifierHealth(h.identification);
   badge("#mode-badge", `mode ${h.mode ?? "?"}`, h.mode === "sim" ? "warn" : "ok");
   const s = h.safety || {};
   const faults = Array.isArray(s.faults) ? s.faults : s.faults ? Object.values(s.faults) : [];
