@@ -10,7 +10,8 @@ the trial; never the subject's channel).
 
 A hole in the samples abandons the contact in progress (no answer is sent for it) and any contact
 whose touch fell in the hole: a full queue (the worker fell > `max_batches` behind) drops a batch,
-and a jump in the loop's `tick` column (when the runtime sends it) is samples lost upstream. The
+and a jump in the loop's `tick` column over more than `HOLE_S` (when the runtime sends it) is
+samples lost upstream. The
 hole is marked on the first batch after it, so the worker abandons exactly there.
 
 The deadline. The answer is due `deadline_wall_s` (1.2 s) after the touch reached the server, on
@@ -72,6 +73,10 @@ log = logging.getLogger("teletherm.identification")
 COLUMNS = ("t_s", "T_robot_c", "phi_slave_w", "contact")
 #: Optional: the loop's tick number; a jump in it is samples lost before they reached the server.
 TICK_COLUMN = "tick"
+#: Samples lost upstream over more than this (s of the loop's time) make a hole. Shorter losses
+#: (the control process drops 2-sample batches when the server falls behind) only thin the data:
+#: the fit bins by time, and the touch instant is bracketed up to 0.05 s (`OnlineIdentifier`).
+HOLE_S = 0.05
 
 #: The answer is due this long after the touch reached the server, s. The identifier decides on
 #: 0.95 s of samples (`DecisionRule.deadline_s`), which reach the server ~1 s after the touch, and
@@ -285,6 +290,7 @@ class TelemetryIdentifier:
         self._thread = threading.Thread(target=self._run, name="identification", daemon=True)
         self._gap = False  # a batch was dropped: the next one queued starts after a hole
         self._last_tick: float | None = None
+        self._last_row_t_s = math.nan
         self._loop_t_s = -math.inf  # the newest sample time offered: the loop's "now"
         self.contacts = ContactRecorder()
         self._model_lock = threading.Lock()
@@ -322,12 +328,19 @@ class TelemetryIdentifier:
         parts = [cols]
         jumps = [False]
         if self._tick_idx is not None:
+            # Lost upstream: ticks missing over more than HOLE_S of the loop's time.
             ticks = np.asarray(rows[:, self._tick_idx], dtype=float)
-            first_jump = self._last_tick is not None and ticks[0] != self._last_tick + 1
-            cuts = np.flatnonzero(np.diff(ticks) != 1) + 1
+            t = cols[:, 0]
+            first_jump = (
+                self._last_tick is not None
+                and ticks[0] != self._last_tick + 1
+                and not t[0] - self._last_row_t_s <= HOLE_S
+            )
+            cuts = np.flatnonzero((np.diff(ticks) != 1) & ~(np.diff(t) <= HOLE_S)) + 1
             parts = np.split(cols, cuts)
             jumps = [bool(first_jump)] + [True] * cuts.size
             self._last_tick = float(ticks[-1])
+            self._last_row_t_s = float(t[-1])
         for part, jump in zip(parts, jumps, strict=True):
             if jump:
                 self._gap = True

@@ -115,6 +115,26 @@ def test_samples_lost_upstream_are_a_hole_too() -> None:
     assert ident.status()["holes"] == 1 and ident.status()["contacts_abandoned"] == 1
 
 
+def test_a_few_samples_lost_upstream_only_thin_the_data() -> None:
+    """The control process drops 2-sample batches when the server's event loop is starved:
+    such losses (4 ms here, three times in the contact) are no hole; the contact is answered."""
+    got: list[dict] = []  # type: ignore[type-arg]
+    rows = contact_rows()
+    touch = int(np.argmax(rows[:, 4] > 0.5))
+    drop = np.zeros(rows.shape[0], dtype=bool)
+    for at in (touch + 60, touch + 150, touch + 300):
+        drop[at : at + 2] = True
+    ident = TelemetryIdentifier(LOOP_COLUMNS, got.append, OnlineIdentifier(BARE)).start()
+    try:
+        for b in batches(rows[~drop]):
+            ident.offer(b)
+        assert wait_for(lambda: len(got) == 1)
+    finally:
+        ident.close()
+    assert got[0]["group"] == "polymer"
+    assert ident.status()["holes"] == 0 and ident.status()["contacts_abandoned"] == 0
+
+
 def test_a_declaration_after_the_release_does_not_reach_back_to_the_contact() -> None:
     """Declare 18 C, touch, release, declare 35 C, all before the worker reaches the contact:
     the event reports 18 (on main the lagging worker applied 35 to it)."""
