@@ -199,9 +199,15 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
     )
     app.state.settings = settings
     app.state.token = token
+    # Every part a route may ask for exists from here on, None while it is not running (the
+    # lifespan fills them in): routes read them as attributes, never with getattr fallbacks.
     app.state.runtime = None
     app.state.recorder = None
     app.state.identifier = None
+    app.state.engine = None
+    app.state.session_factory = None
+    app.state.experiments = None
+    app.state.calibration_session = None
     api_errors.install(app)
     for name in ROUTERS:
         app.include_router(importlib.import_module(name).router)

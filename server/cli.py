@@ -2,8 +2,11 @@
 
 Each subcommand lives in its own module under `server.commands` and exposes
 `register(subparsers) -> None`, which adds its parser and sets `func(args) -> int`.
-Modules are imported lazily by name so that `teletherm --help` stays fast and a
-broken optional subsystem cannot stop the others.
+The modules are imported by name (COMMANDS) when the parser is built, with no guard: a module
+that fails to import stops every subcommand with its traceback, because a broken module is a bug
+to see, not to hide. `teletherm --help` stays fast because each module keeps its heavy imports
+(numpy, the loop, the database, uvicorn) inside the functions that need them. `UsageError`
+(server.commands.errors) is printed as one line, exit status 2.
 """
 
 from __future__ import annotations

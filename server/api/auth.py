@@ -54,7 +54,7 @@ def load_or_create_token(data_dir: Path, configured: str | None = None) -> str:
 
 
 def _station_token(conn: HTTPConnection) -> str:
-    token = getattr(conn.app.state, "token", None)
+    token = conn.app.state.token
     if not token:
         raise RuntimeError("app.state.token is not set (create_app sets it)")
     return str(token)

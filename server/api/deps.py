@@ -1,7 +1,9 @@
 """Shared FastAPI dependencies: the runtime, the settings, the database, the experimenter check.
 
-Routes take what they need as `Annotated` parameters (STYLE principle 11) and never reach into
-`app.state` themselves; `create_app` puts the parts there during the lifespan.
+Routes take what they need as `Annotated` parameters (STYLE principle 11). `create_app` sets
+every part on `app.state` (None until the lifespan starts it), so a dependency reads it as an
+attribute and answers 503 while it is None; a few endpoints that must answer without a part
+(health, the telemetry websocket, the experiments' own lifespan) read `app.state` directly.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from server.settings import Settings
 
 
 def get_runtime(conn: HTTPConnection) -> Runtime:
-    runtime = getattr(conn.app.state, "runtime", None)
+    runtime = conn.app.state.runtime
     if runtime is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the control loop is not running")
     return runtime  # type: ignore[no-any-return]
@@ -28,14 +30,14 @@ def get_settings(conn: HTTPConnection) -> Settings:
 
 
 def get_recorder(request: Request) -> Any:
-    recorder = getattr(request.app.state, "recorder", None)
+    recorder = request.app.state.recorder
     if recorder is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "recording is not available")
     return recorder
 
 
 def get_session_factory(request: Request) -> Any:
-    factory = getattr(request.app.state, "session_factory", None)
+    factory = request.app.state.session_factory
     if factory is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the database is not available")
     return factory

@@ -60,14 +60,14 @@ from server.storage.models import (
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    service: ExperimentService | None = getattr(app.state, "experiments", None)
+    service: ExperimentService | None = app.state.experiments
     created = False
-    factory = getattr(app.state, "session_factory", None)
+    factory = app.state.session_factory
     if service is None and factory is not None:
-        runtime = getattr(app.state, "runtime", None)
-        recorder = getattr(app.state, "recorder", None)
+        runtime = app.state.runtime
+        recorder = app.state.recorder
         settings = app.state.settings
-        identifier = getattr(app.state, "identifier", None)
+        identifier = app.state.identifier
         service = ExperimentService(
             factory,
             lambda: RuntimeStation(runtime, recorder, identifier=identifier),
@@ -91,14 +91,14 @@ router = APIRouter(prefix="/api", tags=["experiments"], lifespan=lifespan)
 
 # -- dependencies -----------------------------------------------------------------------------
 def get_factory(conn: HTTPConnection) -> sessionmaker[Session]:
-    factory = getattr(conn.app.state, "session_factory", None)
+    factory = conn.app.state.session_factory
     if factory is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the database is not available")
     return factory  # type: ignore[no-any-return]
 
 
 def get_service(conn: HTTPConnection) -> ExperimentService:
-    service = getattr(conn.app.state, "experiments", None)
+    service = conn.app.state.experiments
     if service is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "experiments are not available")
     return service  # type: ignore[no-any-return]
@@ -270,8 +270,8 @@ def delete_protocol(protocol_id: int, _: Experimenter, factory: Factory) -> None
 def create_session(
     body: SessionCreate, _: Experimenter, factory: Factory, conn: HTTPConnection
 ) -> ExperimentSession:
-    runtime = getattr(conn.app.state, "runtime", None)
-    spec = getattr(runtime, "spec", None)
+    runtime = conn.app.state.runtime
+    spec = None if runtime is None else runtime.spec
     mode = body.device_mode or ("hardware" if spec is not None and not spec.simulated else "sim")
     now = utcnow()
     with factory() as db, db.begin():

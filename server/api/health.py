@@ -55,8 +55,8 @@ def assess(body: dict[str, Any]) -> tuple[str, list[str]]:
 
 @router.get("/api/health", summary="Station health: loop timing, board links, safety state")
 def health(request: Request) -> dict[str, Any]:
-    runtime = getattr(request.app.state, "runtime", None)
-    recorder = getattr(request.app.state, "recorder", None)
+    runtime = request.app.state.runtime
+    recorder = request.app.state.recorder
     if runtime is None:
         return {
             "status": "error",

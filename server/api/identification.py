@@ -173,7 +173,7 @@ class CalibrationSession:
 
 
 def get_identifier(request: Request) -> TelemetryIdentifier:
-    ident = getattr(request.app.state, "identifier", None)
+    ident = request.app.state.identifier
     if ident is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "material identification is off")
     return ident  # type: ignore[no-any-return]
@@ -181,7 +181,7 @@ def get_identifier(request: Request) -> TelemetryIdentifier:
 
 def get_session(request: Request) -> CalibrationSession:
     state = request.app.state
-    session = getattr(state, "calibration_session", None)
+    session = state.calibration_session
     if session is None:
         session = state.calibration_session = CalibrationSession()
     return session  # type: ignore[no-any-return]

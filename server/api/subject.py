@@ -46,7 +46,7 @@ def live_session_for_code(conn: HTTPConnection, code: str | None) -> int | None:
     code not expired); else None. The subject's only reach beyond its prompt: the e-stop
     (`POST /api/control/estop?code=...`), because a subject stopping the stimulus is a safety
     feature. Blocking (one database read): call it off the event loop."""
-    service = getattr(conn.app.state, "experiments", None)
+    service = conn.app.state.experiments
     if not code or service is None:
         return None
     try:

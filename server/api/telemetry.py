@@ -39,7 +39,7 @@ async def telemetry(websocket: WebSocket) -> None:
     if not auth.is_experimenter(websocket):
         await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="token required")
         return
-    runtime = getattr(websocket.app.state, "runtime", None)
+    runtime = websocket.app.state.runtime
     if runtime is None or runtime.broadcaster is None:
         await websocket.close(code=status.WS_1011_INTERNAL_ERROR, reason="loop not running")
         return

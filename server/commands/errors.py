@@ -7,6 +7,8 @@ it and `server.cli` (the layer above) only catches it.
 
 from __future__ import annotations
 
+from server import errors
 
-class UsageError(Exception):
+
+class UsageError(errors.TelethermError):
     """A bad command-line value: printed as one line, exit status 2."""

@@ -43,6 +43,8 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
+from server.control.errors import InvalidArgument
+
 #: The widest absolute range a start-up setting may request (Medoc Pathway ATS range, 0-55 C).
 HARD_MIN_C = 0.0
 HARD_MAX_C = 55.0
@@ -53,12 +55,11 @@ NEUTRAL_MAX_C = 35.0
 NEUTRAL_DEFAULT_C = 32.0
 
 
-class LimitsError(ValueError):
+class LimitsError(InvalidArgument):
     """A safety limit was given an invalid or unsafe value. The message names the field."""
 
     def __init__(self, field: str, message: str) -> None:
-        super().__init__(f"{field}: {message}")
-        self.field = field
+        super().__init__(f"{field}: {message}", field)
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,6 +34,7 @@ import numpy as np
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS, Material
 from drivers.sim.plant import OUTPUTS, Plant, PlantConfig
+from server.control.errors import InvalidArgument
 from server.control.loop import Controller, ControlLoop, SupervisorLike
 from server.control.metrics import transparency
 from server.control.rendering import MODEL_NAME as RENDERING_MODEL
@@ -87,7 +88,7 @@ FLAGS: dict[str, str] = {
 MAX_STEPS = 4_000_000  # ~1 GB of samples at most
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InvalidArgument):
     """A scenario value outside what the simulator covers. The message names the flag and value."""
 
 

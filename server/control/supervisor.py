@@ -83,6 +83,8 @@ class Supervisor:
         self._action = SafeAction.NONE
         self._limited = LimitTracker(str(Side.MASTER))
         self._clip_cause: LimitCause | None = None
+        # Time above warm_c survives a reset (_rearm): a reset must not restart the dwell clock.
+        self._warm_s = 0.0
         self._rearm()
 
     def _rearm(self) -> None:
@@ -96,7 +98,6 @@ class Supervisor:
         self._hist: deque[tuple[float, float]] = deque(maxlen=n)
         self._rate_c_per_s = 0.0
         self._rate_over_since: float | None = None
-        self._warm_s = getattr(self, "_warm_s", 0.0)
         self._last_check_s: float | None = None
         self._active: set[Cause] = set()
         self._return_sp_c = math.nan

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from server.identification.errors import InvalidArgument
 from server.identification.estimator import (
     FitProblem,
     FloatArray,
@@ -44,7 +45,7 @@ from server.identification.files import write_atomically
 _STATION = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 
-class CalibrationError(ValueError):
+class CalibrationError(InvalidArgument):
     """Calibration data or a stored calibration file is unusable."""
 
 

@@ -31,7 +31,8 @@ worse than the noise. For a finger held at constant temperature on a low-effusiv
 e dT is seen: the posterior then honestly widens (the classifier spreads its probabilities).
 
 Units: SI, temperatures in C, flux density in W/m^2 (the board's `flux_w` divided by the sensor
-area), resistance in m^2 K/W, effusivity in W s^0.5 m^-2 K^-1. Imports numpy and scipy only.
+area), resistance in m^2 K/W, effusivity in W s^0.5 m^-2 K^-1. Imports numpy, scipy.linalg,
+threadpoolctl (one BLAS thread per fit) and, within the package, profile.py and errors.py.
 """
 
 from __future__ import annotations
@@ -44,12 +45,13 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.lapack import dtrtrs as _dtrtrs
 from threadpoolctl import ThreadpoolController
 
+from server.identification.errors import InvalidArgument
 from server.identification.profile import PROFILE_ABOVE, profile_log_e
 
 FloatArray = NDArray[np.float64]
 
 
-class IdentificationError(ValueError):
+class IdentificationError(InvalidArgument):
     """The contact data cannot support an estimate (too short, non-finite, no contact...)."""
 
 

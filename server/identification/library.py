@@ -33,6 +33,7 @@ from server.identification.classifier import (
     Classifier,
     library_from_json,
 )
+from server.identification.errors import InvalidArgument
 from server.identification.files import write_atomically
 
 LIBRARY_FILE = "library.json"
@@ -41,7 +42,7 @@ RESERVED_STATION = LIBRARY_FILE.removesuffix(".json")
 MAX_NAME_CHARS = 64
 
 
-class LibraryError(ValueError):
+class LibraryError(InvalidArgument):
     """The library file exists but cannot be used (the message says why, with its path)."""
 
 

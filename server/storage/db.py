@@ -27,13 +27,15 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.pool import StaticPool
 
+from server.storage.errors import StorageError
+
 DB_FILENAME = "teletherm.db"
 BUSY_TIMEOUT_MS = 5000
 REPO_ROOT = Path(__file__).resolve().parents[2]
 MIGRATIONS_DIR = REPO_ROOT / "migrations"
 
 
-class DatabaseError(Exception):
+class DatabaseError(StorageError):
     """A database could not be opened or migrated (bad URL, unreachable server, bad revision)."""
 
 

@@ -17,7 +17,8 @@ memory; FastAPI streams the iterator as it is produced.
   sqlite3 shell's 15 digits, REFERENCES §7).
 - zips of the session and of the BIDS files: `server.storage.archive`.
 
-May import: sqlalchemy, numpy, orjson, the standard library, server.storage.models.
+May import: sqlalchemy, numpy, orjson, the standard library, server.storage.models, .samples
+and .errors.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import orjson
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
+from server.storage.errors import NotFound
 from server.storage.models import (
     Block,
     Event,
@@ -146,7 +148,7 @@ DATA_DICTIONARY: dict[str, dict[str, Any]] = {
 }
 
 
-class ExportError(LookupError):
+class ExportError(NotFound):
     """The session or trial to export does not exist (or has no samples)."""
 
 

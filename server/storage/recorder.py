@@ -48,12 +48,13 @@ from typing import Any
 import numpy as np
 from sqlalchemy import Engine, insert, update
 
+from server.storage.errors import StorageError
 from server.storage.models import Recording, RecordingState, SampleChunk, utcnow
 
 log = logging.getLogger("teletherm.recorder")
 
 
-class RecorderError(Exception):
+class RecorderError(StorageError):
     """A recording could not be started or stopped."""
 
 

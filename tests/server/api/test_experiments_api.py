@@ -83,6 +83,7 @@ async def client(tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
     app = FastAPI()
     api_errors.install(app)
     app.state.token = TOKEN
+    app.state.runtime = None  # no loop: sessions are "sim"
     app.state.session_factory = factory
     service = ExperimentService(factory, lambda: AutoContactStation(service), tick_s=0.005)
     app.state.experiments = service
