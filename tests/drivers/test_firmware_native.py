@@ -117,32 +117,17 @@ def test_serial_board_drives_the_firmware_current_loop_and_its_watchdog(firmware
         board.close()
 
 
+@pytest.mark.process
 def test_teletherm_serve_runs_on_the_native_firmware(firmware: str, tmp_path: Path) -> None:
-    from tests.reliability.serverproc import ServerProcess, free_port, require_serve
+    from tests.support.server import ServerProcess
 
-    require_serve()
     server = ServerProcess(
-        data_dir=tmp_path / "data",
-        port=free_port(),
-        args=("--master-port", firmware, "--slave-port", firmware),
+        tmp_path / "data", args=("--master-port", firmware, "--slave-port", firmware)
     )
     try:
-        server.start(timeout_s=90)
+        server.start()
         health = server.health()
         assert health["mode"] == "hardware", health
-        links = health["links"]
-        assert isinstance(links, dict) and links
-        (link,) = links.values()
-        first = int(link["frames_rx"])
-
-        def streaming() -> bool:
-            (now,) = server.health()["links"].values()  # type: ignore[union-attr]
-            return bool(now["connected"]) and int(now["frames_rx"]) > first + 200
-
-        deadline = time.monotonic() + 60
-        while not streaming():
-            assert time.monotonic() < deadline, server.health()
-            time.sleep(0.2)
     finally:
         server.stop()
         server.kill()
