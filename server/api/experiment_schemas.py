@@ -11,6 +11,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.api.ids import BodyId
+
 
 class _In(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -70,8 +72,8 @@ class ProtocolOut(_Out):
 
 # -- sessions ---------------------------------------------------------------------------------
 class SessionCreate(_In):
-    subject_id: int
-    protocol_id: int
+    subject_id: BodyId
+    protocol_id: BodyId
     experimenter: str = Field(default="", max_length=128)
     device_mode: Literal["sim", "hardware"] | None = None  # default: what the station runs
     coupling: str = "flux-temperature"

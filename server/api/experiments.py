@@ -41,6 +41,7 @@ from server.api.experiment_schemas import (
     SubjectUpdate,
     TrialOut,
 )
+from server.api.ids import PathId, QueryId
 from server.experiments.definitions import _ADAPTER, DefinitionError, load_definition
 from server.experiments.report import session_report, trial_transparency
 from server.experiments.service import JOIN_TTL, ExperimentService, new_join_code
@@ -115,6 +116,19 @@ def _get(db: Session, model: Any, ident: int, what: str) -> Any:
     return row
 
 
+def _referenced(db: Session, model: Any, ident: int, field: str) -> Any:
+    """The row a body field refers to; a 422 naming that field when there is none (the body is
+    at fault, not the URL: issue 14 item 10 found the database's FOREIGN KEY error instead)."""
+    row = db.get(model, ident)
+    if row is None:
+        what = field.removesuffix("_id")
+        raise HTTPException(
+            422,
+            detail=[{"loc": ["body", field], "msg": f"no {what} {ident}", "type": "value_error"}],
+        )
+    return row
+
+
 # -- subjects ---------------------------------------------------------------------------------
 @router.post("/subjects", status_code=201, response_model=SubjectOut)
 def create_subject(body: SubjectCreate, _: Experimenter, factory: Factory) -> Subject:
@@ -140,14 +154,14 @@ def list_subjects(_: Experimenter, factory: Factory) -> list[Subject]:
 
 
 @router.get("/subjects/{subject_id}", response_model=SubjectOut)
-def get_subject(subject_id: int, _: Experimenter, factory: Factory) -> Subject:
+def get_subject(subject_id: PathId, _: Experimenter, factory: Factory) -> Subject:
     with factory() as db:
         return _get(db, Subject, subject_id, "subject")  # type: ignore[no-any-return]
 
 
 @router.patch("/subjects/{subject_id}", response_model=SubjectOut)
 def update_subject(
-    subject_id: int, body: SubjectUpdate, _: Experimenter, factory: Factory
+    subject_id: PathId, body: SubjectUpdate, _: Experimenter, factory: Factory
 ) -> Subject:
     with factory() as db, db.begin():
         row = _get(db, Subject, subject_id, "subject")
@@ -163,7 +177,7 @@ def update_subject(
 
 
 @router.delete("/subjects/{subject_id}", status_code=204)
-def delete_subject(subject_id: int, _: Experimenter, factory: Factory) -> None:
+def delete_subject(subject_id: PathId, _: Experimenter, factory: Factory) -> None:
     with factory() as db, db.begin():
         row = _get(db, Subject, subject_id, "subject")
         n = db.scalar(select(func.count()).where(ExperimentSession.subject_id == subject_id))
@@ -229,14 +243,14 @@ def list_protocols(_: Experimenter, factory: Factory, name: str | None = None) -
 
 
 @router.get("/protocols/{protocol_id}", response_model=ProtocolOut)
-def get_protocol(protocol_id: int, _: Experimenter, factory: Factory) -> Protocol:
+def get_protocol(protocol_id: PathId, _: Experimenter, factory: Factory) -> Protocol:
     with factory() as db:
         return _get(db, Protocol, protocol_id, "protocol")  # type: ignore[no-any-return]
 
 
 @router.put("/protocols/{protocol_id}", response_model=ProtocolOut)
 def replace_protocol(
-    protocol_id: int, body: ProtocolCreate, _: Experimenter, factory: Factory
+    protocol_id: PathId, body: ProtocolCreate, _: Experimenter, factory: Factory
 ) -> Protocol:
     """Edit a version no session has used yet (a used one is immutable: POST a new version)."""
     definition = _parse_definition(body)
@@ -256,7 +270,7 @@ def replace_protocol(
 
 
 @router.delete("/protocols/{protocol_id}", status_code=204)
-def delete_protocol(protocol_id: int, _: Experimenter, factory: Factory) -> None:
+def delete_protocol(protocol_id: PathId, _: Experimenter, factory: Factory) -> None:
     with factory() as db, db.begin():
         row = _get(db, Protocol, protocol_id, "protocol")
         used = db.scalar(select(func.count()).where(ExperimentSession.protocol_id == protocol_id))
@@ -275,8 +289,8 @@ def create_session(
     mode = body.device_mode or ("hardware" if spec is not None and not spec.simulated else "sim")
     now = utcnow()
     with factory() as db, db.begin():
-        _get(db, Subject, body.subject_id, "subject")
-        proto = _get(db, Protocol, body.protocol_id, "protocol")
+        _referenced(db, Subject, body.subject_id, "subject_id")
+        proto = _referenced(db, Protocol, body.protocol_id, "protocol_id")
         try:
             load_definition(proto.definition)
         except DefinitionError as exc:
@@ -303,7 +317,7 @@ def create_session(
 
 @router.get("/sessions", response_model=list[SessionOut])
 def list_sessions(
-    _: Experimenter, factory: Factory, subject_id: int | None = None
+    _: Experimenter, factory: Factory, subject_id: QueryId = None
 ) -> list[ExperimentSession]:
     with factory() as db:
         query = select(ExperimentSession).order_by(ExperimentSession.id)
@@ -314,7 +328,7 @@ def list_sessions(
 
 @router.get("/sessions/{session_id}", response_model=SessionDetail)
 def get_session(
-    session_id: int, _: Experimenter, factory: Factory, service: Service
+    session_id: PathId, _: Experimenter, factory: Factory, service: Service
 ) -> SessionDetail:
     with factory() as db:
         row = _get(db, ExperimentSession, session_id, "session")
@@ -326,7 +340,7 @@ def get_session(
 
 @router.patch("/sessions/{session_id}", response_model=SessionOut)
 def update_session(
-    session_id: int, body: SessionUpdate, _: Experimenter, factory: Factory
+    session_id: PathId, body: SessionUpdate, _: Experimenter, factory: Factory
 ) -> ExperimentSession:
     with factory() as db, db.begin():
         row = _get(db, ExperimentSession, session_id, "session")
@@ -338,7 +352,7 @@ def update_session(
 
 
 @router.post("/sessions/{session_id}/join-code", response_model=SessionOut)
-def renew_join_code(session_id: int, _: Experimenter, factory: Factory) -> ExperimentSession:
+def renew_join_code(session_id: PathId, _: Experimenter, factory: Factory) -> ExperimentSession:
     """A fresh join code (the old one stops working), valid for another 12 h."""
     with factory() as db, db.begin():
         row = _get(db, ExperimentSession, session_id, "session")
@@ -354,7 +368,7 @@ def renew_join_code(session_id: int, _: Experimenter, factory: Factory) -> Exper
 
 
 @router.get("/sessions/{session_id}/trials", response_model=list[TrialOut])
-def list_trials(session_id: int, _: Experimenter, factory: Factory) -> list[TrialOut]:
+def list_trials(session_id: PathId, _: Experimenter, factory: Factory) -> list[TrialOut]:
     with factory() as db:
         _get(db, ExperimentSession, session_id, "session")
         query = (
@@ -379,7 +393,7 @@ def _response_out(response: Response) -> Any:
 
 @router.get("/sessions/{session_id}/events", response_model=list[EventOut])
 def list_events(
-    session_id: int, _: Experimenter, factory: Factory, kind: str | None = None
+    session_id: PathId, _: Experimenter, factory: Factory, kind: str | None = None
 ) -> list[Event]:
     with factory() as db:
         _get(db, ExperimentSession, session_id, "session")
@@ -391,7 +405,7 @@ def list_events(
 
 @router.get("/sessions/{session_id}/report")
 async def get_report(
-    session_id: int, _: Experimenter, factory: Factory, service: Service
+    session_id: PathId, _: Experimenter, factory: Factory, service: Service
 ) -> dict[str, Any]:
     """The analysis; a running staircase's/QUEST's thresholds are the live ones (taken here,
     on the event loop the runner mutates them on, then the report is built off it)."""
@@ -407,14 +421,14 @@ async def get_report(
 
 # -- trial control ------------------------------------------------------------------------------
 @router.post("/sessions/{session_id}/start")
-async def start_session(session_id: int, _: Experimenter, service: Service) -> dict[str, Any]:
+async def start_session(session_id: PathId, _: Experimenter, service: Service) -> dict[str, Any]:
     runner = await service.start(session_id)
     return runner.snapshot()
 
 
 @router.post("/sessions/{session_id}/abort")
 async def abort_session(
-    session_id: int, _: Experimenter, service: Service, body: AbortIn | None = None
+    session_id: PathId, _: Experimenter, service: Service, body: AbortIn | None = None
 ) -> dict[str, Any]:
     runner = service.runner(session_id)
     await runner.abort((body or AbortIn()).reason)
@@ -423,7 +437,7 @@ async def abort_session(
 
 @router.post("/sessions/{session_id}/answer")
 async def answer_for_subject(
-    session_id: int, body: ExperimenterAnswer, _: Experimenter, service: Service
+    session_id: PathId, body: ExperimenterAnswer, _: Experimenter, service: Service
 ) -> dict[str, Any]:
     """The experimenter enters the subject's (spoken) answer."""
     runner = service.runner(session_id)
@@ -433,7 +447,7 @@ async def answer_for_subject(
 
 
 def _action_route(action: str, doc: str) -> None:
-    async def route(session_id: int, _: Experimenter, service: Service) -> dict[str, Any]:
+    async def route(session_id: PathId, _: Experimenter, service: Service) -> dict[str, Any]:
         runner = service.runner(session_id)
         await getattr(runner, action)()
         return runner.snapshot()
@@ -451,7 +465,7 @@ _action_route("repeat", "Abandon the current trial (before its answer) and prese
 
 
 @router.get("/sessions/{session_id}/live")
-def live(session_id: int, _: Experimenter, service: Service) -> dict[str, Any]:
+def live(session_id: PathId, _: Experimenter, service: Service) -> dict[str, Any]:
     return service.runner(session_id).snapshot()
 
 
@@ -469,7 +483,7 @@ def _stream(parts: Iterator[bytes], media: str, filename: str) -> StreamingRespo
 
 @router.get("/sessions/{session_id}/export", response_model=None)
 def export_session(
-    session_id: int,
+    session_id: PathId,
     _: Experimenter,
     factory: Factory,
     format: Annotated[ExportFormat, Query()] = "csv",
@@ -507,7 +521,7 @@ def export_session(
 
 
 @router.get("/trials/{trial_id}", response_model=TrialOut)
-def get_trial(trial_id: int, _: Experimenter, factory: Factory) -> TrialOut:
+def get_trial(trial_id: PathId, _: Experimenter, factory: Factory) -> TrialOut:
     with factory() as db:
         trial = _get(db, Trial, trial_id, "trial")
         item = TrialOut.model_validate(trial)
@@ -518,7 +532,7 @@ def get_trial(trial_id: int, _: Experimenter, factory: Factory) -> TrialOut:
 
 @router.get("/trials/{trial_id}/samples", response_model=None)
 def trial_samples(
-    trial_id: int,
+    trial_id: PathId,
     _: Experimenter,
     factory: Factory,
     format: Annotated[Literal["csv"], Query()] = "csv",

@@ -15,14 +15,15 @@ from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel
 
 from server.api.deps import Experimenter, RecorderDep
+from server.api.ids import BodyId
 from server.storage.recorder import RecorderError
 
 router = APIRouter(tags=["recording"])
 
 
 class StartIn(BaseModel):
-    session_id: int | None = None
-    trial_id: int | None = None
+    session_id: BodyId | None = None
+    trial_id: BodyId | None = None
 
 
 @router.get("/api/recording", summary="The recorder's state")
