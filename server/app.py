@@ -40,6 +40,7 @@ log = logging.getLogger("teletherm.app")
 ROUTERS: tuple[str, ...] = (
     "server.api.health",
     "server.api.control",
+    "server.api.estop",
     "server.api.recording",
     "server.api.materials",
     "server.api.identification",

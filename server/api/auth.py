@@ -73,7 +73,8 @@ def token_is_valid(conn: HTTPConnection, token: str | None) -> bool:
     return bool(token) and _equal(str(token), _station_token(conn))
 
 
-def _bearer(conn: HTTPConnection) -> str | None:
+def bearer_token(conn: HTTPConnection) -> str | None:
+    """The `Authorization: Bearer` value, if any (valid or not)."""
     header = conn.headers.get("authorization", "")
     scheme, _, value = header.partition(" ")
     if scheme.lower() == "bearer" and value:
@@ -88,7 +89,7 @@ def _cookie_ok(conn: HTTPConnection) -> bool:
 
 def is_experimenter(conn: HTTPConnection) -> bool:
     """Bearer header or login cookie (for websockets also `?token=`)."""
-    if token_is_valid(conn, _bearer(conn)) or _cookie_ok(conn):
+    if token_is_valid(conn, bearer_token(conn)) or _cookie_ok(conn):
         return True
     return isinstance(conn, WebSocket) and token_is_valid(conn, conn.query_params.get("token"))
 

@@ -11,37 +11,31 @@ value is a 422 whose `detail[0].loc` names the field, in FastAPI's own error sha
     PUT  /api/control/neutral         {"neutral_c": 32.0}
     GET  /api/control/limits          every limit with unit and allowed range
     PUT  /api/control/limits          {"display_max_c": 42.0, ...}
-    POST /api/control/estop           {"reason": "..."}? -> both drives off at the next tick
+    POST /api/control/estop           (server/api/estop.py: no credentials needed)
     POST /api/control/reset           clear a latched trip (when the supervisor allows it)
     POST /api/sim/touch               {"material": "aluminum", "object_temp_c": 23.0}
     POST /api/sim/release
 
-Every route needs the experimenter's token. The e-stop also takes a subject's scope: the join
-code of a live session (`?code=` or the `X-Join-Code` header), because a subject stopping the
-stimulus is a safety feature; anonymous callers get a 401 (issue 8: no local process or
-cross-site form may stop a running experiment). Only the experimenter can reset.
+Every route here needs the experimenter's token. The e-stop is the exception, in its own
+module (server/api/estop.py): it is never refused, whoever sends it. Only the experimenter can
+reset.
 """
 
 from __future__ import annotations
 
-import asyncio
 import math
 from typing import Any
 
-from fastapi import APIRouter, Header, HTTPException, Query, Request, status
+from fastapi import APIRouter, HTTPException
 from pydantic import BaseModel, Field
 
 from drivers.sim.materials import MATERIALS
-from server.api.auth import is_experimenter
 from server.api.deps import Experimenter, RuntimeDep
-from server.api.subject import live_session_for_code
 from server.control.limits import FIELDS, LimitsError, SafetyLimits, check_neutral
 from server.control.schemes import COUPLING_CHOICES
 from server.runtime.service import Runtime
 
 router = APIRouter(tags=["control"])
-#: What an e-stop answers a caller who is not the experimenter: nothing about the stimulus.
-SUBJECT_ESTOP_KEYS = ("ok", "op", "tick")
 
 
 class CouplingIn(BaseModel):
@@ -57,10 +51,6 @@ class NeutralIn(BaseModel):
     neutral_c: float = Field(description="neutral (adaptation) temperature, C, 29-35")
 
 
-class EstopIn(BaseModel):
-    reason: str = Field("e-stop (REST)", max_length=200)
-
-
 class TouchIn(BaseModel):
     material: str = Field(description="a name from the material catalogue")
     object_temp_c: float = Field(23.0, description="the object's temperature, C")
@@ -71,7 +61,7 @@ def _unprocessable(field: str | None, message: str) -> HTTPException:
     return HTTPException(422, detail=[{"loc": loc, "msg": message, "type": "value_error"}])
 
 
-async def _send(runtime: Runtime, op: str, **args: Any) -> dict[str, Any]:
+async def send_command(runtime: Runtime, op: str, **args: Any) -> dict[str, Any]:
     """The loop's reply; a refusal propagates to server.api.errors (the status codes)."""
     reply = await runtime.command(op, **args)
     reply.pop("id", None)
@@ -106,7 +96,7 @@ async def put_coupling(body: CouplingIn, runtime: RuntimeDep, _: Experimenter) -
     args: dict[str, Any] = {"coupling": body.coupling}
     if body.gains is not None:
         args["gains"] = body.gains
-    return await _send(runtime, "set_control", **args)
+    return await send_command(runtime, "set_control", **args)
 
 
 @router.put("/api/control/gains", summary="Change the current coupling's gains")
@@ -117,7 +107,7 @@ async def put_gains(body: GainsIn, runtime: RuntimeDep, _: Experimenter) -> dict
         for name, value in values.items():
             if not isinstance(value, int | float) or not math.isfinite(value):
                 raise _unprocessable("gains", f"{loop}.{name}: must be a finite number")
-    return await _send(runtime, "set_control", gains=body.gains)
+    return await send_command(runtime, "set_control", gains=body.gains)
 
 
 @router.put("/api/control/neutral", summary="Set the neutral (adaptation) setpoint")
@@ -126,7 +116,7 @@ async def put_neutral(body: NeutralIn, runtime: RuntimeDep, _: Experimenter) -> 
         neutral_c = check_neutral(body.neutral_c)
     except LimitsError as exc:
         raise _unprocessable("neutral_c", str(exc)) from exc
-    return await _send(runtime, "set_control", neutral_c=neutral_c)
+    return await send_command(runtime, "set_control", neutral_c=neutral_c)
 
 
 @router.get("/api/control/limits", summary="Every safety limit with its unit and range")
@@ -145,38 +135,12 @@ async def put_limits(
         _current_limits(runtime).with_operating(**body)
     except LimitsError as exc:
         raise _unprocessable(exc.field, str(exc)) from exc
-    return await _send(runtime, "set_limits", **body)
-
-
-@router.post("/api/control/estop", summary="Emergency stop: both drives off at the next tick")
-async def estop(
-    request: Request,
-    runtime: RuntimeDep,
-    body: EstopIn | None = None,
-    code: str | None = Query(None, max_length=64, description="a live session's join code"),
-    x_join_code: str | None = Header(None, max_length=64),
-) -> dict[str, Any]:
-    reason = body.reason if body is not None else "e-stop (REST)"
-    if not is_experimenter(request):
-        join = code or x_join_code
-        session_id = await asyncio.to_thread(live_session_for_code, request, join)
-        if session_id is None:
-            raise HTTPException(
-                status.HTTP_401_UNAUTHORIZED,
-                detail="experimenter token or a live session's join code required",
-                headers={"WWW-Authenticate": "Bearer"},
-            )
-        reason = f"subject of session {session_id}: {reason}"
-        reply = await _send(runtime, "estop", reason=reason)
-        # Blindness (issue 14 item 5): the loop's reply carries the safety and control state
-        # (the display setpoint of a ramp); a subject learns only that the stop is in force.
-        return {key: reply[key] for key in SUBJECT_ESTOP_KEYS if key in reply}
-    return await _send(runtime, "estop", reason=reason)
+    return await send_command(runtime, "set_limits", **body)
 
 
 @router.post("/api/control/reset", summary="Clear a latched e-stop or trip")
 async def reset(runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
-    reply = await _send(runtime, "reset")
+    reply = await send_command(runtime, "reset")
     if not reply.get("reset"):
         raise HTTPException(409, detail=f"the supervisor refused to reset ({reply.get('state')})")
     return reply
@@ -191,9 +155,11 @@ async def touch(body: TouchIn, runtime: RuntimeDep, _: Experimenter) -> dict[str
     lo, hi = FIELDS["robot_min_c"].minimum, FIELDS["robot_max_c"].maximum
     if not (math.isfinite(body.object_temp_c) and lo <= body.object_temp_c <= hi):
         raise _unprocessable("object_temp_c", f"must be {lo:g}..{hi:g} C")
-    return await _send(runtime, "touch", material=body.material, object_temp_c=body.object_temp_c)
+    return await send_command(
+        runtime, "touch", material=body.material, object_temp_c=body.object_temp_c
+    )
 
 
 @router.post("/api/sim/release", summary="Simulator: the slave lets go of the object")
 async def release(runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
-    return await _send(runtime, "release")
+    return await send_command(runtime, "release")

@@ -35,6 +35,8 @@ PUBLIC: dict[tuple[str, str], str] = {
     ("GET", "/docs"): "the API schema's viewer",
     ("GET", "/docs/oauth2-redirect"): "the API schema's viewer",
     ("GET", "/redoc"): "the API schema's viewer",
+    ("POST", "/api/control/estop"): "the e-stop is never refused (issue 14 item 2; "
+    "tests/server/api/test_estop.py: anyone may stop, only the experimenter may reset)",
 }
 
 #: Routes that are public on purpose although the issue asks for a token, with the reason; each

@@ -129,6 +129,25 @@ def test_estop_escape_key_from_anywhere(console: Any, server: Server, safe_reset
     assert _safety(server)["estop"] is True
 
 
+@pytest.mark.parametrize("how", ["button", "Escape"])
+def test_estop_works_when_the_login_cookie_is_gone(
+    console: Any, server: Server, safe_reset: None, how: str
+) -> None:
+    """Issue 14 item 2: the cookie expired (here: removed) while the console stayed open; the
+    E-STOP button and the Esc key still stop the real loop (the server never refuses a stop)."""
+    page = console
+    assert _safety(server)["estop"] is False
+    page.context.clear_cookies()
+    assert not any(c["name"] == "teletherm_login" for c in page.context.cookies())
+    if how == "button":
+        page.click("[data-testid=estop]")
+    else:
+        page.keyboard.press("Escape")
+    page.wait_for_function("document.querySelector('#safety-badge').textContent.includes('E-STOP')")
+    assert _safety(server)["estop"] is True
+    assert "FAILED" not in page.inner_text("body")
+
+
 def test_invalid_limit_shows_the_servers_422(console: Any) -> None:
     page = console
     page.click("#limits-card summary")

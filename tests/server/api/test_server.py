@@ -270,7 +270,8 @@ def _estop_as_subject(
         return int(exc.code), None
 
 
-def test_a_subject_of_a_live_session_may_estop_and_nobody_else(server: ServerProcess) -> None:
+def test_a_subject_of_a_live_session_may_estop_and_so_may_anyone(server: ServerProcess) -> None:
+    """Issue 14 item 2: the e-stop is never refused; the code only says who stopped."""
     status, subject = server.request("POST", "/api/subjects", {"code": "S-estop"})
     assert status == 201, subject
     status, proto = server.request("POST", "/api/protocols", {"definition": SCOPE_PROTOCOL})
@@ -281,11 +282,17 @@ def test_a_subject_of_a_live_session_may_estop_and_nobody_else(server: ServerPro
     assert status == 201, session
     code = session["join_code"]
     try:
-        assert _estop_as_subject(server, "?code=AAAAAAAA", {})[0] == 401  # unknown code
-        assert _estop_as_subject(server, "", {"Authorization": f"Bearer {code}"})[0] == 401
+        for query, headers in (("?code=AAAAAAAA", {}), ("", {"Authorization": f"Bearer {code}"})):
+            status, reply = _estop_as_subject(server, query, headers)  # unknown code, bad token
+            assert status == 200 and reply["safety"]["estop"] is True
+            assert "control" not in reply  # nothing about the stimulus
+            assert server.request("POST", "/api/control/reset")[0] == 200
         status, reply = _estop_as_subject(server, f"?code={code}", {})
         assert status == 200 and reply["safety"]["estop"] is True
-        assert reply["reason"] == f"subject of session {session['id']}: hot"
+        deadline = time.monotonic() + 10
+        while f"subject of session {session['id']} (join code {code}): hot" not in server.log():
+            assert time.monotonic() < deadline, server.log()[-2000:]
+            time.sleep(0.05)
         assert server.request("POST", "/api/control/reset")[0] == 200
         status, reply = _estop_as_subject(server, "", {"X-Join-Code": code})
         assert status == 200 and reply["safety"]["estop"] is True
