@@ -1,7 +1,7 @@
 """The e-stop is never refused (issue 14 item 2): anyone may stop, nobody but the experimenter
 may reset, a flood never reaches the loop and never leaves the drives on.
 
-The real `teletherm serve` on the simulator (tests/server/api/server_proc.py), over HTTP; the
+The real `teletherm serve` on the simulator (tests/support/server.py), over HTTP; the
 drive's state is read from the loop's own reports (`/api/health`, the loop's reply) and who
 stopped from the server's log.
 """
@@ -19,14 +19,16 @@ import pytest
 
 from server.api.estop import ESTOP_BURST
 from server.api.ratelimit import RateLimiter
-from tests.server.api.server_proc import Server
+from tests.support.server import ServerProcess as Server
+
+pytestmark = pytest.mark.process  # the real `teletherm serve` subprocess
 
 TOKEN_HEADER = "Authorization"
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with Server(tmp_path_factory.mktemp("estop"), TELETHERM_RATE="200") as srv:
+    with Server(tmp_path_factory.mktemp("estop"), env={"TELETHERM_RATE": "200"}) as srv:
         yield srv
 
 
