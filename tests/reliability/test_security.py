@@ -10,7 +10,9 @@ to the log, the 127.0.0.1 default bind and the warning when binding wider withou
 
 from __future__ import annotations
 
+import contextlib
 import re
+import secrets
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -239,7 +241,6 @@ def test_token_never_reaches_the_log(shared_server) -> None:
     from websockets.sync.client import connect
 
     before = shared_server.log().count(shared_server.token)
-    closed_before = shared_server.log().count("connection closed")
     base = shared_server.base
     httpx.get(f"{base}/login", params={"token": shared_server.token}, timeout=10)
     httpx.get(f"{base}/api/control", headers=shared_server.auth, timeout=10)
@@ -250,12 +251,17 @@ def test_token_never_reaches_the_log(shared_server) -> None:
         open_timeout=10,
     ) as ws:
         ws.recv(timeout=10)
-    # The server logs in order: once it has logged this websocket's close, everything the
-    # requests above could have logged is in the file.
-    wait_until(
-        lambda: shared_server.log().count("connection closed") > closed_before,
-        what="the server to log the websocket's close",
-    )
+    # The server logs in order (one process, one event loop): once the handshake line of a
+    # marker websocket opened after everything above is in the file, all they could have
+    # logged is too. (HTTP access lines are off, and the first websocket's close is not
+    # logged promptly, so neither is a barrier.)
+    marker = f"marker={secrets.token_hex(4)}"
+    with (
+        contextlib.suppress(Exception),
+        connect(f"{shared_server.ws_base}/ws/telemetry?{marker}", open_timeout=10) as ws,
+    ):
+        ws.recv(timeout=10)
+    wait_until(lambda: marker in shared_server.log(), what="the marker websocket's line")
     text = shared_server.log()
     # The start-up banner prints the login URL once (issue 7: "printed with a ready login URL").
     assert before <= 1

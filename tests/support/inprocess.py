@@ -174,7 +174,7 @@ class InProcessServer:
         return out
 
     def health(self) -> dict[str, Any]:
-        return dict(self.get("/api/health", auth=False))
+        return dict(self.get("/api/health"))  # the experimenter's view (the public one is blind)
 
     def wait_loop_time(self, seconds: float) -> dict[str, Any]:
         """Wait until the loop has run `seconds` more of its own time (see ServerProcess)."""
