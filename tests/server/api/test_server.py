@@ -210,14 +210,13 @@ def test_estop_makes_the_drive_safe_at_the_next_tick(server: ServerProcess) -> N
             while not (tel.frames and tel.column("drive_on").size > 20):
                 tel.add(await ws.recv())
             assert tel.column("drive_on")[-1] == 1.0  # flux-temperature holds the display
-            status, _ = await asyncio.to_thread(
+            # Issue 14 item 2: a stop is never refused, so the stop under test is an anonymous
+            # one (no token, no join code): it must make the drive safe like any other.
+            status, reply = await asyncio.to_thread(
                 server.request, "POST", "/api/control/estop", {"reason": "anonymous"}, False
             )
-            assert status == 401  # issue 8: no anonymous caller stops the station
-            status, reply = await asyncio.to_thread(
-                server.request, "POST", "/api/control/estop", {"reason": "test"}
-            )
             assert status == 200, reply
+            assert "control" not in reply  # an anonymous caller learns nothing of the stimulus
             while tel.column("tick").size == 0 or tel.column("tick")[-1] < reply["tick"] + 3:
                 tel.add(await asyncio.wait_for(ws.recv(), 5))
         return reply, tel
