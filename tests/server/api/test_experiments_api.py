@@ -175,8 +175,9 @@ async def test_crud_conflicts_and_validation(client: httpx.AsyncClient) -> None:
     assert r.status_code == 409
     r = await client.delete(f"/api/subjects/{session['subject_id']}", headers=AUTH)
     assert r.status_code == 409
+    # A body field naming a row that does not exist is a 422 naming that field (docs/api.md).
     r = await client.post("/api/sessions", json={"subject_id": 999, "protocol_id": 1}, headers=AUTH)
-    assert r.status_code == 404
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "subject_id"]
 
 
 async def test_subject_runs_a_session_over_http(client: httpx.AsyncClient) -> None:
