@@ -187,7 +187,10 @@ def test_an_estop_pauses_the_session_until_reset_and_resume(server: Server) -> N
         trial = poll(lambda: in_stimulus(server, sid, 1))  # the second trial's stimulus is on
         stopped.update(trial)
         reply = post(server, f"/api/control/estop?code={code}", {"reason": "too cold"}, auth=False)
-        assert set(reply) <= {"ok", "op", "tick"}, reply  # item 5: nothing about the stimulus
+        assert set(reply) <= {"ok", "op", "tick", "safety", "already_stopped"}, (
+            reply
+        )  # item 5: blind
+        assert set(reply.get("safety") or {}) <= {"state", "estop"}, reply
         snap = poll(lambda: (s := live(server, sid))["state"] == "paused" and s["hold"] and s)
         assert snap["hold"]["kind"] == "safety" and snap["hold"]["cause"] == "estop"
         assert snap["hold"]["trial_id"] == trial["id"]
@@ -290,7 +293,8 @@ def test_health_and_the_subjects_estop_answer_are_blind_during_a_ramp(server: Se
         assert set(public) <= {"status", "reasons", "version", "mode", "loop", "safety"}
         assert public["loop"]["ticks"] > 0 and public["status"] in ("ok", "degraded")
         reply = post(server, f"/api/control/estop?code={code}", auth=False)
-        assert set(reply) <= {"ok", "op", "tick"}, reply
+        assert set(reply) <= {"ok", "op", "tick", "safety", "already_stopped"}, reply
+        assert set(reply.get("safety") or {}) <= {"state", "estop"}, reply
         assert not any(word in json.dumps(reply).lower() for word in STIMULUS_WORDS)
     finally:
         server.request("POST", f"/api/sessions/{sid}/abort", {})
