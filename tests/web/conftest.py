@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import time
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -132,13 +133,36 @@ def console(context: Any, server: Server) -> Any:
 @pytest.fixture
 def console_100hz(context: Any, server: Server) -> Any:
     """The console on a 100 Hz stream, for tests about sessions rather than the plots (the
-    shared test machine is slow enough without drawing 1 kHz; test_console covers that)."""
+    shared test machine is slow enough without drawing 1 kHz; test_console covers that).
+    The station is made ready first: a session refuses to start (409) while an earlier test's
+    e-stop or trip is still latched on the shared server."""
+    station_ready(server)
     return _open_console(context, server, "?stream=100")
+
+
+def station_ready(server: Server, timeout_s: float = 60.0) -> None:
+    """Reset the shared server until its supervisor is `ok` and no e-stop is latched (a reset
+    may be refused for a moment after a trip); polls, fails with the last state seen."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        health = server.request("GET", "/api/health")
+        safety = health["safety"]
+        progress = (health.get("loop") or {}).get("progress") or {}
+        if (
+            not safety.get("estop")
+            and safety.get("state") in ("ok", "unknown")
+            and health.get("status") != "stalled"
+            and progress.get("state") != "stalled"
+        ):
+            return
+        assert time.monotonic() < deadline, f"the station never became ready: {health}"
+        with contextlib.suppress(urllib.error.HTTPError):
+            server.request("POST", "/api/control/reset", {})
+        time.sleep(0.2)
 
 
 @pytest.fixture
 def safe_reset(server: Server) -> Iterator[None]:
     """Leave the shared server un-stopped for the next test."""
     yield
-    with contextlib.suppress(Exception):
-        server.request("POST", "/api/control/reset", {})
+    station_ready(server)
