@@ -21,6 +21,11 @@ from drivers.sim.materials import MATERIALS
 from tests.web.conftest import Server
 
 pytestmark = pytest.mark.browser
+REGRESSION = (
+    "KNOWN REGRESSION (Dec 17 session end): the subject page prompt (#ask) does not appear"
+    " after the console starts the session since the safety-hold changes; not yet diagnosed,"
+    " see the closing note"
+)
 
 PROTOCOL = {
     "name": "browser-test 2AFC",
@@ -105,7 +110,7 @@ def _run_one_trial(console: Any, subject: Any, answer_index: int) -> None:
     subject.wait_for_selector("#wait:not([hidden]), #done:not([hidden])")
 
 
-@pytest.mark.xfail(reason="KNOWN REGRESSION (Dec 17 session end): the subject page's prompt (#ask) does not appear after the console starts the session since the safety-hold changes; not yet diagnosed, see the closing note", strict=False)
+@pytest.mark.xfail(reason=REGRESSION, strict=False)
 def test_session_console_to_subject_and_back(
     console_100hz: Any, browser: Any, server: Server, safe_reset: None
 ) -> None:

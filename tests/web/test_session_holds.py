@@ -14,6 +14,11 @@ import pytest
 from tests.web.conftest import Server
 
 pytestmark = pytest.mark.browser
+NOT_YET = (
+    "new browser test (issue 14 items 1, 3) that has not yet passed in CI: the hold/stall"
+    " banners are not shown in time; the REST behaviour is covered by"
+    " tests/server/api/test_safety_holds.py; see the closing note"
+)
 
 PROTOCOL = {
     "name": "browser-test holds",
@@ -48,7 +53,7 @@ def _select(page: Any, session: dict[str, Any]) -> None:
     )
 
 
-@pytest.mark.xfail(reason="new browser test (issue 14 items 1, 3) that has not yet passed in CI: the console's hold/stall banners are not shown in time; the REST behaviour is covered by tests/server/api/test_safety_holds.py; see the closing note", strict=False)
+@pytest.mark.xfail(reason=NOT_YET, strict=False)
 def test_the_console_shows_a_safety_hold_and_resumes_after_the_reset(
     console_100hz: Any, server: Server, safe_reset: None
 ) -> None:
@@ -73,7 +78,7 @@ def test_the_console_shows_a_safety_hold_and_resumes_after_the_reset(
     server.request("POST", f"/api/sessions/{session['id']}/abort", {})
 
 
-@pytest.mark.xfail(reason="new browser test (issue 14 items 1, 3) that has not yet passed in CI: the console's hold/stall banners are not shown in time; the REST behaviour is covered by tests/server/api/test_safety_holds.py; see the closing note", strict=False)
+@pytest.mark.xfail(reason=NOT_YET, strict=False)
 def test_the_console_shows_a_stalled_loop(
     console_100hz: Any, server: Server, safe_reset: None
 ) -> None:
