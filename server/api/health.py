@@ -23,10 +23,14 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Request
+import numpy as np
+import orjson
+from fastapi import APIRouter, Query, Request, Response
 
 from server import __version__
 from server.api.auth import is_experimenter
+from server.api.deps import Experimenter, RuntimeDep
+from server.control import ticktrace as tt
 
 router = APIRouter(tags=["health"])
 
@@ -86,3 +90,41 @@ def health(request: Request) -> dict[str, Any]:
     identifier = getattr(request.app.state, "identifier", None)
     body["identification"] = identifier.status() if identifier is not None else None
     return body
+
+
+@router.get("/api/health/trace", summary="The loop's per-tick trace (experimenter only)")
+def loop_trace(
+    runtime: RuntimeDep,
+    _: Experimenter,
+    seconds: float = Query(60.0, gt=0, le=3600, description="the last seconds of ticks"),
+    since_tick: int = Query(0, ge=0, description="only ticks after this one"),
+) -> Response:
+    """Every tick the loop traced (server.control.ticktrace; the loop keeps the last
+    `LoopSpec.trace_s`): columns of numbers, `cause` as an index into `causes`, phases in us."""
+    rows = runtime.trace_rows()
+    rows = rows[rows[:, tt.C_TICK] > since_tick][-max(1, round(seconds * runtime.spec.rate_hz)) :]
+    durations = tt.phase_durations_us(rows)
+    t0 = runtime.t0_monotonic_s
+    data: dict[str, np.ndarray] = {
+        "tick": rows[:, tt.C_TICK].astype(np.int64),
+        "t_s": rows[:, tt.C_DEADLINE] - t0,
+        "woke_us": rows[:, tt.C_WOKE],
+        "lateness_us": rows[:, tt.C_LATE],
+        "missed": rows[:, tt.C_MISSED].astype(np.int64),
+        "cause": rows[:, tt.C_CAUSE].astype(np.int64),
+        "gc_us": rows[:, tt.C_GC],
+        **{f"{p}_us": durations[:, j] for j, p in enumerate(tt.PHASES)},
+    }
+    data = {k: np.ascontiguousarray(v) for k, v in data.items()}
+    late_us = runtime.trace.late_us if runtime.trace is not None else None
+    body = {
+        "rate_hz": runtime.spec.rate_hz,
+        "late_us": late_us,
+        "causes": list(tt.CAUSES),
+        "phases": list(tt.PHASES),
+        "n": int(rows.shape[0]),
+        "data": data,
+    }
+    return Response(
+        orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY), media_type="application/json"
+    )

@@ -33,6 +33,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivers.base import Board, ChannelReading, DriveCommand, DriveMode, Side
+from server.control import ticktrace as tt
+from server.control.ticktrace import TickTrace
 
 #: Columns of a published sample, in order. The first names are the simulator's CSV columns
 #: (docs/interfaces.md "Sample columns"); then what the loop adds: the command it sent (value in
@@ -284,6 +286,7 @@ class ControlLoop:
         supervisor: SupervisorLike,
         truth: Callable[[], tuple[float, float]] | None = None,
         rate_hz: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.boards = tuple(boards)
         self.controller = controller
@@ -308,6 +311,10 @@ class ControlLoop:
         self.ticks = 0
         #: The persistent-overrun rule, when the loop knows its rate (`rate_hz`).
         self.overrun = OverrunWatch(rate_hz) if rate_hz is not None else None
+        #: The per-tick trace whose current row the tick marks (server.control.ticktrace),
+        #: and the clock of those marks (the scheduler's).
+        self.trace: TickTrace | None = None
+        self.clock = clock
 
     def read(self, now_s: float) -> Mapping[Side, ChannelReading]:
         if len(self.boards) == 1:  # one two-sided board: its mapping as it is
@@ -323,18 +330,25 @@ class ControlLoop:
         `t_s` is the sample time published (seconds since the loop started). The row's
         `compute_us` slot is left 0 for the scheduler to fill once the tick has ended.
         """
+        marks = self.trace.row if self.trace is not None else tt.SCRATCH_ROW
+        clock = self.clock
         readings = self.read(now_s)
+        marks[tt.M_READ] = clock()
         sup = self.supervisor
         sup.check(now_s, readings)
         if self.overrun is not None and self.overrun.update(lateness_us):
             self._trip_overrun(now_s, lateness_us)
+        marks[tt.M_CHECK] = clock()
         master = readings[Side.MASTER]
         slave = readings[Side.SLAVE]
         cmd_m, cmd_s = self.controller.update(master, slave)
         if self.master_override is not None:
             cmd_m = self.master_override(master)
+        marks[tt.M_CONTROL] = clock()
         safe = sup.filter(now_s, readings, {Side.MASTER: cmd_m, Side.SLAVE: cmd_s})
+        marks[tt.M_FILTER] = clock()
         self.command(safe)
+        marks[tt.M_COMMAND] = clock()
         self.last_readings = readings
         self.ticks += 1
         out_m = safe.get(Side.MASTER)
@@ -436,6 +450,7 @@ def run_periodic(
     after_tick: Iterable[Callable[[float], None]] = (),
     max_ticks: int | None = None,
     t0: float | None = None,
+    trace: TickTrace | None = None,
 ) -> SchedulerCounters:
     """Call `tick(k, deadline_s, now_s, lateness_us)` on absolute deadlines until `should_stop()`.
 
@@ -443,6 +458,8 @@ def run_periodic(
     `after_tick(slack_s)` runs after the tick with the time left before the next deadline (for
     bookkeeping that must not eat into the next tick: stats snapshots, publishing). Returns the
     counters. `t0` (monotonic s) is the loop's zero; deadlines are `t0 + k / rate_hz`, k >= 1.
+    With a `trace`, every tick gets a row (server.control.ticktrace): when the sleep returned,
+    its lateness and its cause, the phases' marks; the row is finished after the hooks.
     """
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
@@ -457,17 +474,22 @@ def run_periodic(
         k += 1
         deadline = start + k * period_s
         remaining = deadline - clock()
+        woke: float | None = None
         if remaining > spin_s:
             sleep(remaining - spin_s)
+            woke = clock()
         now = clock()
         while now < deadline:
             now = clock()
         lateness_s = now - deadline
+        skipped = 0
         if lateness_s >= period_s:
             skipped = int(lateness_s // period_s)
             counters.missed_deadlines += skipped
             k += skipped  # the overrun deadlines are skipped, not run in a burst
         lateness_us = lateness_s * 1e6
+        if trace is not None:
+            trace.begin(counters.ticks + 1, deadline, woke, now, lateness_us, skipped)
         compute_us = tick(k, deadline, now, lateness_us)
         end = clock()
         if compute_us is None:
@@ -480,4 +502,6 @@ def run_periodic(
             stats.record(lateness_us, compute_us)
         for hook in hooks:
             hook(next_deadline - clock())
+        if trace is not None:
+            trace.end(clock())
     return counters

@@ -37,14 +37,17 @@ from typing import Any
 import orjson
 
 from drivers.base import Board, BoardError, Side
+from server.control import ticktrace as tt
 from server.control.errors import ControlError
 from server.control.loop import LatencyStats, SchedulerCounters, run_periodic
 from server.control.session import ControlSession
+from server.control.ticktrace import TickTrace
 from server.runtime import wire
 from server.runtime.commands import apply_command
 from server.runtime.cpu import CpuWindow
 from server.runtime.errors import BadArgument, CommandCrashed, CommandRefused
 from server.runtime.parts import LoopSpec, build_supervisor, resolve
+from server.runtime.tracefile import TraceFile
 
 #: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
 #: messages; a reply one per command) but bounded: a server that never drains cannot grow us.
@@ -183,11 +186,22 @@ class ControlRuntime:
         cpu_clock = time.thread_time if self.spec_thread else time.process_time
         self.cpu = CpuWindow(spec.stats_window_s, cpu=cpu_clock)
         self.counters = SchedulerCounters()
+        self.trace = self._make_trace()
+        self.loop.trace = self.trace
         per_batch = max(1, round(spec.publish_period_s * spec.rate_hz))
         self.packer = wire.BatchPacker(len(self.loop.columns), per_batch)
         self._compute_col = self.loop.columns.index("compute_us")
         self._contact_col = self.loop.columns.index("contact")
         self._built = True
+
+    def _make_trace(self) -> TickTrace:
+        spec = self.spec
+        capacity = max(1, round(spec.trace_s * spec.rate_hz))
+        late_us = spec.trace_late_us if spec.trace_late_us is not None else 1e5 / spec.rate_hz
+        if spec.trace_path:
+            f = TraceFile.create(spec.trace_path, capacity, spec.rate_hz, late_us)
+            return TickTrace(spec.rate_hz, f.ring, late_us=late_us, header=f.header)
+        return TickTrace(spec.rate_hz, capacity=capacity, late_us=late_us)
 
     def hello(self) -> None:
         self._state = self.session.supervisor.state.value
@@ -204,11 +218,14 @@ class ControlRuntime:
                 "control": self.session.control_state(),
                 "safety": self.session.safety(),
                 "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
+                "trace": {"path": self.spec.trace_path, "late_us": self.trace.late_us},
             },
         )
 
     def tick(self, k: int, deadline: float, now: float, lateness_us: float) -> None:
+        marks = self.trace.row
         self.poll_commands()
+        marks[tt.M_COMMANDS] = time.monotonic()
         try:
             row = self.loop.tick(now, now - self.t0, lateness_us)
         except Exception as exc:  # a board or controller failure: trip, go safe, keep measuring
@@ -237,6 +254,7 @@ class ControlRuntime:
             self.last_error = f"publish: {type(exc).__name__}: {exc}"
         finally:
             self._pending_replies.clear()
+            marks[tt.M_PUBLISH] = time.monotonic()
 
     def flush(self) -> None:
         n = self.packer.n
@@ -299,6 +317,7 @@ class ControlRuntime:
                 "dropped_samples": self.dropped_samples,
                 "queued_messages": len(self._outbox),
                 "dropped_messages": self.dropped_messages,
+                "trace": {"late_us": self.trace.late_us, "since_start": self.trace.counts()},
             },
             "links": {_board_name(b, i): _link_stats(b) for i, b in enumerate(self.boards)},
             "safety": self.session.safety(),
@@ -320,6 +339,7 @@ class ControlRuntime:
             except (BoardError, ControlError, OSError, ImportError, ValueError, TypeError) as exc:
                 self.send_json("hello", {"error": f"{type(exc).__name__}: {exc}"})
                 return 1
+            self.trace.install_gc()
             gc.collect()
             gc.freeze()  # the start-up heap is never scanned again (REFERENCES.md section 7)
             self.t0 = time.monotonic()
@@ -335,12 +355,15 @@ class ControlRuntime:
                 counters=self.counters,
                 after_tick=(self.after_tick,),
                 t0=self.t0,
+                trace=self.trace,
             )
             return 0
         finally:
             self._shutdown()
 
     def _shutdown(self) -> None:
+        if self._built:
+            self.trace.uninstall_gc()
         for board in self.boards:
             with contextlib.suppress(Exception):
                 board.safe_off()

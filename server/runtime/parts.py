@@ -39,6 +39,12 @@ class LoopSpec:
     publish_period_s: float = 0.005  # sample batches to the server this often
     stats_period_s: float = 0.25
     stats_window_s: float = 5.0
+    #: The tick trace's shared-memory file (server.runtime.tracefile; the server names it) and
+    #: how many seconds of ticks it keeps; a tick at least `trace_late_us` late gets a cause
+    #: (None: a tenth of the period).
+    trace_path: str | None = None
+    trace_s: float = 60.0
+    trace_late_us: float | None = None
     master_port: str | None = None
     slave_port: str | None = None
     baudrate: int | None = None

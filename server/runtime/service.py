@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import itertools
 import logging
 import socket
@@ -33,7 +34,8 @@ from typing import Any
 import numpy as np
 import orjson
 
-from server.runtime import wire
+from server.control import ticktrace as tt
+from server.runtime import tracefile, wire
 from server.runtime.errors import CommandRefused, LoopTimedOut, LoopUnavailable
 from server.runtime.fanout import Broadcaster
 from server.runtime.parts import LoopSpec
@@ -61,7 +63,11 @@ class Runtime:
     ) -> None:
         if runner not in ("process", "thread"):
             raise ValueError(f"runner must be 'process' or 'thread', got {runner!r}")
+        if spec.trace_path is None:  # the loop writes its tick trace there, we read it
+            spec = dataclasses.replace(spec, trace_path=tracefile.new_path())
         self.spec = spec
+        self.trace: tracefile.TraceFile | None = None
+        self._trace_summary: tuple[float, dict[str, Any]] = (0.0, {})
         self.runner = runner
         self.history_s = history_s
         self.ws_period_s = ws_period_s
@@ -130,6 +136,8 @@ class Runtime:
             await self._reap(2.0)
             raise LoopUnavailable(f"the control loop could not start: {hello.get('error', kind)}")
         self.hello = hello
+        with contextlib.suppress(OSError, ValueError):
+            self.trace = tracefile.TraceFile.open(str(self.spec.trace_path))
         self.columns = tuple(hello["columns"])
         self._tick_col = self.columns.index("tick") if "tick" in self.columns else -1
         ncols = len(self.columns)
@@ -283,6 +291,7 @@ class Runtime:
         loop["runner"] = self.runner
         loop["running"] = self.running
         loop["progress"] = self.progress.assess(time.monotonic())
+        loop["trace"] = {**(loop.get("trace") or {}), **self.trace_summary()}
         bc = self.broadcaster
         return {
             "mode": self.hello.get("mode", "sim" if self.spec.simulated else "hardware"),
@@ -306,6 +315,28 @@ class Runtime:
                 ],
             },
         }
+
+    def trace_rows(self) -> np.ndarray:
+        """The loop's tick trace as it is now (server.control.ticktrace.COLUMNS), oldest first;
+        read from shared memory: the loop is not asked."""
+        if self.trace is None:
+            return np.empty((0, tt.NCOLS))
+        return self.trace.rows()
+
+    def trace_summary(self, window_s: float = 5.0, max_age_s: float = 0.2) -> dict[str, Any]:
+        """The trace of the last `window_s`, summarized (ticktrace.summarize), at most every
+        `max_age_s` (a few ms of numpy on the server's side)."""
+        now = time.monotonic()
+        at, cached = self._trace_summary
+        if self.trace is None or now - at < max_age_s:
+            return cached
+        rows = self.trace.rows()[-max(1, round(window_s * self.spec.rate_hz)) :]
+        summary = {
+            "window_s": window_s,
+            **tt.summarize(rows, 1e6 / self.spec.rate_hz, self.trace.late_us),
+        }
+        self._trace_summary = (now, summary)
+        return summary
 
     # -- stop ------------------------------------------------------------------------------------
     async def stop(self, timeout_s: float = 3.0) -> None:
@@ -345,6 +376,7 @@ class Runtime:
                 proc.wait(1.0)
         if self._thread is not None:
             await asyncio.to_thread(self._thread.join, timeout_s)
+        tracefile.remove(self.spec.trace_path)  # our mapping stays readable
 
     @property
     def pid(self) -> int | None:
