@@ -14,6 +14,13 @@ The only differences are the clock and what is kept: tick k runs at t = k / rate
 late (the overrun rule sees lateness 0), and each sample also keeps the plant's ground truth.
 `coupling="none"` goes through the same loop (both drives off unless the supervisor acts).
 
+Two stations apart (issue 17): `link_delay_s` not None splits the coupling in a master and a slave
+half (remote.py) that see each other through a simulated link (delay.py: one-way delay, uniform
+jitter +-`link_jitter_s`, loss `link_loss`, each direction apart); `link_guard` adds the exergy
+passivity guard (passivity.py) on both halves. The seed's four schemes and `model-mediated`
+(remote.py) can be run so. Both halves still go through the one Supervisor, as each station's own
+supervisor would filter its side.
+
 Sample k is taken at t = k / rate_hz, before the tick's command reaches the plant; the CSV
 columns are `COLUMNS` (`i_*_a`: the current the tick's command drives, `SimBoard.drive_currents`).
 
@@ -34,9 +41,11 @@ import numpy as np
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS, Material
 from drivers.sim.plant import OUTPUTS, Plant, PlantConfig
+from server.control.delay import DelayedPair, LinkModel
 from server.control.errors import InvalidArgument
 from server.control.loop import Controller, ControlLoop, SupervisorLike
 from server.control.metrics import transparency
+from server.control.remote import REMOTE_COUPLINGS
 from server.control.rendering import MODEL_NAME as RENDERING_MODEL
 from server.control.rendering import ImpedanceRendering
 from server.control.schemes import COUPLING_CHOICES, make_controller
@@ -84,7 +93,11 @@ FLAGS: dict[str, str] = {
     "seed": "--seed",
     "material": "--material",
     "coupling": "--coupling",
+    "link_delay_s": "--link-delay",
+    "link_jitter_s": "--link-jitter",
+    "link_loss": "--link-loss",
 }
+MAX_LINK_DELAY_S = 5.0  # beyond what the issue asks (0.5 s); keeps the in-flight queue small
 MAX_STEPS = 4_000_000  # ~1 GB of samples at most
 
 
@@ -108,10 +121,36 @@ class Scenario:
     duration_s: float = 10.0
     rate_hz: float = 1000.0
     seed: int = 0
+    #: Two stations (module docstring): one-way delay s (None: one host, as before), jitter s,
+    #: loss probability, the exergy guard.
+    link_delay_s: float | None = None
+    link_jitter_s: float = 0.0
+    link_loss: float = 0.0
+    link_guard: bool = False
+
+    @property
+    def remote(self) -> bool:
+        return self.link_delay_s is not None
+
+    def link(self) -> LinkModel:
+        """The simulated link (the scenario's seed seeds it too)."""
+        return LinkModel(
+            delay_s=self.link_delay_s or 0.0,
+            jitter_s=self.link_jitter_s,
+            loss=self.link_loss,
+            seed=self.seed,
+        )
 
     def validate(self) -> None:
         """Raise ScenarioError naming the first bad value."""
-        if self.coupling not in COUPLING_CHOICES:
+        if self.remote:
+            if self.coupling not in REMOTE_COUPLINGS:
+                raise ScenarioError(
+                    f"--coupling {self.coupling!r} cannot run over a link; one of: "
+                    f"{', '.join(REMOTE_COUPLINGS)}"
+                )
+            self._validate_link()
+        elif self.coupling not in COUPLING_CHOICES:
             raise ScenarioError(
                 f"--coupling {self.coupling!r} is not one of: {', '.join(COUPLING_CHOICES)}"
             )
@@ -150,6 +189,16 @@ class Scenario:
                 )
         if self.seed < 0:
             raise ScenarioError(f"--seed {self.seed} must be >= 0")
+
+    def _validate_link(self) -> None:
+        for name in ("link_delay_s", "link_jitter_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0 <= value <= MAX_LINK_DELAY_S):
+                raise ScenarioError(
+                    f"{FLAGS[name]} {value:g} must be a time in 0..{MAX_LINK_DELAY_S:g} s"
+                )
+        if not (math.isfinite(self.link_loss) and 0 <= self.link_loss < 1):
+            raise ScenarioError(f"--link-loss {self.link_loss:g} must be a probability in [0, 1)")
 
     @property
     def steps(self) -> int:
@@ -304,6 +353,8 @@ def build_loop(
     The board is connected."""
     plant = Plant(s.plant_config(), seed=s.seed)
     board = SimBoard(plant, step_s=1.0 / s.rate_hz)
+    if controller is None and s.remote:
+        controller = DelayedPair(s.coupling, rate_hz=s.rate_hz, link=s.link(), guard=s.link_guard)
     if controller is None:
         controller = make_controller(s.coupling, rate_hz=s.rate_hz)
         if isinstance(controller, ImpedanceRendering) and s.coupling == RENDERING_MODEL:

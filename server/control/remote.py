@@ -48,6 +48,8 @@ from drivers.base import ChannelReading, DriveCommand, Side
 from drivers.sim.materials import MATERIALS
 from server.control.fourchannel import LOOPS
 from server.control.limits import NEUTRAL_MAX_C, NEUTRAL_MIN_C, check_neutral
+from server.control.passivity import ExergyGuard
+from server.control.pid import PID, PIDGains
 from server.control.rendering import NAME as RENDERING
 from server.control.rendering import ImpedanceRendering
 from server.control.schemes import COUPLINGS, CouplingController, GainsLike
@@ -66,6 +68,8 @@ FUTURE_TOLERANCE_S = 0.05
 #: Time constant with which the master blends a new object estimate into the model it renders, s:
 #: an estimate that jumps would step the rendered surface (and its feed-forward) otherwise.
 ESTIMATE_SMOOTHING_S = 0.1
+#: The guard's neutral regulation: the schemes' neutral gains (schemes.py _TEMP, 1 A/K, 1 A/(K s)).
+_GUARD_NEUTRAL = PIDGains(kp=1.0, ki=1.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +169,7 @@ class _Half:
         gains: GainsLike | None = None,
         neutral_c: float = 32.0,
         max_age_s: float = DEFAULT_MAX_AGE_S,
+        guard: bool = False,
     ) -> None:
         _check_coupling(coupling)
         if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -186,6 +191,11 @@ class _Half:
                 coupling, rate_hz=rate_hz, gains=gains, neutral_c=neutral_c
             )
         self.remote_ok = False  # did the last step have usable remote signals?
+        #: The exergy passivity guard (passivity.py), when on: its observer and, for its
+        #: controller, a neutral regulation kept tracked to the output (bumpless both ways).
+        self.guard = ExergyGuard(self.dt_s, self._neutral_c) if guard else None
+        lim = 2.5
+        self._neutral_pid = PID(_GUARD_NEUTRAL, self.dt_s, out_min=-lim, out_max=lim)
 
     @property
     def mode(self) -> str:
@@ -213,6 +223,33 @@ class _Half:
         """Back to neutral regulation from scratch (after a trip, a reconnection)."""
         self._core.reset()
         self.remote_ok = False
+        self._neutral_pid.reset()
+        if self.guard is not None:
+            self.guard.reset()
+
+    def _heat_in_w(self, local: ChannelReading) -> float:
+        """Heat into the teleoperator through this side's port, W (passivity.py)."""
+        return local.flux_w if self.side is Side.MASTER else -local.flux_w
+
+    def _guarded(
+        self, local: ChannelReading, remote: RemoteSignals | None, cmd: DriveCommand
+    ) -> DriveCommand:
+        """The passivity controller: blend `cmd` towards the neutral regulation by alpha."""
+        g = self.guard
+        if g is None:
+            return cmd
+        t = local.face_temp_c
+        g.observe(self._heat_in_w(local), t)
+        alpha = g.update(remote.exergy_in_j if remote is not None and self.remote_ok else 0.0)
+        i_n = -self._neutral_pid.update(self._neutral_c, t) if math.isfinite(t) else 0.0
+        if not cmd.enabled:
+            return cmd
+        if alpha >= 1.0 and math.isfinite(t):
+            # the coupling has the drive: keep the neutral regulation ready to take it over
+            # bumplessly (tracking every tick would freeze its integrator: pid.py `track`)
+            self._neutral_pid.track(-cmd.value, self._neutral_c, t)
+            return cmd
+        return DriveCommand.current(alpha * cmd.value + (1.0 - alpha) * i_n)
 
     def signals(self, local: ChannelReading, now_s: float) -> RemoteSignals:
         """What this side sends the other for this tick, stamped `now_s` (sender's clock)."""
@@ -222,6 +259,7 @@ class _Half:
             flux_w=local.flux_w,
             contact=bool(local.contact),
             material=None,
+            exergy_in_j=self.guard.exergy_in_j if self.guard is not None else 0.0,
         )
 
 
@@ -259,7 +297,7 @@ class MasterCoupling(_Half):
         else:
             slave = _reading(Side.SLAVE, now_s, remote.temp_c, remote.flux_w, remote.contact)
         cmd_m, _ = self._core.update(local, slave)
-        return cmd_m
+        return self._guarded(local, remote, cmd_m)
 
     def _take_estimate(self, remote: RemoteSignals) -> bool:
         """Blend the remote object estimate into the rendered model; False if there is none."""
@@ -276,7 +314,7 @@ class MasterCoupling(_Half):
             ot, oe = self._object
             self._object = (ot + a * (t0 - ot), oe + a * (log_e - oe))
         ot, oe = self._object
-        self._core.set_object(ot, math.exp(oe))
+        self._core.set_object(ot, min(hi, max(lo, math.exp(oe))))
         return True
 
     @property
@@ -313,7 +351,7 @@ class SlaveCoupling(_Half):
                 t_m = min(NEUTRAL_MAX_C, max(NEUTRAL_MIN_C, t_m))
             master = _reading(Side.MASTER, now_s, t_m, remote.flux_w, False)
         _, cmd_s = self._core.update(master, local)
-        return cmd_s
+        return self._guarded(local, remote, cmd_s)
 
     def signals(self, local: ChannelReading, now_s: float) -> RemoteSignals:
         base = super().signals(local, now_s)
@@ -331,6 +369,7 @@ class SlaveCoupling(_Half):
             material=nearest_material(est.effusivity),
             object_temp_c=est.temp0_c,
             effusivity=est.effusivity,
+            exergy_in_j=base.exergy_in_j,
         )
 
 
