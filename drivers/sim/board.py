@@ -21,7 +21,7 @@ Imports drivers only.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 from drivers.base import (
     BoardInfo,
@@ -36,6 +36,7 @@ from drivers.base import (
 )
 from drivers.sim.materials import MATERIALS, Material, get_material
 from drivers.sim.plant import Plant, PlantConfig
+from drivers.sim.prepare import Preparer
 
 #: Catch-up beyond this many internal steps in one read uses coarse steps (a paused host).
 _MAX_FINE_STEPS = 200_000
@@ -103,6 +104,7 @@ class SimBoard:
         self._changed()
         self._seq = 0
         self._stats = LinkStats()
+        self._preparer: Preparer | None = None
 
     # -- Board interface --------------------------------------------------------------------
     @property
@@ -128,6 +130,9 @@ class SimBoard:
         if self._t0 is None:
             self._t0 = now_s - self.plant.time_s
             self._last_command_s = self.plant.time_s
+        if self._preparer is not None and self._preparer.pending:
+            for key, lay, discs in self._preparer.collect():
+                self.plant.install(key, lay, discs, self.step_s)
         self.advance_to(now_s - self._t0)
         plant = self.plant
         dm, pm, fm, ds, ps, fs, vm, vs, switch = plant.sense_values()
@@ -187,6 +192,8 @@ class SimBoard:
 
     def close(self) -> None:
         self.safe_off()
+        if self._preparer is not None:
+            self._preparer.close()
         self._connected = False
         self._stats.connected = False
 
@@ -194,6 +201,34 @@ class SimBoard:
         return self._stats
 
     # -- simulation controls ------------------------------------------------------------------
+    def prepare(self, materials: Iterable[Material | str]) -> int:
+        """Announce objects a later `touch` will use: their matrices are computed in a worker
+        process (drivers/sim/prepare.py) and adopted at a later `read`, so that touch does not
+        compute inside a real-time tick. Returns how many were new (queued); never blocks on
+        the computation. Unknown names raise KeyError (nothing queued)."""
+        mats = [get_material(m) if isinstance(m, str) else m for m in materials]
+        new = [m for m in mats if not self.plant.knows(m, self.step_s)]
+        if new and self._preparer is None:
+            self._preparer = Preparer(self.plant.config, self.step_s)
+        queued = 0
+        for mat in new:
+            assert self._preparer is not None
+            queued += self._preparer.submit(mat)
+        return queued
+
+    def start_preparer(self) -> None:
+        """Start the preparation worker now (in the background) instead of at the first
+        `prepare`: a served simulator does, so a session's first objects find it up."""
+        if self._preparer is None:
+            self._preparer = Preparer(self.plant.config, self.step_s)
+        self._preparer.start()
+
+    @property
+    def preparer(self) -> Preparer | None:
+        """The preparation worker, once an object was announced (its counters: `prepared`,
+        `failures`, `pending`)."""
+        return self._preparer
+
     def touch(self, material: Material | str, object_temp_c: float) -> None:
         """The slave touches a fresh object (a catalogue name or a Material) at a temperature."""
         mat = get_material(material) if isinstance(material, str) else material

@@ -79,6 +79,11 @@ def _shared_caches(config: PlantConfig) -> _Caches:
     return caches
 
 
+def _material_key(material: Material) -> tuple[str, float, float]:
+    """What the caches know an object by: its name and the two properties conduction uses."""
+    return (material.name, material.effusivity, material.diffusivity)
+
+
 class Plant:
     """Both sides of the teleoperator; see the module docstring. Not thread-safe.
 
@@ -96,6 +101,9 @@ class Plant:
         self._contact_changed_s = -1e9
         self._material = self.config.material
         self._layouts, self._disc = _shared_caches(self.config)
+        #: discretisations this plant computed itself (not found in the caches): each is an
+        #: `expm`, 1-80 ms, that a real-time tick should never pay (drivers/sim/prepare.py)
+        self.discretizations = 0
         cfg = self.config
         self._set_material(self._material)
         lay = self._lay
@@ -117,7 +125,7 @@ class Plant:
     # -- structure -------------------------------------------------------------------------
     def _layout_for(self, material: Material) -> _Layout:
         """The network of the plant touching `material` (built once per material, cached)."""
-        key = (material.name, material.effusivity, material.diffusivity)
+        key = _material_key(material)
         lay = self._layouts.get(key)
         if lay is None:
             for contact in (False, True):
@@ -155,10 +163,31 @@ class Plant:
             for contact in (False, True):
                 self._disc_for(lay, contact, dt_s)
 
+    def knows(self, material: Material, dt_s: float) -> bool:
+        """Whether touching `material` and stepping by `dt_s` needs no computation."""
+        lay = self._layouts.get(_material_key(material))
+        return lay is not None and all((id(lay), c, dt_s) in self._disc for c in (False, True))
+
+    def install(
+        self,
+        key: tuple[str, float, float],
+        lay: _Layout,
+        discs: dict[bool, FloatArray],
+        dt_s: float,
+    ) -> None:
+        """Adopt a layout and its discretisations computed elsewhere (drivers/sim/prepare.py,
+        from this very config); a layout already built here is kept, with its matrices."""
+        if key in self._layouts:
+            return
+        self._layouts[key] = lay
+        for contact, m in discs.items():
+            self._disc[(id(lay), contact, dt_s)] = m
+
     def _disc_for(self, lay: _Layout, contact: bool, dt_s: float) -> FloatArray:
         key = (id(lay), contact, dt_s)
         m = self._disc.get(key)
         if m is None:
+            self.discretizations += 1
             phi, gamma = discretize(lay.a[contact], lay.b[contact], dt_s)
             m = np.ascontiguousarray(np.hstack([phi, gamma]))
             # Entries below 1e-30 are physically nothing, but their products with the state can

@@ -27,7 +27,7 @@ from typing import Any
 
 from drivers.base import Board
 from drivers.sim.board import SimBoard
-from drivers.sim.materials import Material, get_material
+from drivers.sim.materials import MATERIALS, Material, get_material
 from drivers.sim.plant import OUTPUTS
 from server.control.errors import InvalidArgument, NotSupported
 from server.control.events import Cause
@@ -244,6 +244,16 @@ class ControlSession:
             raise InvalidArgument(str(exc), "object_temp_c") from exc
         self._on_event("touch", material=material.name, object_temp_c=object_temp_c)
         return material.name
+
+    def prepare(self, materials: list[Material | str]) -> int:
+        """Announce objects later `touch`es will use, so their plant matrices are computed in
+        the simulator's worker process, not inside a tick (drivers/sim/prepare.py). Returns how
+        many were queued; NotSupported on hardware; nothing queued on an unknown name."""
+        board = self._sim_board()
+        for material in materials:
+            if isinstance(material, str) and material not in MATERIALS:
+                raise InvalidArgument(f"unknown material {material!r}", "materials")
+        return board.prepare(materials)
 
     def release(self) -> None:
         """The simulated slave lets go of its object. NotSupported on hardware."""

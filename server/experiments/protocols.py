@@ -123,6 +123,20 @@ class ExperimentProtocol:
     def block_names(self) -> list[str]:
         return [b.name for b, _ in self._blocks]
 
+    def upcoming_stimuli(self) -> list[AnyStimulus]:
+        """The stimuli of the current block's trials still to come (and a reference), distinct,
+        for the station to prepare ahead (server.experiments.station `prepare`). An adaptive
+        procedure's next levels are not known yet: only its reference is listed."""
+        seen: dict[str, AnyStimulus] = {}
+        specs = list(self._queue)
+        stimuli = [x for spec in specs for x in spec.stimuli]
+        reference = getattr(self.definition, "reference", None)
+        if reference is not None:
+            stimuli.append(reference)
+        for stimulus in stimuli:
+            seen.setdefault(repr(stimulus), stimulus)
+        return list(seen.values())
+
     def next_stimulus(self) -> PlannedTrial | None:
         if self._outstanding is not None or self._finished:
             return None

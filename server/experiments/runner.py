@@ -120,6 +120,7 @@ class SessionRunner:
                 row.state = SessionState.RUNNING.value
                 row.started_at = self._wall(now)
                 db.add(self._event("action", "start", now))
+            await self.station.prepare(self.protocol.upcoming_stimuli())
             self._task = asyncio.create_task(self._ticker(), name=f"session-{self.session_id}")
             await self._guarded(self._next_trial())
 
@@ -340,6 +341,9 @@ class SessionRunner:
                     await self._end_session(SessionState.COMPLETE, "protocol finished")
                 return
             plan, repeat_of = next_plan, None
+        # this trial's objects (a staircase's new level) and the block's still to come: a
+        # simulator computes their physics now, off the tick, not at the touch (cheap if known)
+        await self.station.prepare([*plan.stimuli, *self.protocol.upcoming_stimuli()])
         coupling = plan.coupling or self.default_coupling
         if plan.ramp is None and coupling != self._coupling:
             try:

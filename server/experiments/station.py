@@ -10,6 +10,7 @@ temperature of the object a trial presents.
 
 Runtime commands used (docs/interfaces.md, "Experiment station"):
     touch {material: name | {name, conductivity, density, specific_heat}, object_temp_c}
+    prepare {materials: [material, ...]}      (the next trials' objects; simulator only)
     release {}
     set_control {coupling}
     display_setpoint {temp_c: float | null}   (null hands the display back to the coupling)
@@ -45,6 +46,12 @@ class Station(Protocol):
         ...
 
     async def withdraw(self) -> None: ...
+    async def prepare(self, stimuli: list[Any]) -> None:
+        """Objects the next trials will present, so the station can get ready for them
+        ahead (the simulator computes their physics off the real-time tick). Never raises:
+        a station that cannot prepare presents them all the same."""
+        ...
+
     async def declare_object_temperature(self, temp_c: float | None) -> None:
         """The next object's temperature (C) for the identifier's T0 prior, or None (unknown).
         Never raises: identification is optional."""
@@ -127,6 +134,15 @@ class RuntimeStation:
 
     async def withdraw(self) -> None:
         await self._command("release")
+
+    async def prepare(self, stimuli: list[Any]) -> None:
+        materials = [material_payload(s) for s in stimuli if isinstance(s, VirtualStimulus)]
+        if not materials:
+            return
+        try:
+            await self.runtime.command("prepare", timeout_s=self.timeout_s, materials=materials)
+        except Exception as exc:  # hardware (not supported), a busy loop: touch computes then
+            log.info("prepare %d objects: %s", len(materials), exc)
 
     async def declare_object_temperature(self, temp_c: float | None) -> None:
         if self.identifier is None:  # identification is off

@@ -129,6 +129,21 @@ def _touch(session: ControlSession, args: dict[str, Any]) -> Reply:
     return {"material": name, "object_temp_c": temp_c}
 
 
+#: The most objects one `prepare` may announce (a protocol's distinct objects are 2-20).
+MAX_PREPARE = 64
+
+
+def _prepare(session: ControlSession, args: dict[str, Any]) -> Reply:
+    _only(args, "materials")
+    materials = args.get("materials")
+    if not isinstance(materials, list) or len(materials) > MAX_PREPARE:
+        raise InvalidArgument(
+            f"materials must be a list of at most {MAX_PREPARE} objects", "materials"
+        )
+    parsed = [_material(m) for m in materials]
+    return {"queued": session.prepare(parsed)}
+
+
 def _release(session: ControlSession, args: dict[str, Any]) -> Reply:
     _only(args)
     session.release()
@@ -152,6 +167,7 @@ COMMANDS: dict[str, Op] = {
     "set_control": _set_control,
     "set_limits": _set_limits,
     "touch": _touch,
+    "prepare": _prepare,
     "release": _release,
     "display_setpoint": _display_setpoint,
 }

@@ -85,7 +85,11 @@ def build_boards(spec: LoopSpec) -> Sequence[Board]:
         from drivers.sim.board import SimBoard
         from drivers.sim.plant import Plant, PlantConfig
 
-        return [SimBoard(Plant(PlantConfig(), seed=spec.seed))]
+        board = SimBoard(Plant(PlantConfig(), seed=spec.seed))
+        # the worker that computes a new virtual object's physics off the tick starts now
+        # (~1.5 s, in the background), so a session's first objects find it ready
+        board.start_preparer()
+        return [board]
     from drivers.serial_board import SerialBoard
 
     kwargs: dict[str, Any] = {}

@@ -65,7 +65,8 @@ def _observer(server: Server, session_id: int, code: str) -> None:
             {"prompt_id": msg["prompt_id"], "answer": answer, "reaction_time_s": 0.5},
             auth=False,
         )
-    raise AssertionError("the session did not finish in time")
+    live = server.request("GET", f"/api/sessions/{session_id}/live")
+    raise AssertionError(f"the session did not finish in time: {live}\n{server.log()}")
 
 
 def test_report_of_a_constant_stimuli_session(console_100hz: Any, server: Server) -> None:

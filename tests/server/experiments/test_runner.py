@@ -80,6 +80,10 @@ class StubStation:
         self.timeout_on: str | None = None
         self.safety: dict[str, Any] = {"state": "ok", "estop": False, "faults": []}
         self.progress: dict[str, Any] = {"state": "ok", "reasons": []}
+        self.prepared: list[list[Any]] = []  # each `prepare` call's stimuli (not in `calls`)
+
+    async def prepare(self, stimuli: list[Any]) -> None:
+        self.prepared.append(list(stimuli))
 
     async def _do(self, op: str, arg: Any = None) -> None:
         self.calls.append((op, arg))
@@ -248,6 +252,26 @@ def test_virtual_skip_repeat_pause_abort(tmp_path: Path) -> None:
         assert ("safe", None) in station.calls
         with pytest.raises(Conflict):
             await runner.abort()
+
+    asyncio.run(scenario())
+
+
+def test_the_start_announces_the_blocks_objects_before_the_first_touch(tmp_path: Path) -> None:
+    """The station gets every distinct object of the block before anything is presented, so
+    the simulator computes their physics off the real-time tick (drivers/sim/prepare.py)."""
+
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        _factory, runner = setup(tmp_path, VIRT, station, clock)
+        await runner.start()
+        assert len(station.prepared) == 2  # the session's start, then the first trial's
+        announced = station.prepared[0]
+        # four trials of two objects: both objects, once each (the first trial's own among them)
+        assert len(announced) == 2
+        assert {(s.material, s.effusivity) for s in announced} == {("copper", None), (None, 500.0)}
+        assert runner.machine is not None
+        assert runner.machine.plan.stimuli[0] in announced
+        await runner.close()
 
     asyncio.run(scenario())
 
