@@ -34,10 +34,19 @@ and sends E_in. A side may deliver at most what the other side has received, as 
 
 So the teleoperator (controllers + link) never delivers more exergy than its environments gave it,
 whatever the delay: it is passive with respect to Ex, and a growing oscillation, which needs ever
-more exergy, cannot build up. When W falls below `band_j` the passivity controller blends the
-coupling's command towards the side's neutral regulation (the dead state T0 = the neutral
-temperature, where the port's exergy flow is zero): alpha = clip(W / band_j, 0, 1),
-command = alpha coupling + (1 - alpha) neutral.
+more exergy, cannot build up. When W falls below `band_j` the passivity controller scales the
+side's current by alpha = clip(W / band_j, 0, 1): at alpha = 0 the Peltier carries no current
+and is a passive conductor between the face and its heat sink (the thermal counterpart of the
+TDPA's added damping: the side stops actuating instead of dissipating).
+
+The dead state T0 is the room (ambient) temperature, 25 C by default (the simulator's ambient;
+set it to the lab's): the textbook dead state is the surroundings, and an object lying in the
+room is at it, so it holds no exergy - it is a passive element with zero initial storage and can
+only absorb exergy. The finger (~34 C) holds exergy and gives it. A transparent teleoperator
+passes the finger's exergy to the object; a delayed one that pushes more into the object than the
+finger gave, or shows the finger a colder surface than anything in the room could (flux-
+temperature's 19 C on a 22 C block), is caught. (With T0 at the 32 C neutral temperature every
+cool object would be an endless exergy source and the budget would never bind.)
 
 Ports, with drivers/base.py's signs: master: heat *into* the teleoperator from the finger = phi_m
 at the display face T_m; slave: from the object = -phi_s at the robot face T_s.
@@ -50,6 +59,9 @@ from __future__ import annotations
 import math
 
 KELVIN = 273.15
+#: The dead state, deg C: the room's temperature (module docstring; drivers/sim PlantConfig's
+#: ambient 25 C).
+DEFAULT_DEAD_C = 25.0
 #: Exergy a side may deliver before the other side's budget arrives, J. One round trip of the
 #: largest delay at a typical contact exergy rate (~5-30 mW: 1-3 W at 3-10 K off a 305 K dead
 #: state).

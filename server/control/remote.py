@@ -48,8 +48,7 @@ from drivers.base import ChannelReading, DriveCommand, Side
 from drivers.sim.materials import MATERIALS
 from server.control.fourchannel import LOOPS
 from server.control.limits import NEUTRAL_MAX_C, NEUTRAL_MIN_C, check_neutral
-from server.control.passivity import ExergyGuard
-from server.control.pid import PID, PIDGains
+from server.control.passivity import DEFAULT_DEAD_C, ExergyGuard
 from server.control.rendering import NAME as RENDERING
 from server.control.rendering import ImpedanceRendering
 from server.control.schemes import COUPLINGS, CouplingController, GainsLike
@@ -68,8 +67,6 @@ FUTURE_TOLERANCE_S = 0.05
 #: Time constant with which the master blends a new object estimate into the model it renders, s:
 #: an estimate that jumps would step the rendered surface (and its feed-forward) otherwise.
 ESTIMATE_SMOOTHING_S = 0.1
-#: The guard's neutral regulation: the schemes' neutral gains (schemes.py _TEMP, 1 A/K, 1 A/(K s)).
-_GUARD_NEUTRAL = PIDGains(kp=1.0, ki=1.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -170,6 +167,7 @@ class _Half:
         neutral_c: float = 32.0,
         max_age_s: float = DEFAULT_MAX_AGE_S,
         guard: bool = False,
+        dead_c: float = DEFAULT_DEAD_C,
     ) -> None:
         _check_coupling(coupling)
         if not (math.isfinite(rate_hz) and rate_hz > 0):
@@ -191,11 +189,8 @@ class _Half:
                 coupling, rate_hz=rate_hz, gains=gains, neutral_c=neutral_c
             )
         self.remote_ok = False  # did the last step have usable remote signals?
-        #: The exergy passivity guard (passivity.py), when on: its observer and, for its
-        #: controller, a neutral regulation kept tracked to the output (bumpless both ways).
-        self.guard = ExergyGuard(self.dt_s, self._neutral_c) if guard else None
-        lim = 2.5
-        self._neutral_pid = PID(_GUARD_NEUTRAL, self.dt_s, out_min=-lim, out_max=lim)
+        #: The exergy passivity guard (passivity.py) when on, against the dead state `dead_c`.
+        self.guard = ExergyGuard(self.dt_s, dead_c) if guard else None
 
     @property
     def mode(self) -> str:
@@ -223,7 +218,6 @@ class _Half:
         """Back to neutral regulation from scratch (after a trip, a reconnection)."""
         self._core.reset()
         self.remote_ok = False
-        self._neutral_pid.reset()
         if self.guard is not None:
             self.guard.reset()
 
@@ -234,22 +228,15 @@ class _Half:
     def _guarded(
         self, local: ChannelReading, remote: RemoteSignals | None, cmd: DriveCommand
     ) -> DriveCommand:
-        """The passivity controller: blend `cmd` towards the neutral regulation by alpha."""
+        """The passivity controller: scale the current by alpha (0 A: a passive Peltier)."""
         g = self.guard
         if g is None:
             return cmd
-        t = local.face_temp_c
-        g.observe(self._heat_in_w(local), t)
+        g.observe(self._heat_in_w(local), local.face_temp_c)
         alpha = g.update(remote.exergy_in_j if remote is not None and self.remote_ok else 0.0)
-        i_n = -self._neutral_pid.update(self._neutral_c, t) if math.isfinite(t) else 0.0
-        if not cmd.enabled:
+        if alpha >= 1.0 or not cmd.enabled:
             return cmd
-        if alpha >= 1.0 and math.isfinite(t):
-            # the coupling has the drive: keep the neutral regulation ready to take it over
-            # bumplessly (tracking every tick would freeze its integrator: pid.py `track`)
-            self._neutral_pid.track(-cmd.value, self._neutral_c, t)
-            return cmd
-        return DriveCommand.current(alpha * cmd.value + (1.0 - alpha) * i_n)
+        return DriveCommand.current(alpha * cmd.value)
 
     def signals(self, local: ChannelReading, now_s: float) -> RemoteSignals:
         """What this side sends the other for this tick, stamped `now_s` (sender's clock)."""

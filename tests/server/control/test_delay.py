@@ -133,9 +133,10 @@ def test_guard_fades_the_coupling_out_once_it_delivered_more_than_it_was_given()
         ExergyGuard(DT, 32.0, band_j=0.0)
 
 
-def test_guarded_half_blends_towards_neutral_when_out_of_budget() -> None:
-    """A master on the lumped plant whose slave never reports exergy received: with the guard
-    the display is held near neutral instead of following the slave to 24 C."""
+def test_guarded_half_stops_actuating_when_out_of_budget() -> None:
+    """A master on the lumped plant told to follow a 19 C slave (below the 25 C room: a surface
+    no passive object in the room shows) whose slave never reports exergy received: with the
+    guard the display stops short of it (its current fades to 0 A) and never gets near 19 C."""
     from server.control.remote import MasterCoupling
 
     results = {}
@@ -144,14 +145,16 @@ def test_guarded_half_blends_towards_neutral_when_out_of_budget() -> None:
         master = MasterCoupling("temperature-temperature", rate_hz=RATE_HZ, guard=guard)
         for k in range(int(10 * RATE_HZ)):
             m, _ = plant.sense()
-            remote = RemoteSignals(k * DT, 24.0, 1.0, True, None, exergy_in_j=0.0)
+            remote = RemoteSignals(k * DT, 19.0, 1.0, True, None, exergy_in_j=0.0)
             cmd = master.step(m, remote, k * DT)
             plant.command(cmd, DriveCommand.off())
             plant.step(DT)
         results[guard] = plant.sense()[0].face_temp_c
         assert master.side is Side.MASTER
-    assert results[False] == pytest.approx(24.0, abs=0.5)
-    assert results[True] > 30.0
+        if guard:
+            assert master.guard is not None and master.guard.engaged_s > 5.0
+    assert results[False] == pytest.approx(19.0, abs=0.5)
+    assert results[True] > 23.0
 
 
 def test_scenario_link_fields_are_validated() -> None:
