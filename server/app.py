@@ -49,6 +49,7 @@ ROUTERS: tuple[str, ...] = (
     "server.api.experiments",
     "server.api.subject",
     "server.api.pages",
+    "server.api.link",
 )
 
 
@@ -68,9 +69,55 @@ def loop_spec(settings: Settings, **overrides: Any) -> LoopSpec:
         neutral_c=settings.neutral_c,
         limits=limits,
     )
+    if settings.role != "one-host":
+        _station_spec(spec, settings)
     for key, value in overrides.items():
         setattr(spec, key, value)
     return spec
+
+
+def _station_spec(spec: LoopSpec, settings: Settings) -> None:
+    """One station of two (docs/remote.md): its own side's board, the peer's side fed by the
+    link (server/remote/board.py). The supervisor's staleness limit for a reading that does not
+    change becomes the link's watchdog (a network signal arrives every ~5 ms with jitter, not
+    every tick); the local serial driver still flags its own readings stale after 50 ms."""
+    import os
+    import secrets
+
+    from server.remote.board import FEED_ENV
+
+    spec.boards_factory = f"server.remote.board:build_{settings.role}_station"
+    spec.limits.setdefault("stale_s", max(0.05, settings.link_watchdog_s))
+    # the feed's name reaches the control process through its environment (one per station)
+    os.environ.setdefault(FEED_ENV, f"{os.getpid()}-{secrets.token_hex(6)}")
+
+
+def _attach_link(runtime: Runtime, settings: Settings, spec: LoopSpec, identifier: Any) -> Any:
+    """The station's link (server/remote/station.py), subscribed to the loop; None on one host."""
+    if settings.role == "one-host":
+        return None
+    import os
+
+    from server.remote.board import FEED_ENV
+    from server.remote.station import LinkStation
+
+    def material() -> str | None:
+        last = identifier.last_event if identifier is not None else None
+        best = last.get("best") if isinstance(last, dict) else None
+        return str(best) if best is not None else None
+
+    assert settings.link_token is not None  # Settings refuses a station without one
+    station = LinkStation(
+        runtime,
+        settings.role,
+        settings.link_token.get_secret_value(),
+        os.environ[FEED_ENV],
+        watchdog_s=settings.link_watchdog_s,
+        material=material,
+    )
+    runtime.sample_listeners.append(station.on_samples)
+    runtime.event_listeners.append(station.on_event)
+    return station
 
 
 def _fallback_safe_off(spec: LoopSpec) -> None:
@@ -148,6 +195,8 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
         engine: Any = None
         recorder: Any = None
         identifier: Any = None
+        link: Any = None
+        dialer: asyncio.Task[None] | None = None
         runtime = Runtime(
             spec,
             runner=settings.loop_runner,
@@ -175,10 +224,26 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             app.state.recorder = recorder
             identifier = _attach_identifier(runtime, settings)
             app.state.identifier = identifier
+            link = _attach_link(runtime, settings, spec, identifier)
+            app.state.link = link
+            if link is not None and settings.role == "master":
+                from server.remote.client import dial_forever
+
+                assert settings.link_token is not None and settings.slave_url is not None
+                dialer = asyncio.create_task(
+                    dial_forever(link, settings.slave_url, settings.link_token.get_secret_value())
+                )
             yield
         finally:
             app.state.runtime = None
             app.state.identifier = None
+            app.state.link = None
+            if dialer is not None:
+                dialer.cancel()
+                with contextlib.suppress(BaseException):
+                    await dialer
+            if link is not None:
+                await link.close()
             try:
                 await runtime.stop()
             finally:
@@ -205,6 +270,7 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
     app.state.runtime = None
     app.state.recorder = None
     app.state.identifier = None
+    app.state.link = None  # server.remote.station.LinkStation on a master or slave station
     app.state.engine = None
     app.state.session_factory = None
     app.state.experiments = None

@@ -26,6 +26,7 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("board_emulator", "serve the board protocol on pseudo-terminals, backed by the simulator"),
     ("board_check", "conformance test of a board against docs/protocol.md, over its port"),
     ("db", "manage the database schema (Alembic migrations)"),
+    ("relay", "relay a master-slave link with delay, jitter, loss and reordering"),
 )
 
 

@@ -13,6 +13,10 @@ setting can never loosen a limit past what the supervisor accepts.
     TELETHERM_COUPLING=none TELETHERM_NEUTRAL_C=32
     TELETHERM_LIMITS='{"display_max_c": 42}'     (start-up safety limits, JSON)
     TELETHERM_STATION=default                    (whose identification calibration to load/save)
+    TELETHERM_ROLE=one-host|master|slave          (two stations: docs/remote.md)
+    TELETHERM_SLAVE_URL=http://slave:8000         (the master's peer)
+    TELETHERM_LINK_TOKEN=...                      (the link's shared token, >= 16 chars)
+    TELETHERM_LINK_WATCHDOG_S=0.3                 (no message this long: link lost, drives off)
 """
 
 from __future__ import annotations
@@ -51,6 +55,12 @@ class Settings(BaseSettings):
         default="default",
         description="station name: its calibration is <data_dir>/identification/<station>.json",
     )
+
+    # two stations (server/remote, docs/remote.md): one-host is the seed's single board
+    role: Literal["one-host", "master", "slave"] = "one-host"
+    slave_url: str | None = None
+    link_token: SecretStr | None = None
+    link_watchdog_s: float = Field(default=0.3, ge=0.05, le=5.0)
 
     # safety start-up settings
     coupling: str = "none"
@@ -122,6 +132,21 @@ class Settings(BaseSettings):
             )
         return self
 
+    @model_validator(mode="after")
+    def _role_complete(self) -> Settings:
+        if self.role == "one-host":
+            return self
+        if self.link_token is None or len(self.link_token.get_secret_value()) < 16:
+            raise ValueError(
+                f"role {self.role} needs a link token of at least 16 characters "
+                "(TELETHERM_LINK_TOKEN, the same on both stations)"
+            )
+        if self.role == "master" and not self.slave_url:
+            raise ValueError("role master needs the slave's URL (--slave URL)")
+        if self.role == "slave" and self.slave_url:
+            raise ValueError("--slave is the master's flag; a slave station is dialled")
+        return self
+
     @property
     def simulated(self) -> bool:
         return self.master_port is None and self.slave_port is None
@@ -138,6 +163,7 @@ class Settings(BaseSettings):
         """A validated copy with some values replaced (the CLI's flags over the environment)."""
         data = self.model_dump()
         data.update({k: v for k, v in overrides.items() if v is not None})
-        if isinstance(data.get("token"), SecretStr):
-            data["token"] = data["token"].get_secret_value()
+        for key in ("token", "link_token"):
+            if isinstance(data.get(key), SecretStr):
+                data[key] = data[key].get_secret_value()
         return Settings(**data)

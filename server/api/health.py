@@ -16,7 +16,9 @@ Blindness (issue 14 item 5): without the experimenter's credentials the answer c
 status, the mode, the loop's timing and the safety state only — nothing about the stimulus (no
 setpoints, temperatures, gains, limits, faults' details, recordings or telemetry clients), since
 a subject's device on the station's network can reach this route. With the token or the login
-cookie it carries everything (`control`, `links`, `safety.faults`, `telemetry`, `recording`).
+cookie it carries everything (`control`, `links`, `safety.faults`, `telemetry`, `recording`,
+`link`: a two-station link's delay, jitter, loss, clock offset and the peer's safety state,
+server/remote/station.py; without credentials only its role and state).
 """
 
 from __future__ import annotations
@@ -81,6 +83,7 @@ def health(request: Request) -> dict[str, Any]:
                 k: v for k, v in (body.get("loop") or {}).items() if k not in PRIVATE_LOOP_KEYS
             },
             "safety": {"state": safety.get("state"), "estop": bool(safety.get("estop"))},
+            "link": _public_link(request.app.state.link),
         }
     body["status"] = state
     body["reasons"] = reasons
@@ -89,7 +92,16 @@ def health(request: Request) -> dict[str, Any]:
     # The identifier's worker: backlog, holes, abandoned contacts, decision latency (subscriber).
     identifier = getattr(request.app.state, "identifier", None)
     body["identification"] = identifier.status() if identifier is not None else None
+    link = request.app.state.link
+    body["link"] = link.status() if link is not None else None
     return body
+
+
+def _public_link(link: Any) -> dict[str, Any] | None:
+    """A station's link without credentials: its role and state only (None on one host)."""
+    if link is None:
+        return None
+    return {"role": link.role, "state": link.state}
 
 
 @router.get("/api/health/trace", summary="The loop's per-tick trace (experimenter only)")

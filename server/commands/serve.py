@@ -3,6 +3,8 @@
     teletherm serve                                   simulator, ./data, http://127.0.0.1:8000
     teletherm serve --master-port /dev/ttyUSB0 --slave-port /dev/ttyUSB1
     teletherm serve --master-port /dev/pts/5          one two-channel board (or the emulator)
+    teletherm serve --role slave --port 8001          the robot finger's station (docs/remote.md)
+    teletherm serve --role master --slave http://slave:8001   the display's station
 
 Every flag has a `TELETHERM_*` variable (server/settings.py); a flag wins over the variable.
 Prints the console's login URL (with the experimenter token) once the server is up. Ctrl-C
@@ -32,6 +34,19 @@ def register(sub: Any) -> None:
     parser.add_argument("--port", type=int, help="TCP port (default 8000)")
     parser.add_argument("--db", metavar="URL", help="SQLAlchemy URL (default SQLite in data dir)")
     parser.add_argument("--data-dir", metavar="DIR", help="data directory (default ./data)")
+    parser.add_argument(
+        "--role",
+        choices=("one-host", "master", "slave"),
+        help="one-host (default: both sides here), or one station of two (docs/remote.md); "
+        "a station needs TELETHERM_LINK_TOKEN, the same on both",
+    )
+    parser.add_argument("--slave", metavar="URL", help="the slave station's URL (role master)")
+    parser.add_argument(
+        "--link-watchdog",
+        type=float,
+        metavar="S",
+        help="no message from the peer this long: link lost, both drives off (default 0.3)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -51,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
             port=args.port,
             db=args.db,
             data_dir=args.data_dir,
+            role=args.role,
+            slave_url=args.slave,
+            link_watchdog_s=args.link_watchdog,
         )
     except ValidationError as exc:
         problems = "; ".join(
@@ -169,6 +187,8 @@ def serve(settings: Any) -> int:
     server = _server_class()(config)
     url = login_url(settings.host, settings.port, app.state.token)
     mode = "simulator" if settings.simulated else "boards"
+    if settings.role != "one-host":
+        mode += f", {settings.role} station"
 
     original_startup = server.startup
 

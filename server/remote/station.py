@@ -1,0 +1,477 @@
+"""One station's end of the link: the session with its peer, its watchdog, and what it reports.
+
+`LinkStation` is attached to the station's `Runtime` (server/app.py): it hears every sample
+batch (and sends its own side's latest signals as `sig`, one per batch, ~200 Hz), every loop
+event (forwarding the experimenter's e-stop, reset, coupling and the simulated object to the
+slave), and runs one `serve(peer)` at a time — the slave for a master that dialled in
+(server/api/link.py), the master for the connection it dialled (server/remote/client.py).
+
+In a session, both ends run the same four tasks: receive (decode, count, act), ping (the clock
+exchange every `ping_period_s`), status (safety state and identified material), and the
+watchdog. The peer's `sig` goes, mapped onto the local loop's clock with the estimated offset,
+into the control process (server/remote/feed.py), where `RemoteSideBoard` is the peer's side.
+
+Link loss (no message for `watchdog_s`, or the connection ends): the state becomes `lost`, the
+station latches its own e-stop ("link lost: ..."), and the loss is kept in `status()` with the
+times it took (`detected_after_s`: last message to detection; `drive_off_after_s`: last message
+to the loop's first safe tick, from the loop's own event times). The control process does not
+wait for this: its remote board goes stale after the same time and the supervisor trips on its
+own. A new connection carries signals again, but the drives stay off until the experimenter
+resets (the master's reset is forwarded to the slave): reconnection never resumes by itself.
+
+Clocks: a station's clock is its loop's sample time (`time.monotonic() - runtime.t0_monotonic_s`),
+so the offset maps the peer's sample times onto the local samples' axis directly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from server.remote import messages
+from server.remote.clock import ClockEstimator
+from server.remote.feed import FeedSample, FeedSender
+from server.remote.quality import LinkQuality
+from server.remote.transport import Peer, PeerClosed
+
+log = logging.getLogger("teletherm.link")
+
+#: Each station's own side in the sample row: (temp, plate, flux, current, voltage, contact).
+SIDE_COLUMNS: dict[str, tuple[str | None, ...]] = {
+    # the finger's presence on the display is no sample column: the master sends no contact
+    "master": (
+        "T_display_c",
+        "T_display_plate_c",
+        "phi_master_w",
+        "i_master_a",
+        "v_master_v",
+        None,
+    ),
+    "slave": ("T_robot_c", "T_robot_plate_c", "phi_slave_w", "i_slave_a", "v_slave_v", "contact"),
+}
+#: What each role acts on from its peer (anything else is counted as refused, never applied).
+ACCEPTS = {
+    "master": frozenset({"sig", "ping", "pong", "status", "estop"}),
+    "slave": frozenset(
+        {"sig", "ping", "pong", "status", "estop", "reset", "control", "touch", "release"}
+    ),
+}
+#: The reason prefix of an e-stop applied for the peer (never echoed back).
+PEER_PREFIX = "peer: "
+LOST_PREFIX = "link lost: "
+
+
+class LinkBusy(Exception):
+    """A second peer while one session runs (the slave serves one master at a time)."""
+
+
+class LinkStation:
+    """The link of one station (`role` "master" or "slave") to its peer."""
+
+    def __init__(
+        self,
+        runtime: Any,
+        role: str,
+        token: str,
+        feed: str,
+        *,
+        watchdog_s: float = 0.3,
+        ping_period_s: float = 0.2,
+        status_period_s: float = 0.25,
+        material: Callable[[], str | None] = lambda: None,
+    ) -> None:
+        if role not in SIDE_COLUMNS:
+            raise ValueError(f"role must be master or slave, got {role!r}")
+        self.runtime = runtime
+        self.role = role
+        self._token = token.encode()
+        self.watchdog_s = float(watchdog_s)
+        self.ping_period_s = ping_period_s
+        self.status_period_s = status_period_s
+        self.material = material
+        self.feed = FeedSender(feed)
+        self.state = "connecting" if role == "master" else "waiting"
+        self.peer: Peer | None = None
+        self.peer_name = ""
+        self.sessions = 0
+        self.refused = 0  # handshakes refused (bad token, busy)
+        self.connect_errors = 0  # the master's failed dials
+        self.last_connect_error = ""
+        self.bad_messages = 0
+        self.ignored = 0  # well-formed messages this role does not act on
+        self.stale_sigs = 0  # sig older than the one already used (reordered on the way)
+        self.unsynced_sigs = 0  # sig before the first clock exchange (no offset yet)
+        self.sent = 0
+        self.clock_est = ClockEstimator()
+        self.quality = LinkQuality()
+        self.last_rx_s = math.nan
+        self.last_sig_seq = -1
+        self.peer_status: dict[str, Any] = {}
+        self.peer_signal: dict[str, Any] | None = None  # the latest, on the local clock
+        self.last_loss: dict[str, Any] | None = None
+        self.losses = 0
+        self.peer_samples: deque[tuple[float, float, float, bool]] = deque(maxlen=12_000)
+        self._seq = 0
+        self._latest: np.ndarray | None = None
+        self._sig_ready = asyncio.Event()
+        self._send_lock = asyncio.Lock()
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self._safe_times: deque[float] = deque(maxlen=64)  # loop times of trips / e-stops
+        self._cols: tuple[int | None, ...] = ()
+        self.closing = False
+
+    # -- clock ---------------------------------------------------------------------------------
+    def clock(self) -> float:
+        """This station's clock: its loop's sample time, s."""
+        return time.monotonic() - float(self.runtime.t0_monotonic_s)
+
+    def check_token(self, token: str | None) -> bool:
+        ok = token is not None and hmac.compare_digest(token.encode(), self._token)
+        if not ok:
+            self.refused += 1
+        return ok
+
+    # -- runtime listeners (on the event loop, must not block) --------------------------------
+    def on_samples(self, rows: np.ndarray) -> None:
+        if len(rows):
+            self._latest = rows[-1]
+            self._sig_ready.set()
+
+    def on_event(self, msg: dict[str, Any]) -> None:
+        name = msg.get("event")
+        if name == "safety" and msg.get("kind") in ("trip", "estop"):
+            t = msg.get("time_s")
+            if isinstance(t, float | int):
+                self._safe_times.append(float(t) - float(self.runtime.t0_monotonic_s))
+        if name == "estop":
+            self._safe_times.append(float(msg.get("t_s", self.clock())))
+        if self.peer is None or self.state != "up":
+            return
+        if name == "estop":
+            reason = str(msg.get("reason", ""))
+            if not reason.startswith((PEER_PREFIX, LOST_PREFIX)):
+                self._spawn(self._send("estop", reason=reason[:400]))
+        if self.role != "master":
+            return
+        if name == "reset":
+            self._spawn(self._send("reset"))
+        elif name == "mode":
+            self._spawn(
+                self._send(
+                    "control",
+                    coupling=msg.get("coupling"),
+                    gains=msg.get("gains"),
+                    neutral_c=msg.get("neutral_c"),
+                )
+            )
+        elif name == "touch":
+            self._spawn(
+                self._send(
+                    "touch",
+                    material=str(msg.get("material")),
+                    object_temp_c=float(msg.get("object_temp_c", math.nan)),
+                )
+            )
+        elif name == "release":
+            self._spawn(self._send("release"))
+
+    # -- a session -----------------------------------------------------------------------------
+    async def serve(self, peer: Peer, name: str = "") -> str:
+        """Run one session with `peer` until it is lost; returns why it ended."""
+        if self.peer is not None:
+            self.refused += 1
+            raise LinkBusy("a peer is already connected")
+        self.peer = peer
+        self.peer_name = name
+        self.sessions += 1
+        self.state = "up"
+        self.clock_est = ClockEstimator()
+        self.quality = LinkQuality()
+        self.last_sig_seq = -1
+        self.last_rx_s = self.clock()
+        log.info("link up with %s (session %d)", name or "peer", self.sessions)
+        tasks = [
+            asyncio.create_task(self._receive(peer)),
+            asyncio.create_task(self._pinger()),
+            asyncio.create_task(self._signals()),
+            asyncio.create_task(self._status()),
+            asyncio.create_task(self._watchdog()),
+        ]
+        reason = "ended"
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                exc = task.exception()
+                reason = str(exc) or type(exc).__name__ if exc is not None else str(task.result())
+                break
+        finally:
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(BaseException):
+                    await task
+            self.peer = None
+            if not self.closing:
+                await self._lost(reason)
+            await peer.close(1011 if not self.closing else 1001, reason[:100])
+        return reason
+
+    async def _lost(self, reason: str) -> None:
+        t = self.clock()
+        self.state = "lost"
+        self.losses += 1
+        safety = (self.runtime.status().get("safety") or {}) if self.runtime else {}
+        self.last_loss = {
+            "t_s": t,
+            "reason": reason,
+            "last_rx_t_s": self.last_rx_s,
+            "detected_after_s": t - self.last_rx_s,
+            "safety_at_detection": safety.get("state"),
+        }
+        log.warning("link lost (%s): e-stop", reason)
+        with contextlib.suppress(Exception):
+            self.runtime.publish_event({"event": "link", "state": "lost", "reason": reason})
+        try:
+            await self.runtime.command("estop", reason=f"{LOST_PREFIX}{reason}"[:400])
+        except Exception as exc:  # the loop's own stale trip still holds the drive off
+            log.error("could not e-stop on link loss: %s", exc)
+
+    async def _send(self, kind: str, **fields: Any) -> None:
+        peer = self.peer
+        if peer is None:
+            return
+        self._seq += 1
+        data = messages.encode(kind, self._seq, **fields)
+        async with self._send_lock:
+            await peer.send(data)
+        self.sent += 1
+
+    async def _receive(self, peer: Peer) -> str:
+        while True:
+            try:
+                data = await peer.recv()
+            except PeerClosed as exc:
+                return f"connection closed: {exc}"
+            t = self.clock()
+            try:
+                msg = messages.decode(data)
+            except messages.MessageError:
+                self.bad_messages += 1
+                continue
+            self.last_rx_s = t
+            self.quality.seen(msg["seq"])
+            await self._handle(msg, t)
+
+    async def _handle(self, msg: dict[str, Any], t: float) -> None:
+        kind = msg["type"]
+        if kind not in ACCEPTS[self.role]:
+            self.ignored += 1
+            return
+        if kind == "sig":
+            self._on_sig(msg, t)
+        elif kind == "ping":
+            await self._send("pong", t1=msg["t1"], t2=t, t3=self.clock())
+        elif kind == "pong":
+            self.clock_est.add(msg["t1"], msg["t2"], msg["t3"], t)
+        elif kind == "status":
+            self.peer_status = {k: msg[k] for k in ("safety", "material", "role")}
+        elif kind == "estop":
+            self._spawn(self._command("estop", reason=f"{PEER_PREFIX}{msg['reason']}"[:400]))
+        elif kind == "reset":
+            self._spawn(self._command("reset"))
+        elif kind == "control":
+            args = {k: msg[k] for k in ("coupling", "gains", "neutral_c") if msg.get(k) is not None}
+            args.pop("gains", None)  # the gains in force on the master are the master's own
+            if args:
+                self._spawn(self._command("set_control", **args))
+        elif kind == "touch":
+            args = {"material": msg["material"], "object_temp_c": msg["object_temp_c"]}
+            self._spawn(self._command("touch", **args))
+        elif kind == "release":
+            self._spawn(self._command("release"))
+
+    def _on_sig(self, msg: dict[str, Any], t: float) -> None:
+        if msg["seq"] <= self.last_sig_seq:
+            self.stale_sigs += 1
+            return
+        self.last_sig_seq = msg["seq"]
+        offset = self.clock_est.offset_s
+        self.quality.transit(t, msg["t_s"], offset)
+        if not math.isfinite(offset):
+            self.unsynced_sigs += 1
+            return
+        t_local = msg["t_s"] - offset
+        self.peer_signal = {
+            "t_s": t_local,
+            "temp_c": msg["temp_c"],
+            "flux_w": msg["flux_w"],
+            "contact": msg["contact"],
+        }
+        self.peer_samples.append((t_local, msg["temp_c"], msg["flux_w"], msg["contact"]))
+        self.feed.send(
+            FeedSample(
+                t_local + float(self.runtime.t0_monotonic_s),
+                msg["temp_c"],
+                msg["plate_c"],
+                msg["flux_w"],
+                msg["current_a"],
+                msg["voltage_v"],
+                msg["contact"],
+                msg["faults"],
+                msg["seq"],
+            )
+        )
+
+    async def _command(self, op: str, **args: Any) -> None:
+        try:
+            await self.runtime.command(op, **args)
+        except Exception as exc:
+            log.warning("the peer's %s was not applied: %s", op, exc)
+
+    async def _pinger(self) -> str:
+        while True:
+            await self._send("ping", t1=self.clock())
+            await asyncio.sleep(self.ping_period_s)
+
+    async def _status(self) -> str:
+        while True:
+            safety = (self.runtime.status().get("safety") or {}) if self.runtime else {}
+            await self._send(
+                "status",
+                safety={"state": safety.get("state"), "estop": bool(safety.get("estop"))},
+                material=self.material(),
+                role=self.role,
+            )
+            await asyncio.sleep(self.status_period_s)
+
+    async def _signals(self) -> str:
+        cols = self._columns()
+        while True:
+            await self._sig_ready.wait()
+            self._sig_ready.clear()
+            row = self._latest
+            if row is None:
+                continue
+            values = [float(row[i]) if i is not None else 0.0 for i in cols]
+            if not all(math.isfinite(v) for v in values):
+                continue  # never send what the peer would refuse; its watchdog judges silence
+            temp, plate, flux, cur, volt, contact = values
+            await self._send(
+                "sig",
+                t_s=float(row[self._t_col]),
+                temp_c=temp,
+                plate_c=plate,
+                flux_w=flux,
+                current_a=cur,
+                voltage_v=volt,
+                contact=contact != 0.0,
+                faults=0,
+            )
+
+    def _columns(self) -> tuple[int | None, ...]:
+        columns = list(self.runtime.columns)
+        self._t_col = columns.index("t_s")
+        return tuple(
+            columns.index(name) if name is not None else None for name in SIDE_COLUMNS[self.role]
+        )
+
+    async def _watchdog(self) -> str:
+        period = min(0.02, self.watchdog_s / 5.0)
+        while True:
+            await asyncio.sleep(period)
+            age = self.clock() - self.last_rx_s
+            if age > self.watchdog_s:
+                return f"no message from the peer for {age:.3f} s (watchdog {self.watchdog_s:g} s)"
+
+    def _spawn(self, coro: Any) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def close(self) -> None:
+        self.closing = True
+        peer = self.peer
+        if peer is not None:
+            await peer.close(1001, "station stopping")
+        for task in list(self._tasks):
+            task.cancel()
+        self.feed.close()
+
+    # -- what health shows -------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """The link's figures for /api/health (non-finite numbers as null)."""
+        return _finite_or_none(self._status_raw())
+
+    def _status_raw(self) -> dict[str, Any]:
+        est = self.clock_est
+        q = self.quality
+        best = est.best()
+        rtts = est.rtt_stats()
+        loss = dict(self.last_loss) if self.last_loss is not None else None
+        if loss is not None:
+            after = [t for t in self._safe_times if t >= loss["last_rx_t_s"]]
+            if after:
+                loss["drive_off_t_s"] = min(after)
+                loss["drive_off_after_s"] = min(after) - loss["last_rx_t_s"]
+            else:
+                loss["drive_off_t_s"] = None
+                loss["drive_off_after_s"] = None
+        return {
+            "role": self.role,
+            "state": self.state,
+            "peer": self.peer_name,
+            "watchdog_s": self.watchdog_s,
+            "t0_monotonic_s": float(self.runtime.t0_monotonic_s),
+            "sessions": self.sessions,
+            "losses": self.losses,
+            "last_rx_age_s": self.clock() - self.last_rx_s if self.peer is not None else None,
+            "clock": {
+                "offset_s": est.offset_s,
+                "error_bound_s": est.error_bound_s,
+                "rtt_s": est.rtt_s,
+                "rtt_min_s": rtts["min"],
+                "rtt_p50_s": rtts["p50"],
+                "rtt_max_s": rtts["max"],
+                "exchanges": est.count,
+                "rejected": est.rejected,
+                "best_at_s": best.t4_s if best is not None else None,
+            },
+            "delay_s": q.delay_s,
+            "delay": q.delay_stats(),
+            "jitter_s": q.jitter_s,
+            "loss_fraction": q.loss_fraction,
+            "received": q.as_dict(),
+            "sent": self.sent,
+            "stale_sigs": self.stale_sigs,
+            "unsynced_sigs": self.unsynced_sigs,
+            "bad_messages": self.bad_messages,
+            "ignored": self.ignored,
+            "refused": self.refused,
+            "connect_errors": self.connect_errors,
+            "last_connect_error": self.last_connect_error,
+            "feed": {"sent": self.feed.sent, "dropped": self.feed.dropped},
+            "peer_safety": self.peer_status.get("safety"),
+            "peer_material": self.peer_status.get("material"),
+            "peer_signal": self.peer_signal,
+            "last_loss": loss,
+        }
+
+
+def _finite_or_none(value: Any) -> Any:
+    """JSON has no NaN: non-finite floats become None, recursively."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value

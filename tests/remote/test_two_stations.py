@@ -1,0 +1,157 @@
+"""Two real `teletherm serve` stations on loopback, through a relay adding 50 ms one way.
+
+The figures are judged by the stations' own clocks and events: the clock offset against the
+truth on one host (both loops' t0 are on the same CLOCK_MONOTONIC), the link-loss times from
+the last message received to the loop's first safe tick (the supervisor's own event time).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from tests.remote.stations import LINK_TOKEN, WATCHDOG_S, RelayProcess, station
+from tests.support.server import ServerProcess
+from tests.support.tiers import tier
+from tests.support.wait import wait_until
+
+DELAY_MS = 50.0
+JITTER_MS = 5.0
+
+
+class Pair:
+    def __init__(self, slave: ServerProcess, relay: RelayProcess, master: ServerProcess) -> None:
+        self.slave, self.relay, self.master = slave, relay, master
+
+    def links(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        return self.master.health()["link"], self.slave.health()["link"]
+
+    def reset_both(self) -> None:
+        """The experimenter's reset on the master (forwarded to the slave) until both run."""
+
+        def ok() -> bool:
+            m, s = self.master.health(), self.slave.health()
+            if m["safety"]["state"] == "ok" and s["safety"]["state"] == "ok":
+                return True
+            self.master.call("POST", "/api/control/reset")
+            return False
+
+        wait_until(ok, what="both stations reset", interval_s=0.5, timeout_s=180.0)
+
+
+@pytest.fixture(scope="module")
+@tier("process")
+def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
+    root = tmp_path_factory.mktemp("stations")
+    slave = station(root / "slave", "slave")
+    relay: RelayProcess | None = None
+    master: ServerProcess | None = None
+    try:
+        slave.start()
+        relay = RelayProcess(
+            slave.base, ("--delay-ms", str(DELAY_MS), "--jitter-ms", str(JITTER_MS))
+        ).start()
+        master = station(root / "master", "master", "--slave", relay.base).start()
+        yield Pair(slave, relay, master)
+    finally:
+        for proc in (master, relay, slave):
+            if proc is not None:
+                proc.kill()
+
+
+def up(link: dict[str, Any]) -> bool:
+    return link["state"] == "up" and link["clock"]["exchanges"] >= 10 and link["delay_s"]
+
+
+def test_an_unauthenticated_peer_is_refused(pair: Pair) -> None:
+    url = pair.slave.ws + "/ws/link"
+    before = pair.slave.health()["link"]["refused"]
+    for headers in ({}, {"Authorization": "Bearer not-the-link-token-at-all"}):
+        with pytest.raises(InvalidStatus) as info:
+            connect(url, additional_headers=headers, open_timeout=30).close()
+        assert info.value.response.status_code == 403
+    assert pair.slave.health()["link"]["refused"] >= before + 2
+    # the experimenter's token is not the link's: a console login cannot drive the robot
+    with pytest.raises(InvalidStatus):
+        connect(url, additional_headers=pair.slave.auth, open_timeout=30).close()
+    # and a one-host station (or the master) has no link endpoint to dial
+    with pytest.raises(InvalidStatus):
+        connect(pair.master.ws + "/ws/link", additional_headers={
+            "Authorization": f"Bearer {LINK_TOKEN}"}, open_timeout=30).close()  # fmt: skip
+
+
+def test_link_up_with_its_figures_in_health(pair: Pair) -> None:
+    def both_up() -> tuple[dict[str, Any], dict[str, Any]] | None:
+        links = pair.links()
+        return links if up(links[0]) and up(links[1]) else None
+
+    m, s = wait_until(both_up, what="the link up on both stations with clock figures")
+    assert m["role"] == "master" and s["role"] == "slave"
+    true_offset = m["t0_monotonic_s"] - s["t0_monotonic_s"]  # slave clock - master clock
+    for link, truth in ((m, true_offset), (s, -true_offset)):
+        clock = link["clock"]
+        err = abs(clock["offset_s"] - truth)
+        assert err <= clock["error_bound_s"] + 1e-3, (err, clock)
+        # the relay adds DELAY_MS each way: the round trip cannot be shorter than that
+        assert clock["rtt_min_s"] >= 2 * (DELAY_MS - JITTER_MS) / 1000.0 - 1e-3, clock
+        assert link["delay"]["p50"] >= (DELAY_MS - JITTER_MS) / 1000.0 - 1e-3, link["delay"]
+        assert link["jitter_s"] is not None and link["loss_fraction"] == 0.0
+        assert link["peer_safety"]["state"] in ("ok", "tripped", "estop")
+    pair.reset_both()
+    assert pair.master.health()["link"]["peer_safety"]["state"] in ("ok", "tripped")
+
+
+def test_pulling_the_link_mid_contact_puts_both_drives_off(pair: Pair) -> None:
+    pair.reset_both()
+    pair.master.call("PUT", "/api/control/coupling", {"coupling": "temperature-temperature"})
+    pair.master.call("POST", "/api/sim/touch", {"material": "aluminum", "object_temp_c": 25.0})
+    wait_until(  # the slave touches (forwarded), the master sees its contact through the link
+        lambda: (pair.master.health()["link"]["peer_signal"] or {}).get("contact"),
+        what="the slave's contact, seen on the master",
+    )
+    assert pair.slave.get("/api/control")["coupling"] == "temperature-temperature"
+    assert pair.slave.health()["safety"]["state"] == "ok"
+    losses = [link["losses"] for link in pair.links()]
+
+    pair.relay.pull()
+    try:
+
+        def both_lost() -> tuple[dict[str, Any], dict[str, Any]] | None:
+            links = pair.links()
+            done = all(
+                link["losses"] > n and (link["last_loss"] or {}).get("drive_off_after_s")
+                for link, n in zip(links, losses, strict=True)
+            )
+            return links if done else None
+
+        m, s = wait_until(both_lost, what="both stations report the link lost, drive off")
+        for link, proc in ((m, pair.master), (s, pair.slave)):
+            loss = link["last_loss"]
+            # from the last message heard to the loop's first safe tick, on its own clock
+            assert loss["drive_off_after_s"] <= WATCHDOG_S + 0.1, loss
+            assert proc.health()["safety"]["state"] in ("tripped", "estop")
+    finally:
+        pair.relay.restore()
+    # the link comes back by itself, but the drives stay off until the experimenter resets
+    wait_until(lambda: all(up(link) for link in pair.links()), what="the link up again")
+    for proc in (pair.master, pair.slave):
+        assert proc.health()["safety"]["state"] in ("tripped", "estop")
+    pair.reset_both()
+
+
+def test_a_station_without_a_link_token_does_not_start(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "server", "serve", "--role", "slave", "--data-dir",
+         str(tmp_path / "d"), "--port", "0"],
+        capture_output=True, text=True, timeout=120,
+        env={k: v for k, v in __import__("os").environ.items() if k != "TELETHERM_LINK_TOKEN"},
+    )  # fmt: skip
+    assert done.returncode == 2 and "link token" in done.stderr, done.stderr

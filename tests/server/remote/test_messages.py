@@ -1,0 +1,52 @@
+"""The link's codec: what a station sends decodes to the same fields; anything else is refused."""
+
+from __future__ import annotations
+
+import math
+
+import orjson
+import pytest
+
+from server.remote import messages
+from server.remote.messages import MessageError, decode, encode
+
+
+def test_a_signal_round_trips() -> None:
+    data = encode(
+        "sig", 7, t_s=1.5, temp_c=31.2, plate_c=30.0, flux_w=-0.4, current_a=0.2,
+        voltage_v=0.5, contact=True, faults=0,
+    )  # fmt: skip
+    msg = decode(data)
+    assert msg["type"] == "sig" and msg["seq"] == 7 and msg["contact"] is True
+    assert msg["temp_c"] == 31.2
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        b"not json",
+        b"[1, 2]",
+        b'{"type": "drive", "seq": 1}',  # no such message: a peer cannot invent a command
+        b'{"type": "ping", "seq": -1, "t1": 0}',
+        b'{"type": "ping", "seq": 1}',
+        b'{"type": "ping", "seq": 1, "t1": true}',  # a bool is no time
+        b'{"type": "ping", "seq": 1, "t1": "0"}',
+        b'{"type": "touch", "seq": 1, "material": "wood", "object_temp_c": null}',
+    ],
+)
+def test_malformed_messages_are_refused(raw: bytes) -> None:
+    with pytest.raises(MessageError):
+        decode(raw)
+
+
+def test_non_finite_numbers_are_refused() -> None:
+    with pytest.raises(ValueError):
+        encode("ping", 1, t1=math.nan)
+    with pytest.raises(MessageError):
+        decode(b'{"type": "ping", "seq": 1, "t1": Infinity}')
+
+
+def test_oversized_messages_are_refused() -> None:
+    big = orjson.dumps({"type": "estop", "seq": 1, "reason": "x" * messages.MAX_BYTES})
+    with pytest.raises(MessageError, match="exceeds"):
+        decode(big)
