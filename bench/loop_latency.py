@@ -67,7 +67,20 @@ DESIGNS: dict[str, dict[str, str]] = {
         "TELETHERM_SPIN_US": "50",
     },
     "thread": {"TELETHERM_LOOP_RUNNER": "thread", "TELETHERM_REALTIME": "false"},
+    # each of issue 18's remedies taken away in turn, and all of them (the loop before it)
+    "process-nopin": {"TELETHERM_LOOP_RUNNER": "process", "TELETHERM_LOOP_CPU": "none"},
+    "process-loopcpu": {"TELETHERM_LOOP_RUNNER": "process", "TELETHERM_LOOP_CPU": "1"},
+    "process-nolock": {"TELETHERM_LOOP_RUNNER": "process", "TELETHERM_MLOCK": "false"},
+    "process-spin200": {"TELETHERM_LOOP_RUNNER": "process", "TELETHERM_SPIN_ADAPT": "false"},
+    "process-before": {
+        "TELETHERM_LOOP_RUNNER": "process",
+        "TELETHERM_LOOP_CPU": "none",
+        "TELETHERM_MLOCK": "false",
+        "TELETHERM_SPIN_ADAPT": "false",
+    },
 }
+for _env in DESIGNS.values():
+    _env.setdefault("TELETHERM_REALTIME", "true")
 LOOP_RT_PRIORITY = 50  # server.runtime.parts.LoopSpec.rt_priority
 
 PROTOCOL = {
@@ -143,12 +156,21 @@ async def stuck_client(url: str, seconds: float) -> None:
         await asyncio.sleep(seconds)
 
 
-async def clients(server: Server, seconds: float, n: int, stuck: int) -> list[dict[str, Any]]:
+async def clients(
+    server: Server, seconds: float, n: int, stuck: int
+) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Run the clients; the health snapshot taken exactly `seconds` after they started (the
+    window's end, whatever the clients still do), and the readers' results."""
     url = server.ws()  # the default history, as the console connects
     readers = [ws_client(url, seconds) for _ in range(n)]
     stalled = [stuck_client(url, seconds) for _ in range(stuck)]
-    results = await asyncio.gather(*readers, *stalled)
-    return [r for r in results if r is not None]
+
+    async def window_end() -> dict[str, Any]:
+        await asyncio.sleep(seconds)
+        return await asyncio.to_thread(server.health)
+
+    h1, *results = await asyncio.gather(window_end(), *readers, *stalled)
+    return h1, [r for r in results if r is not None]
 
 
 def trial_with_recording(server: Server) -> tuple[int, int]:
@@ -250,9 +272,8 @@ def run_once(design: str, args: argparse.Namespace) -> dict[str, Any]:
         prio = args.cyclictest_priority if policy == "SCHED_FIFO" else None
         cyc = start_cyclictest(args.seconds, prio)
         t0 = time.monotonic()
-        results = asyncio.run(clients(server, args.seconds, args.clients, args.stuck))
+        h1, results = asyncio.run(clients(server, args.seconds, args.clients, args.stuck))
         elapsed = time.monotonic() - t0
-        h1 = server.health()
         export_out, _ = export.communicate(timeout=120)
         cyc_res = cyclictest_result(cyc) if cyc is not None else None
         first, last = int(h0["loop"]["ticks"]), int(h1["loop"]["ticks"])
@@ -283,6 +304,10 @@ def run_once(design: str, args: argparse.Namespace) -> dict[str, Any]:
         "cyc": cyc_res,
         "trace": trace,
         "loop_dropped": h1["loop"].get("dropped_samples", 0) - h0["loop"].get("dropped_samples", 0),
+        "realtime": h1["loop"].get("realtime") or {},
+        "server_cpus": h1["loop"].get("server_cpus"),
+        "spin_us": h1["loop"].get("spin_us"),
+        "faults": (h1["loop"].get("minor_faults") or 0) - (h0["loop"].get("minor_faults") or 0),
     }
 
 
@@ -315,6 +340,14 @@ def show(r: dict[str, Any]) -> None:
         f"({r['export_mb']:.0f} MB CSV); recorded ticks {r['recorded_ticks']} of {r['ticks']}, "
         f"lost loop->server {r['loop_dropped']}"
         + (f"; cyclictest >= 1 ms late: {cyc['late_1ms']:.0f}" if cyc else ""),
+        flush=True,
+    )
+    rt = r["realtime"]
+    print(
+        f"    loop: {rt.get('policy')} {rt.get('priority')} on CPUs {rt.get('cpus')}, server on "
+        f"{r['server_cpus'] or 'any'}, locked {rt.get('locked_kb', 0) / 1024:.0f} MiB, spin "
+        f"{r['spin_us'] or 0:.0f} us, page faults in the window {r['faults']}"
+        + (f"; warnings {rt['warnings']}" if rt.get("warnings") else ""),
         flush=True,
     )
 

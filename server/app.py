@@ -60,6 +60,9 @@ def loop_spec(settings: Settings, **overrides: Any) -> LoopSpec:
     spec = LoopSpec(
         rate_hz=settings.rate,
         spin_us=settings.spin_us,
+        spin_adapt=settings.spin_adapt,
+        cpu=settings.loop_cpu,
+        mlock=settings.mlock,
         realtime=settings.realtime,
         master_port=settings.master_port,
         slave_port=settings.slave_port,

@@ -71,6 +71,9 @@ class Settings(BaseSettings):
     loop_runner: Literal["process", "thread"] = "process"
     realtime: bool = True
     spin_us: float = Field(default=200.0, ge=0.0, le=2000.0)
+    spin_adapt: bool = True  # the spin from the measured wake-ups, at most spin_us
+    loop_cpu: str = Field(default="auto", pattern=r"^(auto|none|\d+)$")
+    mlock: bool = True
     ws_batch_ms: float = Field(default=20.0, ge=1.0, le=1000.0)
     ws_queue_frames: int = Field(default=100, ge=2, le=10_000)
     history_s: float = Field(default=60.0, ge=0.0, le=600.0)

@@ -180,9 +180,8 @@ class LatencyStats:
         m = min(self.n, self.window_n)
         if m == 0:
             return _NAN3
-        w = values[:m]
-        p50, p99 = np.percentile(w, [50.0, 99.0])
-        return Percentiles(float(p50), float(p99), float(w.max()))
+        p50, p99 = _percentiles(values[:m], (50.0, 99.0))
+        return Percentiles(p50, p99, float(values[:m].max()))
 
     def _since_start(self, hist: np.ndarray, max_us: float) -> Percentiles:
         if self.n == 0:
@@ -201,6 +200,76 @@ class LatencyStats:
                 "lateness_us": self._since_start(self._hist_late, self.max_late_us).as_dict(),
                 "compute_us": self._since_start(self._hist_comp, self.max_comp_us).as_dict(),
             },
+        }
+
+
+def _percentiles(values: np.ndarray, qs: tuple[float, ...]) -> list[float]:
+    """`np.percentile(values, qs)` (linear interpolation), by `np.partition`: the same numbers
+    in ~30 us instead of ~190 us for 5,000 values (it runs in a tick's slack)."""
+    n = values.shape[0]
+    pos = [q / 100.0 * (n - 1) for q in qs]
+    idx = sorted({math.floor(p) for p in pos} | {math.ceil(p) for p in pos})
+    part = np.partition(values, idx)
+    out = []
+    for p in pos:
+        lo, hi = math.floor(p), math.ceil(p)
+        a, b = float(part[lo]), float(part[hi])
+        out.append(a + (b - a) * (p - lo))
+    return out
+
+
+class SpinWindow:
+    """How long the scheduler spins before each deadline, chosen from how late `sleep` returns.
+
+    The scheduler sleeps until `s` before the deadline and spins the rest; a sleep that returns
+    more than `s` late makes the tick late. `observe` is fed each sleep's oversleep (when it
+    returned, minus when it was asked to; a store into a preallocated ring), and `update`
+    (in a tick's slack, once a second) sets `s` to the `quantile` of the last `window_s` of
+    oversleeps plus `margin_s`, within [`min_s`, `max_s`]: a spin as long as the machine's
+    wake-up jitter needs, no longer (spinning is CPU taken from everything else on that core;
+    on this VM at SCHED_FIFO sleep returns ~15 us late at p50, ~35 us at p99). With
+    `adapt=False` it stays at `max_s`.
+    """
+
+    def __init__(
+        self,
+        max_s: float,
+        rate_hz: float,
+        *,
+        adapt: bool = True,
+        window_s: float = 5.0,
+        quantile: float = 99.9,
+        margin_s: float = 10e-6,
+        min_s: float = 20e-6,
+    ) -> None:
+        self.max_s = max_s
+        self.s = max_s
+        self.adapt = adapt and max_s > 0
+        self.quantile = quantile
+        self.margin_s = margin_s
+        self.min_s = min(min_s, max_s)
+        self._over = np.zeros(max(100, round(window_s * rate_hz)))
+        self.n = 0
+
+    def observe(self, oversleep_s: float) -> None:
+        self._over[self.n % self._over.shape[0]] = oversleep_s
+        self.n += 1
+
+    def update(self) -> float:
+        """Re-choose `s` from the window (once it is full); the spin in force, s."""
+        if self.adapt and self.n >= self._over.shape[0]:
+            (q,) = _percentiles(self._over, (self.quantile,))
+            self.s = min(self.max_s, max(self.min_s, q + self.margin_s))
+        return self.s
+
+    def snapshot(self) -> dict[str, Any]:
+        m = min(self.n, self._over.shape[0])
+        p50, p99, p999 = _percentiles(self._over[:m], (50.0, 99.0, 99.9)) if m else (math.nan,) * 3
+        return {
+            "spin_us": self.s * 1e6,
+            "adaptive": self.adapt,
+            "max_us": self.max_s * 1e6,
+            "oversleep_us": {"p50": p50 * 1e6, "p99": p99 * 1e6, "p99.9": p999 * 1e6},
         }
 
 
@@ -451,6 +520,7 @@ def run_periodic(
     max_ticks: int | None = None,
     t0: float | None = None,
     trace: TickTrace | None = None,
+    spin: SpinWindow | None = None,
 ) -> SchedulerCounters:
     """Call `tick(k, deadline_s, now_s, lateness_us)` on absolute deadlines until `should_stop()`.
 
@@ -460,6 +530,7 @@ def run_periodic(
     counters. `t0` (monotonic s) is the loop's zero; deadlines are `t0 + k / rate_hz`, k >= 1.
     With a `trace`, every tick gets a row (server.control.ticktrace): when the sleep returned,
     its lateness and its cause, the phases' marks; the row is finished after the hooks.
+    With a `spin` window, its `s` replaces `spin_s` and every sleep's oversleep is fed to it.
     """
     if not (rate_hz > 0 and math.isfinite(rate_hz)):
         raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
@@ -475,9 +546,13 @@ def run_periodic(
         deadline = start + k * period_s
         remaining = deadline - clock()
         woke: float | None = None
+        if spin is not None:
+            spin_s = spin.s
         if remaining > spin_s:
             sleep(remaining - spin_s)
             woke = clock()
+            if spin is not None:
+                spin.observe(woke - (deadline - spin_s))
         now = clock()
         while now < deadline:
             now = clock()

@@ -4,7 +4,9 @@ Why a separate process (docs/architecture.md has the measurements): in the serve
 loop shares the GIL with uvicorn, the websocket fan-out and the recorder, and a full garbage
 collection of the web server's heap holds the GIL for 20-25 ms (REFERENCES.md section 7). Here
 the loop owns an interpreter with a small heap, frozen after start-up (`gc.freeze()`), runs at
-SCHED_FIFO where permitted and sleeps to 200 us before each deadline, then spins.
+SCHED_FIFO where permitted, alone on a CPU with its memory locked (server.runtime.realtime),
+and sleeps to a spin window before each deadline (chosen from its measured wake-ups, at most
+`spin_us`), then spins.
 
 It talks to the server over one SOCK_SEQPACKET socket (server.runtime.wire): sample batches and
 stats out, commands in, polled without blocking once per tick. It never blocks on that socket:
@@ -39,10 +41,10 @@ import orjson
 from drivers.base import Board, BoardError, Side
 from server.control import ticktrace as tt
 from server.control.errors import ControlError
-from server.control.loop import LatencyStats, SchedulerCounters, run_periodic
+from server.control.loop import LatencyStats, SchedulerCounters, SpinWindow, run_periodic
 from server.control.session import ControlSession
 from server.control.ticktrace import TickTrace
-from server.runtime import wire
+from server.runtime import realtime, wire
 from server.runtime.commands import apply_command
 from server.runtime.cpu import CpuWindow
 from server.runtime.errors import BadArgument, CommandCrashed, CommandRefused
@@ -52,19 +54,6 @@ from server.runtime.tracefile import TraceFile
 #: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
 #: messages; a reply one per command) but bounded: a server that never drains cannot grow us.
 OUTBOX_MAX = 20_000
-
-
-def _set_realtime(spec: LoopSpec) -> str:
-    """SCHED_FIFO at `rt_priority` when permitted; the policy in force, as a name."""
-    if spec.realtime and hasattr(os, "sched_setscheduler"):
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(spec.rt_priority))
-        except (PermissionError, OSError):
-            return "SCHED_OTHER"
-        # No mlockall: tried; MCL_FUTURE prefaults every later mapping (scipy's libraries, BLAS
-        # thread stacks), which made start-up take over a minute on this loaded VM.
-        return "SCHED_FIFO"
-    return "SCHED_OTHER"
 
 
 class ControlRuntime:
@@ -82,6 +71,8 @@ class ControlRuntime:
         self.publish_errors = 0
         self.last_error = ""
         self.policy = "SCHED_OTHER"
+        self.realtime: dict[str, Any] = {}
+        self._faults0 = 0
         self.boards: list[Board] = []
         self._built = False  # session, loop, stats and packer exist
         self._pending_replies: list[dict[str, Any]] = []
@@ -186,6 +177,7 @@ class ControlRuntime:
         cpu_clock = time.thread_time if self.spec_thread else time.process_time
         self.cpu = CpuWindow(spec.stats_window_s, cpu=cpu_clock)
         self.counters = SchedulerCounters()
+        self.spin = SpinWindow(spec.spin_us * 1e-6, spec.rate_hz, adapt=spec.spin_adapt)
         self.trace = self._make_trace()
         self.loop.trace = self.trace
         per_batch = max(1, round(spec.publish_period_s * spec.rate_hz))
@@ -213,6 +205,7 @@ class ControlRuntime:
                 "t0_monotonic_s": self.t0,
                 "mode": "sim" if self.spec.simulated else "hardware",
                 "policy": self.policy,
+                "realtime": self.realtime,
                 "pid": os.getpid(),
                 "boards": [_board_info(b) for b in self.boards],
                 "control": self.session.control_state(),
@@ -290,6 +283,7 @@ class ControlRuntime:
             slack_s > 0.6 / self.spec.rate_hz or now >= self._next_stats + 1.0
         ):
             self._next_stats = now + self.spec.stats_period_s
+            self.spin.update()
             self.send_json("stats", self.status())
 
     def status(self) -> dict[str, Any]:
@@ -306,7 +300,10 @@ class ControlRuntime:
                 "window_s": snap["window_s"],
                 "since_start": snap["since_start"],
                 "policy": self.policy,
-                "spin_us": self.spec.spin_us,
+                "spin_us": self.spin.s * 1e6,
+                "spin": self.spin.snapshot(),
+                "realtime": self.realtime,
+                "minor_faults": realtime.minor_faults() - self._faults0,
                 "cpu_percent": self.cpu.percent(),
                 "uptime_s": elapsed,
                 "tick_errors": self.tick_errors,
@@ -332,17 +329,26 @@ class ControlRuntime:
         try:
             # Real-time first: threads the boards start (a serial reader) inherit the policy,
             # so the loop's own I/O is not starved by the machine's other work.
-            if not self.spec_thread:
-                self.policy = _set_realtime(self.spec)
+            spec = self.spec
+            if self.spec_thread:  # a thread of the server: its process is not ours to change
+                self.realtime = realtime.check()
+            else:
+                self.realtime = realtime.setup(spec.cpu, spec.realtime, spec.rt_priority)
+            self.policy = self.realtime["policy"]
             try:
                 self.build()
             except (BoardError, ControlError, OSError, ImportError, ValueError, TypeError) as exc:
                 self.send_json("hello", {"error": f"{type(exc).__name__}: {exc}"})
                 return 1
+            if spec.mlock and not self.spec_thread:  # built: what it maps from now on is small
+                refused = realtime.lock_memory()
+                warnings = self.realtime["warnings"] + ([refused] if refused else [])
+                self.realtime = realtime.check(warnings)
             self.trace.install_gc()
             gc.collect()
             gc.freeze()  # the start-up heap is never scanned again (REFERENCES.md section 7)
             self.t0 = time.monotonic()
+            self._faults0 = realtime.minor_faults()
             self.cpu.start()
             self._next_stats = self.t0 + self.spec.stats_period_s
             self.hello()
@@ -356,6 +362,7 @@ class ControlRuntime:
                 after_tick=(self.after_tick,),
                 t0=self.t0,
                 trace=self.trace,
+                spin=self.spin,
             )
             return 0
         finally:

@@ -42,6 +42,12 @@ class LoopSpec:
     #: The tick trace's shared-memory file (server.runtime.tracefile; the server names it) and
     #: how many seconds of ticks it keeps; a tick at least `trace_late_us` late gets a cause
     #: (None: a tenth of the period).
+    #: Real-time set-up (server.runtime.realtime): the loop's CPU ("auto", "none" or a number),
+    #: mlockall with a pre-faulted heap, and a spin window chosen from the measured wake-ups
+    #: (`spin_us` is then its maximum).
+    cpu: str = "auto"
+    mlock: bool = True
+    spin_adapt: bool = True
     trace_path: str | None = None
     trace_s: float = 60.0
     trace_late_us: float | None = None

@@ -22,6 +22,7 @@ import contextlib
 import dataclasses
 import itertools
 import logging
+import os
 import socket
 import subprocess
 import sys
@@ -35,7 +36,7 @@ import numpy as np
 import orjson
 
 from server.control import ticktrace as tt
-from server.runtime import tracefile, wire
+from server.runtime import realtime, tracefile, wire
 from server.runtime.errors import CommandRefused, LoopTimedOut, LoopUnavailable
 from server.runtime.fanout import Broadcaster
 from server.runtime.parts import LoopSpec
@@ -69,6 +70,8 @@ class Runtime:
         self.trace: tracefile.TraceFile | None = None
         self._trace_summary: tuple[float, dict[str, Any]] = (0.0, {})
         self.runner = runner
+        #: the CPUs this server process was moved to, off the loop's (None: not pinned)
+        self.server_cpus: list[int] | None = None
         self.history_s = history_s
         self.ws_period_s = ws_period_s
         self.ws_max_frames = ws_max_frames
@@ -114,6 +117,7 @@ class Runtime:
                     orjson.dumps(self.spec.to_dict()).decode(),
                 ],
                 pass_fds=(fd,),
+                env={**os.environ, **(realtime.MALLOC_ENV if self.spec.mlock else {})},
             )
             theirs.close()
         else:
@@ -136,6 +140,15 @@ class Runtime:
             await self._reap(2.0)
             raise LoopUnavailable(f"the control loop could not start: {hello.get('error', kind)}")
         self.hello = hello
+        rt = hello.get("realtime") or {}
+        if (
+            self.runner == "process"
+            and rt.get("policy") == "SCHED_FIFO"
+            and self.spec.cpu == "auto"
+        ):
+            cpus = rt.get("cpus") or []
+            if len(cpus) == 1:  # the loop is alone on its CPU: keep this process off it
+                self.server_cpus = realtime.pin_server(int(cpus[0]))
         with contextlib.suppress(OSError, ValueError):
             self.trace = tracefile.TraceFile.open(str(self.spec.trace_path))
         self.columns = tuple(hello["columns"])
@@ -289,6 +302,7 @@ class Runtime:
             loop.setdefault(key, {"p50": None, "p99": None, "max": None})
         loop["samples_received"] = self.samples_received
         loop["runner"] = self.runner
+        loop["server_cpus"] = self.server_cpus
         loop["running"] = self.running
         loop["progress"] = self.progress.assess(time.monotonic())
         loop["trace"] = {**(loop.get("trace") or {}), **self.trace_summary()}

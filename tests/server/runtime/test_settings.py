@@ -38,6 +38,7 @@ def test_environment_variables_are_read(monkeypatch: pytest.MonkeyPatch) -> None
         ({"neutral_c": 40}, "neutral_c", "neutral"),
         ({"coupling": "telepathy"}, "coupling", "telepathy"),
         ({"port": 70000}, "port", ""),
+        ({"loop_cpu": "fast"}, "loop_cpu", "auto|none"),
     ],
 )
 def test_unsafe_values_are_refused_by_name(values: dict, field: str, words: str) -> None:
