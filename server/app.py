@@ -95,8 +95,9 @@ def _station_spec(spec: LoopSpec, settings: Settings) -> None:
     os.environ.setdefault(FEED_ENV, f"{os.getpid()}-{secrets.token_hex(6)}")
 
 
-def _attach_link(runtime: Runtime, settings: Settings, spec: LoopSpec, identifier: Any) -> Any:
-    """The station's link (server/remote/station.py), subscribed to the loop; None on one host."""
+def _attach_link(runtime: Runtime, settings: Settings, app: FastAPI) -> Any:
+    """The station's link (server/remote/station.py), subscribed to the loop; None on one host.
+    The material it reports is the identifier's latest (`app.state.identifier`, when running)."""
     if settings.role == "one-host":
         return None
     import os
@@ -105,6 +106,7 @@ def _attach_link(runtime: Runtime, settings: Settings, spec: LoopSpec, identifie
     from server.remote.station import LinkStation
 
     def material() -> str | None:
+        identifier = app.state.identifier
         last = identifier.last_event if identifier is not None else None
         best = last.get("best") if isinstance(last, dict) else None
         return str(best) if best is not None else None
@@ -217,18 +219,21 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             app.state.runtime = runtime
             from server.storage.recorder import Recorder
 
+            link = _attach_link(runtime, settings, app)
+            app.state.link = link
             recorder = Recorder(
                 engine,
-                runtime.columns,
+                runtime.columns if link is None else (*runtime.columns, link.PEER_T_COLUMN),
                 spec.rate_hz,
                 on_error=_safe_on_storage_error(runtime, asyncio.get_running_loop()),
             )
-            runtime.sample_listeners.append(recorder.offer)
+            if link is None:
+                runtime.sample_listeners.append(recorder.offer)
+            else:  # a station's recordings also say when the peer's columns were sampled
+                runtime.sample_listeners.append(lambda rows: recorder.offer(link.augment(rows)))
             app.state.recorder = recorder
             identifier = _attach_identifier(runtime, settings)
             app.state.identifier = identifier
-            link = _attach_link(runtime, settings, spec, identifier)
-            app.state.link = link
             if link is not None and settings.role == "master":
                 from server.remote.client import dial_forever
 

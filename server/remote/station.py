@@ -77,6 +77,10 @@ class LinkBusy(Exception):
 class LinkStation:
     """The link of one station (`role` "master" or "slave") to its peer."""
 
+    #: The column a station's recordings add (`augment`): when the peer's columns of that row
+    #: were sampled, on this station's axis (s).
+    PEER_T_COLUMN = "peer_t_s"
+
     def __init__(
         self,
         runtime: Any,
@@ -120,6 +124,8 @@ class LinkStation:
         self.last_loss: dict[str, Any] | None = None
         self.losses = 0
         self.peer_samples: deque[tuple[float, float, float, bool]] = deque(maxlen=12_000)
+        #: (arrival, the sample's own time), both on the local axis, for `augment`: ~5 s at 200 Hz
+        self._arrivals: deque[tuple[float, float]] = deque(maxlen=1000)
         self._seq = 0
         self._latest: np.ndarray | None = None
         self._sig_ready = asyncio.Event()
@@ -145,6 +151,25 @@ class LinkStation:
         if len(rows):
             self._latest = rows[-1]
             self._sig_ready.set()
+
+    def augment(self, rows: np.ndarray) -> np.ndarray:
+        """`rows` with `PEER_T_COLUMN` appended: for each row, the sampling time (local axis) of
+        the peer's signal the loop held at that row's tick, i.e. the latest one that had arrived
+        by the row's `t_s` (the control process drains the feed at its next tick: within one
+        tick of the arrival the server saw). NaN before the first signal. So a recording shows
+        both sides on one axis: the peer's columns belong at `peer_t_s`, the local ones at
+        `t_s`; `t_s - peer_t_s` is the age of the peer's signal in that row (the delay)."""
+        peer_t = np.full((rows.shape[0], 1), np.nan)
+        if self._arrivals and rows.shape[0]:
+            arr = np.asarray(self._arrivals)
+            t_rows = rows[:, self._t_index()]
+            idx = np.searchsorted(arr[:, 0], t_rows, side="right") - 1
+            ok = idx >= 0
+            peer_t[ok, 0] = arr[idx[ok], 1]
+        return np.hstack((rows, peer_t))
+
+    def _t_index(self) -> int:
+        return list(self.runtime.columns).index("t_s")
 
     def on_event(self, msg: dict[str, Any]) -> None:
         name = msg.get("event")
@@ -317,6 +342,7 @@ class LinkStation:
             "contact": msg["contact"],
         }
         self.peer_samples.append((t_local, msg["temp_c"], msg["flux_w"], msg["contact"]))
+        self._arrivals.append((t, t_local))
         self.feed.send(
             FeedSample(
                 t_local + float(self.runtime.t0_monotonic_s),

@@ -155,3 +155,31 @@ def test_a_station_without_a_link_token_does_not_start(tmp_path: Path) -> None:
         env={k: v for k, v in __import__("os").environ.items() if k != "TELETHERM_LINK_TOKEN"},
     )  # fmt: skip
     assert done.returncode == 2 and "link token" in done.stderr, done.stderr
+
+
+def test_a_recording_puts_the_slaves_samples_on_the_masters_time_axis(pair: Pair) -> None:
+    from server.storage.db import make_engine, session_factory
+    from server.storage.samples import recording_csv
+
+    pair.reset_both()
+    wait_until(lambda: up(pair.links()[0]), what="the link up")
+    rec = pair.master.call("POST", "/api/recording/start", {})["recording_id"]
+    pair.master.call("POST", "/api/sim/touch", {"material": "pine", "object_temp_c": 24.0})
+    pair.master.wait_loop_time(1.0)
+    pair.master.call("POST", "/api/sim/release", {})
+    pair.master.wait_loop_time(0.5)
+    assert pair.master.call("POST", "/api/recording/stop")["n_samples"] > 0
+    engine = make_engine(f"sqlite:///{pair.master.data_dir / 'teletherm.db'}")
+    try:
+        text = b"".join(recording_csv(session_factory(engine), [rec])).decode()
+    finally:
+        engine.dispose()
+    header, *lines = [line.split(",") for line in text.strip().splitlines()]
+    t, peer_t, contact = header.index("t_s"), header.index("peer_t_s"), header.index("contact")
+    ages = [float(r[t]) - float(r[peer_t]) for r in lines if r[peer_t] not in ("", "nan")]
+    assert len(ages) > 0.9 * len(lines)
+    assert any(r[contact] == "1" for r in lines)  # the slave's touch, in the master's record
+    ages.sort()
+    # every slave sample in the master's row was taken at least one relay delay earlier
+    assert ages[0] >= (DELAY_MS - JITTER_MS) / 1000.0 - 2e-3, ages[:5]
+    assert ages[len(ages) // 2] < 0.5, ages[len(ages) // 2]
