@@ -25,6 +25,8 @@ COMMANDS: tuple[tuple[str, str], ...] = (
     ("simulate", "run the thermal teleoperator headless, faster than real time"),
     ("board_emulator", "serve the board protocol on pseudo-terminals, backed by the simulator"),
     ("board_check", "conformance test of a board against docs/protocol.md, over its port"),
+    ("identify_plant", "identify the rig's plant (modules, stack, sensors): a station profile"),
+    ("autotune", "propose PID gains for every loop of every scheme, from a station profile"),
     ("db", "manage the database schema (Alembic migrations)"),
     ("relay", "relay a master-slave link with delay, jitter, loss and reordering"),
 )

@@ -99,6 +99,17 @@ def register(sub: Any) -> None:
     add("--no-stdin", action="store_true", help="do not read commands from stdin")
     add("--duration", type=float, metavar="S", help="stop after S seconds (default: never)")
     add("--seed", type=int, default=0, help="seed of the injected faults and sensor noise")
+    add(
+        "--station",
+        metavar="PROFILE",
+        help="simulate this rig (a station profile written by "
+        "'teletherm identify-plant', docs/bringup.md part 2) instead of the nominal one",
+    )
+    add(
+        "--no-finger",
+        action="store_true",
+        help="no finger on the display (the rig as 'identify-plant' wants it)",
+    )
     group = parser.add_argument_group("fault injection (all boards)")
     for flag, attr in FAULT_KEYS.items():
         metavar = "P" if attr.endswith("_p") else "S"
@@ -286,7 +297,15 @@ def run(args: argparse.Namespace) -> int:
         # an unplugged pty never comes back under the same name: give the host a stable path
         link_dir = own_link_dir = tempfile.mkdtemp(prefix="teletherm-emu-")
     # The emulator runs the firmware watchdog; the simulator's own one is turned off.
-    backend = SimBoard(Plant(PlantConfig(), seed=args.seed), watchdog_s=None)
+    config = PlantConfig(finger_present=not args.no_finger)
+    if args.station:
+        from drivers.sim.station import load_station
+
+        try:
+            config = load_station(args.station, config)
+        except ValueError as exc:
+            raise UsageError(f"--station: {exc}") from None
+    backend = SimBoard(Plant(config, seed=args.seed), watchdog_s=None)
     runner = Runner(None)
     try:
         emu = Emulator(

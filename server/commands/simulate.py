@@ -129,6 +129,13 @@ def register(sub: Any) -> None:
         metavar="N",
         help="seed of the sensors' noise (default: %(default)s)",
     )
+    add(
+        "--station",
+        default=None,
+        metavar="PROFILE",
+        help="simulate the rig of this station profile ('teletherm identify-plant', "
+        "docs/bringup.md part 2) instead of the nominal one (default: none)",
+    )
     add("--out", default=None, metavar="FILE.csv", help="write every sample as CSV (default: none)")
     add(
         "--plot",
@@ -231,6 +238,14 @@ def run(args: argparse.Namespace) -> int:
         rate_hz=_number("--rate", args.rate),
         seed=_seed(args.seed),
     )
+    station = None
+    if args.station is not None:
+        from drivers.sim.station import load_station
+
+        try:
+            station = load_station(args.station)
+        except ValueError as exc:
+            raise UsageError(f"--station: {exc}") from None
     out = _writable("--out", args.out, ".csv")
     png = _writable("--plot", args.plot, ".png")
     if png is not None:
@@ -238,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
     bar = _ProgressBar()
     try:
         scenario.validate()
-        result = run_scenario(scenario, progress=bar)
+        result = run_scenario(scenario, progress=bar, plant_config=station)
     except ScenarioError as exc:
         raise UsageError(str(exc)) from None
     finally:
@@ -248,6 +263,7 @@ def run(args: argparse.Namespace) -> int:
     if png is not None:
         plot(result, png)
     summary = result.summary()
+    summary["station"] = args.station
     if args.json:
         print(json.dumps(summary, allow_nan=False))
     else:

@@ -208,8 +208,10 @@ class Scenario:
     def object_material(self) -> Material:
         return MATERIALS[self.material]
 
-    def plant_config(self) -> PlantConfig:
-        return PlantConfig(
+    def plant_config(self, base: PlantConfig | None = None) -> PlantConfig:
+        """The plant of this scenario; `base` (a station profile's rig, drivers/sim/station.py)
+        supplies everything the scenario does not set."""
+        return (base or PlantConfig()).with_(
             finger_temp_c=self.finger_temp_c,
             display_temp_c=self.display_temp_c,
             robot_temp_c=self.robot_temp_c,
@@ -305,15 +307,17 @@ def run_scenario(
     controller: Controller | None = None,
     supervisor: SupervisorLike | None = None,
     on_tick: TickHook | None = None,
+    plant_config: PlantConfig | None = None,
 ) -> SimulationResult:
     """Run a scenario (validated first) through the real `ControlLoop`.
 
     `progress(done, total)` is called every ~1 % of ticks. `controller` / `supervisor` replace
-    the scenario's defaults (`build_loop`); `on_tick` runs before every tick (`TickHook`).
+    the scenario's defaults (`build_loop`); `on_tick` runs before every tick (`TickHook`);
+    `plant_config` is the rig to simulate (a station profile's; default the nominal one).
     """
     scenario.validate()
     start = time.perf_counter()
-    loop, board = build_loop(scenario, controller, supervisor)
+    loop, board = build_loop(scenario, controller, supervisor, plant_config)
     columns, events = _run_loop(scenario, loop, board, progress, on_tick)
     wall = time.perf_counter() - start
     metrics = transparency(
@@ -345,13 +349,14 @@ def build_loop(
     s: Scenario,
     controller: Controller | None = None,
     supervisor: SupervisorLike | None = None,
+    plant_config: PlantConfig | None = None,
 ) -> tuple[ControlLoop, SimBoard]:
     """The scenario's loop, built as the control process builds it (server.runtime.parts): a
     `SimBoard` over the scenario's `Plant`, the coupling's controller with its default gains and
     a `Supervisor` with the default limits, in a `ControlLoop` at the scenario's rate. A
     `controller` or `supervisor` given replaces the default one (a rendering mode under test).
     The board is connected."""
-    plant = Plant(s.plant_config(), seed=s.seed)
+    plant = Plant(s.plant_config(plant_config), seed=s.seed)
     board = SimBoard(plant, step_s=1.0 / s.rate_hz)
     if controller is None and s.remote:
         controller = DelayedPair(s.coupling, rate_hz=s.rate_hz, link=s.link(), guard=s.link_guard)

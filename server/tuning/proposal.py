@@ -1,0 +1,187 @@
+"""Gains for every loop of every scheme, from a station's identified model: the JSON to apply.
+
+Per loop (loops.py: each with its loads, in both drive directions):
+
+- temperature loops (master_temp, slave_temp: the coupled laws' and the neutral regulation's) -
+  method "margin": design.py's PI for gain margin >= 2 and phase margin >= 45 deg on every load,
+  designed on the heating and the cooling plant together (each direction's own design is
+  reported beside it: the heating plant, R I0 adding to alpha T, has the higher gain).
+- flux loops (master_flux, slave_flux) - method "matched": their local margin design (also
+  reported, `local_limit`) allows ~100 A/W, three orders above what the bilateral loop tolerates:
+  bench/gain_sweep.py finds flux-master schemes drifting on metals (display still moving
+  > 0.5 C/s after 8 s on copper) from 0.05 A/W. That limit is the scheme's (the flux-flux common
+  mode has only the loads' physics to hold it), not the loop's, so the validated gains are kept
+  and rescaled to this rig: kp, ki times |P_nominal / P_station| at the reference loop's
+  crossover (geometric mean over loads and directions), which keeps the loop gain, hence the
+  crossover and the margins, the sweep validated on the nominal plant.
+
+Per scheme, the pair used in contact is then checked as a bilateral loop (coupled.py: stable at
+twice the gains on every object, both directions) and scaled down if it is not. Each scheme's
+entry has `apply`: the body of `PUT /api/control/coupling` (docs/api.md) that selects the scheme
+with these gains, the margins stated per loop, and the predicted closed-loop step response of
+each loop (design.step_response, at its worst load).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from typing import Any
+
+import numpy as np
+
+from drivers.sim.assembly import PlantConfig
+from server.control.fourchannel import LOOPS
+from server.control.pid import PIDGains
+from server.control.schemes import CHANNELS, COUPLINGS, DEFAULT_GAINS
+from server.tuning.coupled import coupled_scale, scheme_loops
+from server.tuning.design import (
+    Design,
+    Responses,
+    design_pi,
+    margins,
+    step_figures,
+    step_response,
+)
+from server.tuning.loops import DIRECTION_A, LoopPlant, loop_plants
+
+FORMAT = "teletherm-gains-proposal/1"
+STEP = {"temp": (1.0, "C", 10.0), "flux": (0.1, "W", 20.0)}
+
+
+def _kind(loop: str) -> str:
+    return "temp" if loop.endswith("temp") else "flux"
+
+
+def _plants(cfg: PlantConfig, loop: str) -> list[LoopPlant]:
+    return [p for d in DIRECTION_A for p in loop_plants(cfg, loop, d)]
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _design_dict(d: Design) -> dict[str, Any]:
+    return {k: (_finite(v) if isinstance(v, float) else v) for k, v in d.as_dict().items()}
+
+
+def matched_gains(
+    ref: PIDGains, nominal: list[LoopPlant], station: list[LoopPlant], rate_hz: float
+) -> tuple[PIDGains, float]:
+    """`ref` rescaled by |P_nominal / P_station| at its crossover on the nominal plants (at its
+    PI corner ki/kp when it has none); returns the gains and the factor."""
+    r_nom = Responses.of(nominal, rate_hz)
+    _, _, fc, _, _ = margins(r_nom, ref.kp, ref.ki)
+    w = 2 * math.pi * fc if math.isfinite(fc) and fc > 0 else (ref.ki / ref.kp if ref.kp else 1.0)
+    wa = np.array([w])
+    ratios = [
+        abs(n.freq(wa)[0]) / abs(s.freq(wa)[0]) for n, s in zip(nominal, station, strict=True)
+    ]
+    factor = float(np.exp(np.mean(np.log(ratios))))
+    return PIDGains(kp=ref.kp * factor, ki=ref.ki * factor, kd=ref.kd, tau_d_s=ref.tau_d_s), factor
+
+
+def propose(
+    cfg: PlantConfig,
+    *,
+    rate_hz: float = 1000.0,
+    gain_margin: float = 2.0,
+    phase_margin_deg: float = 45.0,
+    nominal: PlantConfig | None = None,
+    station: str | None = None,
+    steps: bool = True,
+) -> dict[str, Any]:
+    """The proposal for a station's model `cfg` (module docstring)."""
+    nominal = nominal or PlantConfig()
+    plants = {loop: _plants(cfg, loop) for loop in LOOPS}
+    nominal_plants = {loop: _plants(nominal, loop) for loop in LOOPS if _kind(loop) == "flux"}
+    loops: dict[str, Any] = {}
+    designs: dict[str, Design] = {}
+    responses = {loop: Responses.of(plants[loop], rate_hz) for loop in LOOPS}
+    for loop in LOOPS:
+        both = design_pi(responses[loop], rate_hz, gain_margin, phase_margin_deg)
+        designs[loop] = both
+        per_dir = {}
+        for direction in DIRECTION_A:
+            mine = responses[loop].subset([p.direction == direction for p in plants[loop]])
+            per_dir[direction] = _design_dict(
+                design_pi(mine, rate_hz, gain_margin, phase_margin_deg)
+            )
+        loops[loop] = {"local_limit": _design_dict(both), **per_dir}
+    schemes: dict[str, Any] = {}
+    for scheme in COUPLINGS:
+        m_loop, s_loop = scheme_loops(CHANNELS[scheme])
+        used = [m_loop, s_loop] + [
+            x for x in ("master_temp", "slave_temp") if x not in (m_loop, s_loop)
+        ]
+        gains: dict[str, PIDGains] = {}
+        method: dict[str, str] = {}
+        note: dict[str, float] = {}
+        for loop in used:
+            if _kind(loop) == "temp":
+                d = designs[loop]
+                gains[loop] = PIDGains(kp=d.kp, ki=d.ki)
+                method[loop] = "margin"
+            else:
+                ref = getattr(DEFAULT_GAINS[scheme], loop)
+                gains[loop], note[loop] = matched_gains(
+                    ref, nominal_plants[loop], plants[loop], rate_hz
+                )
+                method[loop] = "matched"
+        scale, bil_margin, worst = coupled_scale(
+            cfg, CHANNELS[scheme], gains[m_loop], gains[s_loop], rate_hz, gain_margin
+        )
+        if 0 < scale < 1:
+            for loop in (m_loop, s_loop):
+                g = gains[loop]
+                gains[loop] = PIDGains(kp=g.kp * scale, ki=g.ki * scale)
+        stated: dict[str, Any] = {}
+        predicted: dict[str, Any] = {}
+        for loop in used:
+            g = gains[loop]
+            resp = responses[loop]
+            gm_, pm_, fc_, worst_load, _ = margins(resp, g.kp, g.ki)
+            stated[loop] = {
+                "gain_margin": _finite(gm_),
+                "phase_margin_deg": _finite(pm_),
+                "crossover_hz": _finite(fc_),
+                "worst_load": worst_load,
+            }
+            if steps:
+                step, unit, dur = STEP[_kind(loop)]
+                plant = next(
+                    (p for p in plants[loop] if f"{p.load}/{p.direction}" == worst_load),
+                    plants[loop][0],
+                )
+                r = step_response(plant, g.kp, g.ki, step, dur)
+                predicted[loop] = {
+                    "step": step,
+                    "unit": unit,
+                    "load": f"{plant.load}/{plant.direction}",
+                    **{k: _finite(v) for k, v in step_figures(r, step).items()},
+                    **r,
+                }
+        body = {"coupling": scheme, "gains": {k: v.as_dict() for k, v in gains.items()}}
+        schemes[scheme] = {
+            "gains": body["gains"],
+            "method": method,
+            "matched_factor": note,
+            "margins": stated,
+            "bilateral": {
+                "loops": [m_loop, s_loop],
+                "scale": scale,
+                "gain_margin": _finite(bil_margin),
+                "worst": worst,
+            },
+            "predicted_step": predicted,
+            "apply": {"method": "PUT", "path": "/api/control/coupling", "body": body},
+        }
+    return {
+        "format": FORMAT,
+        "created": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "station": station,
+        "rate_hz": rate_hz,
+        "targets": {"gain_margin": gain_margin, "phase_margin_deg": phase_margin_deg},
+        "loops": loops,
+        "schemes": schemes,
+    }
