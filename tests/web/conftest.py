@@ -161,6 +161,42 @@ def station_ready(server: Server, timeout_s: float = 60.0) -> None:
         time.sleep(0.2)
 
 
+def station_story(server: Server, session_id: int | None = None) -> str:
+    """What the server says of itself, for a failure message: the safety state, the loop's
+    progress and the causes of its late ticks (the per-tick trace), and the latest session's
+    live state (a hold names its cause). Never raises."""
+    parts: list[str] = []
+    try:
+        health = server.request("GET", "/api/health")
+        loop = health.get("loop") or {}
+        trace = loop.get("trace") or {}
+        parts.append(f"safety {health.get('safety')}; progress {loop.get('progress')}")
+        parts.append(
+            f"loop missed {loop.get('missed_deadlines')} of {loop.get('ticks')} ticks; "
+            f"last {trace.get('window_s')} s causes {trace.get('causes')}"
+        )
+        if session_id is None:
+            sessions = server.request("GET", "/api/sessions")
+            session_id = max((s["id"] for s in sessions), default=None)
+        if session_id is not None:
+            live = server.request("GET", f"/api/sessions/{session_id}/live")
+            parts.append(f"session {session_id}: {live}")
+    except Exception as exc:  # the story is a courtesy: the failure itself is what matters
+        parts.append(f"(no more: {type(exc).__name__}: {exc})")
+    return "\n".join(parts)
+
+
+@contextlib.contextmanager
+def told_on_failure(server: Server, session_id: int | None = None) -> Iterator[None]:
+    """A failure inside carries the server's `station_story` (a browser timeout alone says
+    only which element did not appear, not why)."""
+    try:
+        yield
+    except Exception as exc:
+        story = station_story(server, session_id)
+        raise AssertionError(f"{exc}\n--- the server:\n{story}") from exc
+
+
 @pytest.fixture
 def safe_reset(server: Server) -> Iterator[None]:
     """Leave the shared server un-stopped for the next test."""

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from tests.web.conftest import Server
+from tests.web.conftest import Server, station_story
 
 pytestmark = pytest.mark.browser
 
@@ -65,8 +65,8 @@ def _observer(server: Server, session_id: int, code: str) -> None:
             {"prompt_id": msg["prompt_id"], "answer": answer, "reaction_time_s": 0.5},
             auth=False,
         )
-    live = server.request("GET", f"/api/sessions/{session_id}/live")
-    raise AssertionError(f"the session did not finish in time: {live}\n{server.log()}")
+    story = station_story(server, session_id)
+    raise AssertionError(f"the session did not finish in time:\n{story}\n{server.log()}")
 
 
 def test_report_of_a_constant_stimuli_session(console_100hz: Any, server: Server) -> None:

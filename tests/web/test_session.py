@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 
 from drivers.sim.materials import MATERIALS
-from tests.web.conftest import Server
+from tests.web.conftest import Server, station_story
 
 pytestmark = pytest.mark.browser
 REGRESSION = (
@@ -101,9 +101,12 @@ class Recorder:
         ws.on("framereceived", lambda payload: self.frames.append(str(payload)))
 
 
-def _run_one_trial(console: Any, subject: Any, answer_index: int) -> None:
+def _run_one_trial(server: Server, subject: Any, answer_index: int) -> None:
     """Wait for the prompt on the subject page and answer it (choice by key, confidence by tap)."""
-    subject.wait_for_selector("#ask:not([hidden])", timeout=30_000)
+    try:
+        subject.wait_for_selector("#ask:not([hidden])", timeout=30_000)
+    except Exception as exc:
+        raise AssertionError(f"no prompt on the subject page: {station_story(server)}") from exc
     subject.keyboard.press(str(answer_index + 1))
     subject.wait_for_selector("#confidence:not([hidden])")
     subject.click("#confidence-choices button:nth-child(3)")
@@ -145,7 +148,7 @@ def test_session_console_to_subject_and_back(
         page.click("[data-testid=trial-start]")
         n_trials = 2
         for k in range(n_trials):
-            _run_one_trial(page, subject, answer_index=k % 2)
+            _run_one_trial(server, subject, answer_index=k % 2)
             # ... and the console shows the answer arrive.
             page.wait_for_function(
                 f"document.querySelectorAll('[data-testid=answers] tbody tr').length >= {k + 1}",

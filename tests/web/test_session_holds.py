@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from tests.web.conftest import Server
+from tests.web.conftest import Server, told_on_failure
 
 pytestmark = pytest.mark.browser
 NOT_YET = (
@@ -59,6 +59,11 @@ def test_the_console_shows_a_safety_hold_and_resumes_after_the_reset(
 ) -> None:
     page = console_100hz
     session = _session(server, "SHOLD1")
+    with told_on_failure(server, session["id"]):
+        _hold_and_resume(page, server, session)
+
+
+def _hold_and_resume(page: Any, server: Server, session: dict[str, Any]) -> None:
     _select(page, session)
     page.click("[data-testid=trial-start]")
     page.wait_for_function(
@@ -86,9 +91,11 @@ def test_the_console_shows_a_stalled_loop(
     pid = int(server.request("GET", "/api/health")["loop"]["pid"])
     os.kill(pid, signal.SIGSTOP)
     try:
-        page.wait_for_selector("[data-testid=stall-banner]:not([hidden])", timeout=60_000)
-        assert "STALLED" in (page.text_content("[data-testid=stall-banner]") or "")
-        assert "STALLED" in (page.text_content("#loop-badge") or "")
+        with told_on_failure(server):
+            page.wait_for_selector("[data-testid=stall-banner]:not([hidden])", timeout=60_000)
+            assert "STALLED" in (page.text_content("[data-testid=stall-banner]") or "")
+            assert "STALLED" in (page.text_content("#loop-badge") or "")
     finally:
         os.kill(pid, signal.SIGCONT)
-    page.wait_for_selector("[data-testid=stall-banner]", state="hidden", timeout=60_000)
+    with told_on_failure(server):
+        page.wait_for_selector("[data-testid=stall-banner]", state="hidden", timeout=60_000)
