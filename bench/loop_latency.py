@@ -345,7 +345,8 @@ def show(r: dict[str, Any]) -> None:
     rt = r["realtime"]
     print(
         f"    loop: {rt.get('policy')} {rt.get('priority')} on CPUs {rt.get('cpus')}, server on "
-        f"{r['server_cpus'] or 'any'}, locked {rt.get('locked_kb', 0) / 1024:.0f} MiB, spin "
+        f"{r['server_cpus'] or 'any'}, locked {rt.get('locked_kb', 0) / 1024:.0f} MiB (resident "
+        f"{rt.get('rss_kb', 0) / 1024:.0f}), spin "
         f"{r['spin_us'] or 0:.0f} us, page faults in the window {r['faults']}"
         + (f"; warnings {rt['warnings']}" if rt.get("warnings") else ""),
         flush=True,
@@ -378,20 +379,23 @@ def main() -> int:
         f"run; {os.cpu_count()} CPUs",
         flush=True,
     )
-    for design in [d.strip() for d in args.designs.split(",")]:
-        rows = []
-        for _ in range(args.runs):
+    designs = [d.strip() for d in args.designs.split(",")]
+    done: dict[str, list[dict[str, Any]]] = {d: [] for d in designs}
+    for _ in range(args.runs):  # interleaved: the designs share the machine's moods alike
+        for design in designs:
             r = run_once(design, args)
             show(r)
-            rows.append(r)
-        if args.runs > 1:
+            done[design].append(r)
+    if args.runs > 1:
+        for design, rows in done.items():
 
             def med(key: str, rows: list[dict[str, Any]] = rows) -> float:
                 return statistics.median(float(x[key]) for x in rows)
 
             print(
                 f"  median of {args.runs} ({design}): p99 {med('p99'):.1f} us, ratio "
-                f"{med('ratio'):.2f}, missed {med('missed_pct'):.3f} %, "
+                f"{med('ratio'):.2f}, missed {med('missed_pct'):.3f} % "
+                f"({', '.join(format(x['missed_pct'], '.3f') for x in rows)}), "
                 f"cpu {med('cpu_percent'):.0f} %; "
                 f"loads at start: {', '.join(x['load'].split()[0] for x in rows)}",
                 flush=True,

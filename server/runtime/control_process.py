@@ -340,7 +340,9 @@ class ControlRuntime:
             except (BoardError, ControlError, OSError, ImportError, ValueError, TypeError) as exc:
                 self.send_json("hello", {"error": f"{type(exc).__name__}: {exc}"})
                 return 1
-            if spec.mlock and not self.spec_thread:  # built: what it maps from now on is small
+            # built: what it maps from now on is small; a loop that is not real-time (tests on a
+            # shared machine) keeps its memory unlocked
+            if spec.mlock and not self.spec_thread and self.policy == "SCHED_FIFO":
                 refused = realtime.lock_memory()
                 warnings = self.realtime["warnings"] + ([refused] if refused else [])
                 self.realtime = realtime.check(warnings)

@@ -9,10 +9,13 @@ asked for, then read back from the kernel, and reported (health's `loop.realtime
   export, SQLite) no longer enter the kernel on the loop's CPU.
 - Policy: SCHED_FIFO at `rt_priority` where permitted (root or CAP_SYS_NICE), else SCHED_OTHER.
   Set before the boards connect: a serial reader thread inherits it.
-- Memory (`LoopSpec.mlock`): `mlockall(MCL_CURRENT | MCL_FUTURE)` once the loop is built, then a
-  pre-faulted heap reserve. Together with glibc told never to give memory back (`MALLOC_ENV`,
-  set by the server when it starts the process), no page of the loop is faulted in or out during
-  its ticks. (Locking before the imports made start-up take over a minute on this loaded VM:
+- Memory (`LoopSpec.mlock`, for a real-time loop): `mlockall(MCL_CURRENT | MCL_FUTURE |
+  MCL_ONFAULT)` once the loop is built, then a pre-faulted heap reserve. ONFAULT locks each page
+  when first touched (the loop's pages are all touched in its first ticks): resident ~95 MiB,
+  where locking every mapped page of numpy's and scipy's libraries made it ~380-460 MiB.
+  Together with glibc told never to give memory back (`MALLOC_ENV`, set by the server when it
+  starts the process), no page of the loop is faulted in or out once it has warmed up (health's
+  `minor_faults`). (Locking before the imports made start-up take over a minute on this loaded VM:
   every later mapping — scipy's libraries, BLAS thread stacks — was faulted in as it came.)
 
 Every setting is checked by reading it back; what the kernel refused is in `warnings`.
@@ -28,7 +31,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-MCL_CURRENT, MCL_FUTURE = 1, 2
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
 #: glibc's malloc in the control process: never trim the heap, never mmap a block (an mmap'd
 #: block is unmapped at free and faulted in again at the next allocation: in a tick).
 MALLOC_ENV = {"MALLOC_TRIM_THRESHOLD_": str(1 << 40), "MALLOC_MMAP_MAX_": "0"}
@@ -92,7 +95,9 @@ def setup(cpu: str, realtime: bool, priority: int) -> dict[str, Any]:
 def lock_memory() -> str | None:
     """mlockall + a pre-faulted heap reserve; None, or why the lock was refused."""
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) != 0 and (
+        libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0  # a kernel before 4.4: no ONFAULT
+    ):
         return f"mlockall refused: {os.strerror(ctypes.get_errno())}"
     reserve = bytearray(HEAP_RESERVE_BYTES)  # zeroed, so every page is faulted in (and locked)
     del reserve  # back to glibc's heap, which keeps it (MALLOC_ENV)
