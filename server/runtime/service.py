@@ -151,6 +151,9 @@ class Runtime:
                 self.server_cpus = realtime.pin_server(int(cpus[0]))
         with contextlib.suppress(OSError, ValueError):
             self.trace = tracefile.TraceFile.open(str(self.spec.trace_path))
+        # Both ends have it mapped: its name can go now, so a server or a loop that dies
+        # (SIGKILL) leaves nothing behind in /dev/shm.
+        tracefile.remove(self.spec.trace_path)
         self.columns = tuple(hello["columns"])
         self._tick_col = self.columns.index("tick") if "tick" in self.columns else -1
         ncols = len(self.columns)

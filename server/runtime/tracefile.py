@@ -8,7 +8,9 @@ late_us, version]. The writer stores a row, then the count; a reader copies the 
 re-reads the count: rows overwritten meanwhile (written - capacity, the oldest) are dropped, and
 the row being written (index `written`) is never read. The file is in /dev/shm (tmpfs: memory,
 no disk I/O) when there is one; the server names it in the spec, the loop creates and
-pre-faults it (every page written before the first tick), the server removes it at stop.
+pre-faults it (every page written before the first tick), the server maps it once the loop
+has said hello and removes its name at once (the mappings stay: nothing is left behind by a
+process that dies).
 
 May import: the standard library, numpy, server.control.
 """

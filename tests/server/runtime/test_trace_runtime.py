@@ -30,7 +30,7 @@ def test_the_slow_phase_is_the_named_cause_in_the_servers_trace(runner: str) -> 
         await rt.start()
         path = rt.spec.trace_path
         try:
-            assert path and os.path.exists(path)
+            assert path and not os.path.exists(path)  # mapped by both ends, its name gone
 
             def past_the_slow_tick() -> bool:
                 rows = rt.trace_rows()
