@@ -87,6 +87,25 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         yield srv
 
 
+#: The loop rate of the station the session tests run on. Test servers run SCHED_OTHER
+#: (tests/conftest.py); a 1 kHz SCHED_OTHER loop beside Chromium on a busy 2-core machine can
+#: miss half its deadlines for a second, which trips the loop-overrun rule — rightly — and
+#: holds the session. These tests are about the experiment's flow, not the loop's timing (that
+#: is tests/reliability and bench/loop_latency.py), so they run at 200 Hz, as the other
+#: experiment tests against a real server do (tests/server/api/test_experiments_e2e.py).
+SESSION_RATE_HZ = 200
+
+
+@pytest.fixture(scope="session")
+@tier("process")
+def session_station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """A second shared server for the session tests, at `SESSION_RATE_HZ`; a module selects it
+    by overriding `server` (`server = session_station`), so its console and resets use it."""
+    data = tmp_path_factory.mktemp("teletherm-web-sessions") / "data"
+    with pages_server(data, TELETHERM_RATE=str(SESSION_RATE_HZ)) as srv:
+        yield srv
+
+
 @pytest.fixture(scope="session")
 def browser() -> Iterator[Any]:
     if not CHROMIUM.exists():

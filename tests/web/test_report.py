@@ -18,6 +18,13 @@ from tests.web.conftest import Server, station_story
 
 pytestmark = pytest.mark.browser
 
+
+@pytest.fixture
+def server(session_station: Server) -> Server:
+    """This module's sessions run on the 200 Hz station (tests/web/conftest.py)."""
+    return session_station
+
+
 LEVELS = [300.0, 1000.0, 3000.0, 10000.0, 30000.0]
 PROTOCOL = {
     "name": "browser-test constant stimuli",

@@ -21,11 +21,13 @@ from drivers.sim.materials import MATERIALS
 from tests.web.conftest import Server, station_story
 
 pytestmark = pytest.mark.browser
-REGRESSION = (
-    "KNOWN REGRESSION (Dec 17 session end): the subject page prompt (#ask) does not appear"
-    " after the console starts the session since the safety-hold changes; not yet diagnosed,"
-    " see the closing note"
-)
+
+
+@pytest.fixture
+def server(session_station: Server) -> Server:
+    """This module's sessions run on the 200 Hz station (tests/web/conftest.py)."""
+    return session_station
+
 
 PROTOCOL = {
     "name": "browser-test 2AFC",
@@ -113,7 +115,6 @@ def _run_one_trial(server: Server, subject: Any, answer_index: int) -> None:
     subject.wait_for_selector("#wait:not([hidden]), #done:not([hidden])")
 
 
-@pytest.mark.xfail(reason=REGRESSION, strict=False)
 def test_session_console_to_subject_and_back(
     console_100hz: Any, browser: Any, server: Server, safe_reset: None
 ) -> None:

@@ -14,11 +14,13 @@ import pytest
 from tests.web.conftest import Server, told_on_failure
 
 pytestmark = pytest.mark.browser
-NOT_YET = (
-    "new browser test (issue 14 items 1, 3) that has not yet passed in CI: the hold/stall"
-    " banners are not shown in time; the REST behaviour is covered by"
-    " tests/server/api/test_safety_holds.py; see the closing note"
-)
+
+
+@pytest.fixture
+def server(session_station: Server) -> Server:
+    """This module's sessions run on the 200 Hz station (tests/web/conftest.py)."""
+    return session_station
+
 
 PROTOCOL = {
     "name": "browser-test holds",
@@ -53,7 +55,6 @@ def _select(page: Any, session: dict[str, Any]) -> None:
     )
 
 
-@pytest.mark.xfail(reason=NOT_YET, strict=False)
 def test_the_console_shows_a_safety_hold_and_resumes_after_the_reset(
     console_100hz: Any, server: Server, safe_reset: None
 ) -> None:
@@ -83,7 +84,6 @@ def _hold_and_resume(page: Any, server: Server, session: dict[str, Any]) -> None
     server.request("POST", f"/api/sessions/{session['id']}/abort", {})
 
 
-@pytest.mark.xfail(reason=NOT_YET, strict=False)
 def test_the_console_shows_a_stalled_loop(
     console_100hz: Any, server: Server, safe_reset: None
 ) -> None:
