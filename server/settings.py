@@ -102,7 +102,9 @@ class Settings(BaseSettings):
     @field_validator("coupling")
     @classmethod
     def _known_coupling(cls, value: str) -> str:
-        if value not in COUPLING_CHOICES:
+        from server.remote.coupling import STATION_COUPLINGS  # a station also splits one more
+
+        if value not in STATION_COUPLINGS:
             raise ValueError(f"unknown coupling {value!r}; known: {', '.join(COUPLING_CHOICES)}")
         return value
 
@@ -138,6 +140,8 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _role_complete(self) -> Settings:
         if self.role == "one-host":
+            if self.coupling not in COUPLING_CHOICES:
+                raise ValueError(f"coupling {self.coupling!r} needs two stations (--role)")
             return self
         if self.link_token is None or len(self.link_token.get_secret_value()) < 16:
             raise ValueError(

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, Field
 
 from drivers.sim.materials import MATERIALS
@@ -77,21 +77,33 @@ def _current_limits(runtime: Runtime) -> SafetyLimits:
         return SafetyLimits()
 
 
+def _couplings(request: Request) -> tuple[str, ...]:
+    """The couplings this station runs: a station of two also splits `model-mediated`."""
+    if request.app.state.link is not None:
+        from server.remote.coupling import STATION_COUPLINGS
+
+        return STATION_COUPLINGS
+    return COUPLING_CHOICES
+
+
 @router.get("/api/control", summary="Coupling, gains, neutral setpoint and limits in force")
-def get_control(runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
+def get_control(request: Request, runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
     status = runtime.status()
     out = dict(status.get("control") or {})
-    out["couplings"] = list(COUPLING_CHOICES)
+    out["couplings"] = list(_couplings(request))
     out["safety"] = status.get("safety")
     out["mode"] = status.get("mode")
     return out
 
 
 @router.put("/api/control/coupling", summary="Select the coupling scheme (and its gains)")
-async def put_coupling(body: CouplingIn, runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
-    if body.coupling not in COUPLING_CHOICES:
+async def put_coupling(
+    body: CouplingIn, request: Request, runtime: RuntimeDep, _: Experimenter
+) -> dict[str, Any]:
+    known = _couplings(request)
+    if body.coupling not in known:
         raise _unprocessable(
-            "coupling", f"unknown coupling {body.coupling!r}; known: {', '.join(COUPLING_CHOICES)}"
+            "coupling", f"unknown coupling {body.coupling!r}; known: {', '.join(known)}"
         )
     args: dict[str, Any] = {"coupling": body.coupling}
     if body.gains is not None:

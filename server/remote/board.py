@@ -37,7 +37,7 @@ from drivers.base import (
     Side,
 )
 from drivers.sim.board import SimBoard
-from server.remote.feed import FeedReceiver, FeedSample
+from server.remote.feed import Estimate, FeedReceiver, FeedSample
 
 #: The module limits the remote side is judged by (the seed's TEC1-12706-class module; the
 #: peer's own board enforces its real ones).
@@ -74,9 +74,16 @@ class RemoteSideBoard:
         return self._info
 
     def connect(self) -> None:
+        global _ACTIVE
         if self._rx is None:
             self._rx = FeedReceiver(self.feed_name)
         self._stats.connected = True
+        _ACTIVE = self
+
+    @property
+    def estimate(self) -> Estimate | None:
+        """The peer's latest model estimate and exergy (server/remote/feed.py), or None."""
+        return self._rx.estimate if self._rx is not None else None
 
     def read(self, now_s: float) -> Mapping[Side, ChannelReading]:
         if self._rx is not None:
@@ -129,6 +136,15 @@ class RemoteSideBoard:
             "feed_bad": float(self._rx.bad if self._rx is not None else 0),
         }
         return st
+
+
+#: The remote board connected in this process (a control process runs one station's loop): the
+#: station's coupling half reads the peer's estimate from it (server/remote/coupling.py).
+_ACTIVE: RemoteSideBoard | None = None
+
+
+def active_remote() -> RemoteSideBoard | None:
+    return _ACTIVE
 
 
 class OneSideSimBoard(SimBoard):

@@ -22,6 +22,30 @@ from dataclasses import dataclass
 
 #: time_mono_s, temp_c, plate_c, flux_w, current_a, voltage_v, contact, faults, seq
 FORMAT = struct.Struct("<6dBHQ")
+#: A coupling half's model estimate (server/control/remote.py `RemoteSignals` extras), both ways
+#: between a control process and its server: time_mono_s, object_temp_c, effusivity (NaN: none),
+#: exergy_in_j. A different size from `FORMAT`, so one socket carries both.
+ESTIMATE = struct.Struct("<4d")
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The extras of `RemoteSignals`: the slave's object model (model-mediated) and the
+    sender's cumulative exergy (the passivity guard). NaN for a value that is not there."""
+
+    time_mono_s: float
+    object_temp_c: float
+    effusivity: float
+    exergy_in_j: float
+
+    def pack(self) -> bytes:
+        return ESTIMATE.pack(
+            self.time_mono_s, self.object_temp_c, self.effusivity, self.exergy_in_j
+        )
+
+    @classmethod
+    def unpack(cls, data: bytes) -> Estimate:
+        return cls(*ESTIMATE.unpack(data))
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,8 +80,13 @@ class FeedSample:
 
 
 def address(name: str) -> str:
-    """The abstract-namespace address of a feed called `name` (a leading NUL: no file)."""
+    """The abstract-namespace address of a feed called `name` (a leading NUL: no file). The
+    control process binds `name` (into the loop); the server binds `name + OUT` (out of it)."""
     return "\0teletherm-feed-" + name
+
+
+#: The suffix of the feed out of the control process (its coupling half's estimates).
+OUT = "-out"
 
 
 class FeedSender:
@@ -70,7 +99,7 @@ class FeedSender:
         self.sent = 0
         self.dropped = 0
 
-    def send(self, sample: FeedSample) -> bool:
+    def send(self, sample: FeedSample | Estimate) -> bool:
         try:
             self.sock.sendto(sample.pack(), self.addr)
         except (BlockingIOError, ConnectionRefusedError, FileNotFoundError, OSError):
@@ -91,18 +120,22 @@ class FeedReceiver:
         self.sock.bind(address(name))
         self.sock.setblocking(False)
         self.bad = 0
+        self.estimate: Estimate | None = None  # the latest one drained
 
     def drain(self) -> list[FeedSample]:
+        """The samples waiting, oldest first (an estimate is kept in `estimate`)."""
         out: list[FeedSample] = []
         while True:
             try:
                 data = self.sock.recv(256)
             except (BlockingIOError, InterruptedError):
                 return out
-            if len(data) != FORMAT.size:
+            if len(data) == FORMAT.size:
+                out.append(FeedSample.unpack(data))
+            elif len(data) == ESTIMATE.size:
+                self.estimate = Estimate.unpack(data)
+            else:
                 self.bad += 1
-                continue
-            out.append(FeedSample.unpack(data))
 
     def close(self) -> None:
         self.sock.close()

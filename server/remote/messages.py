@@ -8,6 +8,9 @@ straight onto the local samples' axis.
 
     sig     t_s, temp_c, plate_c, flux_w, current_a, voltage_v, contact, faults     ~200 Hz
             the sender's side as its loop last read it (its sample's own t_s)
+    est     t_s, object_temp_c, effusivity, exergy_in_j   ~50 Hz: the sender's coupling half's
+            extras (server/control/remote.py: the slave's object model, the passivity guard's
+            cumulative exergy); null when there is none
     ping    t1                          clock exchange, NTP's four timestamps (RFC 5905 s. 8):
     pong    t1, t2, t3                  t2 = peer's receive time, t3 = peer's send time
     status  safety {state, estop}, material, role      a few times a second
@@ -44,6 +47,7 @@ SCHEMA: dict[str, dict[str, str]] = {
         "contact": "b",
         "faults": "i",
     },
+    "est": {"t_s": "f", "object_temp_c": "f?", "effusivity": "f?", "exergy_in_j": "f"},
     "ping": {"t1": "f"},
     "pong": {"t1": "f", "t2": "f", "t3": "f"},
     "status": {"safety": "d", "material": "s?", "role": "s"},

@@ -39,7 +39,7 @@ import numpy as np
 
 from server.remote import messages
 from server.remote.clock import ClockEstimator
-from server.remote.feed import FeedSample, FeedSender
+from server.remote.feed import OUT, Estimate, FeedReceiver, FeedSample, FeedSender
 from server.remote.quality import LinkQuality
 from server.remote.transport import Peer, PeerClosed
 
@@ -60,9 +60,9 @@ SIDE_COLUMNS: dict[str, tuple[str | None, ...]] = {
 }
 #: What each role acts on from its peer (anything else is counted as refused, never applied).
 ACCEPTS = {
-    "master": frozenset({"sig", "ping", "pong", "status", "estop"}),
+    "master": frozenset({"sig", "est", "ping", "pong", "status", "estop"}),
     "slave": frozenset(
-        {"sig", "ping", "pong", "status", "estop", "reset", "control", "touch", "release"}
+        {"sig", "est", "ping", "pong", "status", "estop", "reset", "control", "touch", "release"}
     ),
 }
 #: The reason prefix of an e-stop applied for the peer (never echoed back).
@@ -103,6 +103,11 @@ class LinkStation:
         self.status_period_s = status_period_s
         self.material = material
         self.feed = FeedSender(feed)
+        #: the loop's coupling half's extras, out of the control process (server/remote/coupling.py)
+        self.out_feed = FeedReceiver(feed + OUT)
+        self.estimate: Estimate | None = None  # this station's latest, to send
+        self.peer_estimate: dict[str, Any] | None = None
+        self._est_reader = False
         self.state = "connecting" if role == "master" else "waiting"
         self.peer: Peer | None = None
         self.peer_name = ""
@@ -111,6 +116,7 @@ class LinkStation:
         self.connect_errors = 0  # the master's failed dials
         self.last_connect_error = ""
         self.bad_messages = 0
+        self.stalls = 0  # watchdog wake-ups so late that this process, not the link, was silent
         self.ignored = 0  # well-formed messages this role does not act on
         self.stale_sigs = 0  # sig older than the one already used (reordered on the way)
         self.unsynced_sigs = 0  # sig before the first clock exchange (no offset yet)
@@ -147,6 +153,24 @@ class LinkStation:
         return ok
 
     # -- runtime listeners (on the event loop, must not block) --------------------------------
+    def _on_out_feed(self) -> None:
+        """The control process's estimates (readable socket): keep the latest, send it."""
+        self.out_feed.drain()
+        est = self.out_feed.estimate
+        if est is None or est is self.estimate:
+            return
+        self.estimate = est
+        if self.peer is not None and self.state == "up":
+            self._spawn(
+                self._send(
+                    "est",
+                    t_s=est.time_mono_s - float(self.runtime.t0_monotonic_s),
+                    object_temp_c=est.object_temp_c if math.isfinite(est.object_temp_c) else None,
+                    effusivity=est.effusivity if math.isfinite(est.effusivity) else None,
+                    exergy_in_j=est.exergy_in_j if math.isfinite(est.exergy_in_j) else 0.0,
+                )
+            )
+
     def on_samples(self, rows: np.ndarray) -> None:
         if len(rows):
             self._latest = rows[-1]
@@ -223,6 +247,9 @@ class LinkStation:
         self.quality = LinkQuality()
         self.last_sig_seq = -1
         self.last_rx_s = self.clock()
+        if not self._est_reader:
+            asyncio.get_running_loop().add_reader(self.out_feed.sock.fileno(), self._on_out_feed)
+            self._est_reader = True
         log.info("link up with %s (session %d)", name or "peer", self.sessions)
         tasks = [
             asyncio.create_task(self._receive(peer)),
@@ -303,8 +330,10 @@ class LinkStation:
             return
         if kind == "sig":
             self._on_sig(msg, t)
-        elif kind == "ping":
-            await self._send("pong", t1=msg["t1"], t2=t, t3=self.clock())
+        elif kind == "est":
+            self._on_est(msg)
+        elif kind == "ping":  # answered beside the receiver, which never waits on a send
+            self._spawn(self._send("pong", t1=msg["t1"], t2=t, t3=self.clock()))
         elif kind == "pong":
             self.clock_est.add(msg["t1"], msg["t2"], msg["t3"], t)
         elif kind == "status":
@@ -354,6 +383,26 @@ class LinkStation:
                 msg["contact"],
                 msg["faults"],
                 msg["seq"],
+            )
+        )
+
+    def _on_est(self, msg: dict[str, Any]) -> None:
+        offset = self.clock_est.offset_s
+        if not math.isfinite(offset):
+            return
+        t_local = msg["t_s"] - offset
+        self.peer_estimate = {k: msg[k] for k in ("object_temp_c", "effusivity", "exergy_in_j")}
+        self.peer_estimate["t_s"] = t_local
+
+        def nan(v: Any) -> float:
+            return math.nan if v is None else float(v)
+
+        self.feed.send(
+            Estimate(
+                t_local + float(self.runtime.t0_monotonic_s),
+                nan(msg["object_temp_c"]),
+                nan(msg["effusivity"]),
+                float(msg["exergy_in_j"]),
             )
         )
 
@@ -411,15 +460,33 @@ class LinkStation:
         )
 
     async def _watchdog(self) -> str:
+        """Return (the session is lost) once no message has arrived for `watchdog_s`.
+
+        Only while this process was awake to hear: after the event loop itself was stalled
+        (a wake-up later than half the watchdog time: a starved server, a long GC), messages
+        may be waiting in the socket, so the receiver gets a turn before silence is judged.
+        The drive does not depend on this: the control process's own stale rule
+        (server/remote/board.py) trips on the missing signals, starved server or not."""
         period = min(0.02, self.watchdog_s / 5.0)
+        last_wake = self.clock()
         while True:
             await asyncio.sleep(period)
-            age = self.clock() - self.last_rx_s
+            now = self.clock()
+            stalled = now - last_wake > self.watchdog_s / 2.0
+            last_wake = now
+            if stalled:
+                self.stalls += 1
+                continue
+            age = now - self.last_rx_s
             if age > self.watchdog_s:
                 return f"no message from the peer for {age:.3f} s (watchdog {self.watchdog_s:g} s)"
 
     def _spawn(self, coro: Any) -> None:
-        task = asyncio.get_running_loop().create_task(coro)
+        async def quiet() -> None:
+            with contextlib.suppress(PeerClosed):  # the session's end is the receiver's news
+                await coro
+
+        task = asyncio.get_running_loop().create_task(quiet())
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
@@ -430,7 +497,11 @@ class LinkStation:
             await peer.close(1001, "station stopping")
         for task in list(self._tasks):
             task.cancel()
+        if self._est_reader:
+            with contextlib.suppress(Exception):
+                asyncio.get_running_loop().remove_reader(self.out_feed.sock.fileno())
         self.feed.close()
+        self.out_feed.close()
 
     # -- what health shows -------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -480,6 +551,7 @@ class LinkStation:
             "stale_sigs": self.stale_sigs,
             "unsynced_sigs": self.unsynced_sigs,
             "bad_messages": self.bad_messages,
+            "stalls": self.stalls,
             "ignored": self.ignored,
             "refused": self.refused,
             "connect_errors": self.connect_errors,
@@ -488,6 +560,7 @@ class LinkStation:
             "peer_safety": self.peer_status.get("safety"),
             "peer_material": self.peer_status.get("material"),
             "peer_signal": self.peer_signal,
+            "peer_estimate": self.peer_estimate,
             "last_loss": loss,
         }
 

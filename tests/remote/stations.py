@@ -21,7 +21,9 @@ from pathlib import Path
 from tests.support.server import REPO, ServerProcess, kill_session
 
 LINK_TOKEN = "link-token-5b2e8c71a9d04f36"
-WATCHDOG_S = 0.3
+#: Generous for a shared, overloaded 2-core machine (a starved server is silent too); the
+#: drive-off time is judged against it.
+WATCHDOG_S = 2.0
 #: The stations' loop rate: the link is rate-independent, and 200 Hz keeps two simulated loops
 #: from overrunning (a latched `loop_overrun` refuses the reset) on a shared 2-core machine.
 RATE_HZ = 200

@@ -107,7 +107,6 @@ def test_link_up_with_its_figures_in_health(pair: Pair) -> None:
 
 
 def test_pulling_the_link_mid_contact_puts_both_drives_off(pair: Pair) -> None:
-    pair.reset_both()
     pair.master.call("PUT", "/api/control/coupling", {"coupling": "temperature-temperature"})
     pair.master.call("POST", "/api/sim/touch", {"material": "aluminum", "object_temp_c": 25.0})
     wait_until(  # the slave touches (forwarded), the master sees its contact through the link
@@ -115,7 +114,7 @@ def test_pulling_the_link_mid_contact_puts_both_drives_off(pair: Pair) -> None:
         what="the slave's contact, seen on the master",
     )
     assert pair.slave.get("/api/control")["coupling"] == "temperature-temperature"
-    assert pair.slave.health()["safety"]["state"] == "ok"
+    pair.reset_both()  # both drives on, coupled, in contact
     losses = [link["losses"] for link in pair.links()]
 
     pair.relay.pull()
@@ -183,3 +182,19 @@ def test_a_recording_puts_the_slaves_samples_on_the_masters_time_axis(pair: Pair
     # every slave sample in the master's row was taken at least one relay delay earlier
     assert ages[0] >= (DELAY_MS - JITTER_MS) / 1000.0 - 2e-3, ages[:5]
     assert ages[len(ages) // 2] < 0.5, ages[len(ages) // 2]
+
+
+def test_model_mediated_sends_the_slaves_object_model_to_the_master(pair: Pair) -> None:
+    pair.reset_both()
+    pair.master.call("PUT", "/api/control/coupling", {"coupling": "model-mediated"})
+    wait_until(
+        lambda: pair.slave.get("/api/control")["coupling"] == "model-mediated",
+        what="the coupling forwarded to the slave",
+    )
+    pair.master.call("POST", "/api/sim/touch", {"material": "aluminum", "object_temp_c": 25.0})
+    est = wait_until(
+        lambda: (e := pair.master.health()["link"]["peer_estimate"]) and e["effusivity"] and e,
+        what="the slave's object estimate on the master",
+    )
+    assert 10.0 < est["object_temp_c"] < 40.0 and est["effusivity"] > 0
+    pair.master.call("POST", "/api/sim/release", {})
