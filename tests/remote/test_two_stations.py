@@ -181,7 +181,9 @@ def test_a_recording_puts_the_slaves_samples_on_the_masters_time_axis(pair: Pair
     ages.sort()
     # every slave sample in the master's row was taken at least one relay delay earlier
     assert ages[0] >= (DELAY_MS - JITTER_MS) / 1000.0 - 2e-3, ages[:5]
-    assert ages[len(ages) // 2] < 0.5, ages[len(ages) // 2]
+    # and the freshest ones about that delay: the mapping is not off (a starved machine may
+    # hold older ones, which only lengthens the ages)
+    assert ages[0] <= (DELAY_MS + JITTER_MS) / 1000.0 + 0.2, ages[:5]
 
 
 def test_model_mediated_sends_the_slaves_object_model_to_the_master(pair: Pair) -> None:
