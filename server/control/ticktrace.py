@@ -237,13 +237,16 @@ class TickTrace:
         }
 
 
-def ordered_rows(ring: np.ndarray, written: int) -> np.ndarray:
-    """The last min(written, capacity) rows of a ring, oldest first (a copy)."""
+def ordered_rows(ring: np.ndarray, written: int, last: int | None = None) -> np.ndarray:
+    """The last min(written, capacity, `last`) rows of a ring, oldest first (a copy of those
+    rows only)."""
     cap = ring.shape[0]
-    if written <= cap:
-        return ring[:written].copy()
-    i = written % cap
-    return np.concatenate((ring[i:], ring[:i]))
+    n = min(written, cap) if last is None else min(written, cap, max(0, last))
+    end = written % cap
+    start = end - n
+    if start >= 0:
+        return ring[start:end].copy()
+    return np.concatenate((ring[start:], ring[:end]))
 
 
 def summarize(rows: np.ndarray, period_us: float, late_us: float) -> dict[str, Any]:

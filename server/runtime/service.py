@@ -347,7 +347,7 @@ class Runtime:
         at, cached = self._trace_summary
         if self.trace is None or now - at < max_age_s:
             return cached
-        rows = self.trace.rows()[-max(1, round(window_s * self.spec.rate_hz)) :]
+        rows = self.trace.rows(last=max(1, round(window_s * self.spec.rate_hz)))
         summary = {
             "window_s": window_s,
             **tt.summarize(rows, 1e6 / self.spec.rate_hz, self.trace.late_us),

@@ -81,15 +81,14 @@ class TraceFile:
             mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
         return cls(mm, writable=False)
 
-    def rows(self) -> np.ndarray:
-        """The finished rows, oldest first (a consistent copy)."""
+    def rows(self, last: int | None = None) -> np.ndarray:
+        """The finished rows (the `last` of them), oldest first (a consistent copy)."""
         before = int(self.header[H_WRITTEN])
-        rows = tt.ordered_rows(self.ring, before)
+        rows = tt.ordered_rows(self.ring, before, last)
         after = int(self.header[H_WRITTEN])
-        overwritten = after - before + 1  # rows the writer may have been in meanwhile
-        if before > self.ring.shape[0] and overwritten > 0:
-            rows = rows[overwritten:]
-        return rows
+        # the writer may meanwhile have reused the oldest slots: drop the rows it reached
+        reused = after + 1 - (before - rows.shape[0]) - self.ring.shape[0]
+        return rows[max(0, reused) :]
 
 
 def remove(path: str | None) -> None:

@@ -239,5 +239,9 @@ def test_the_ring_keeps_the_last_rows_in_order() -> None:
     rows = trace.rows()
     assert rows.shape[0] == 50
     np.testing.assert_array_equal(rows[:, tt.C_TICK], np.arange(71, 121))
+    for last in (0, 7, 30, 50, 80):  # the last rows only, across the ring's wrap
+        want = np.arange(121 - min(last, 50), 121)
+        got = tt.ordered_rows(trace.ring, trace.n, last)[:, tt.C_TICK]
+        np.testing.assert_array_equal(got, want)
     # unmarked phases (a bare tick function) count as no time, the rest is the hook phase
     assert late_causes(trace) == {}
