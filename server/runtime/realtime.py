@@ -125,6 +125,21 @@ def check(warnings: list[str] | None = None) -> dict[str, Any]:
     return out
 
 
+def this_process() -> dict[str, Any]:
+    """This process's scheduling as the kernel has it: policy, nice, CPUs (the server's, in
+    health: it must stay below the loop, SCHED_OTHER)."""
+    try:
+        policy = os.sched_getscheduler(0)
+        names = {getattr(os, n, -1): n for n in ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR")}
+        return {
+            "policy": names.get(policy, str(policy)),
+            "nice": os.getpriority(os.PRIO_PROCESS, 0),
+            "cpus": cpus(),
+        }
+    except (AttributeError, OSError):
+        return {}
+
+
 def minor_faults() -> int:
     """Page faults of this process so far (that needed no I/O)."""
     import resource

@@ -177,6 +177,16 @@ class Runtime:
                 "control loop runs at %s and can miss deadlines on a busy machine",
                 hello.get("policy"),
             )
+        for warning in rt.get("warnings") or []:
+            log.warning("control loop real-time set-up: %s", warning)
+        log.info(
+            "control loop: %s %s on CPUs %s, %s MiB locked; server on CPUs %s",
+            rt.get("policy"),
+            rt.get("priority"),
+            rt.get("cpus"),
+            int(rt.get("locked_kb") or 0) // 1024,
+            self.server_cpus or "any",
+        )
 
     # -- receive ---------------------------------------------------------------------------------
     def _on_readable(self) -> None:
@@ -306,6 +316,7 @@ class Runtime:
         loop["samples_received"] = self.samples_received
         loop["runner"] = self.runner
         loop["server_cpus"] = self.server_cpus
+        loop["server_sched"] = realtime.this_process()
         loop["running"] = self.running
         loop["progress"] = self.progress.assess(time.monotonic())
         loop["trace"] = {**(loop.get("trace") or {}), **self.trace_summary()}

@@ -28,6 +28,10 @@ def test_health_carries_the_trace_summary_beside_the_old_keys(server: InProcessS
     )
     for key in ("ticks", "missed_deadlines", "lateness_us", "compute_us", "policy", "spin_us"):
         assert key in loop
+    # what the kernel says, read back: a loop in a thread of the server shares its scheduling
+    assert loop["realtime"]["policy"] == loop["server_sched"]["policy"] == "SCHED_OTHER"
+    assert loop["server_cpus"] is None  # not pinned: the loop is not real-time here
+    assert loop["spin"]["max_us"] == pytest.approx(200.0) and loop["spin_us"] <= 200.0 + 1e-9
     trace = loop["trace"]
     assert trace["ticks"] > 0
     assert set(trace["phases_us"]) == set(tt.PHASES)
