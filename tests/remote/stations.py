@@ -17,10 +17,15 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from tests.support.server import REPO, ServerProcess, kill_session
+from tests.support.wait import wait_until
 
 LINK_TOKEN = "link-token-5b2e8c71a9d04f36"
+#: The relay's one-way delay and jitter between the test stations, ms.
+DELAY_MS = 50.0
+JITTER_MS = 5.0
 #: Generous for a shared, overloaded 2-core machine (a starved server is silent too); the
 #: drive-off time is judged against it.
 WATCHDOG_S = 2.0
@@ -86,3 +91,23 @@ def station(data_dir: Path, role: str, *args: str) -> ServerProcess:
         args=("--role", role, "--link-watchdog", str(WATCHDOG_S), "--rate", str(RATE_HZ), *args),
         env={"TELETHERM_LINK_TOKEN": LINK_TOKEN, "TELETHERM_REALTIME": "false"},
     )
+
+
+class Pair:
+    def __init__(self, slave: ServerProcess, relay: RelayProcess, master: ServerProcess) -> None:
+        self.slave, self.relay, self.master = slave, relay, master
+
+    def links(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        return self.master.health()["link"], self.slave.health()["link"]
+
+    def reset_both(self) -> None:
+        """The experimenter's reset on the master (forwarded to the slave) until both run."""
+
+        def ok() -> bool:
+            m, s = self.master.health(), self.slave.health()
+            if m["safety"]["state"] == "ok" and s["safety"]["state"] == "ok":
+                return True
+            self.master.call("POST", "/api/control/reset")
+            return False
+
+        wait_until(ok, what="both stations reset", interval_s=0.5, timeout_s=180.0)

@@ -7,7 +7,6 @@ the last message received to the loop's first safe tick (the supervisor's own ev
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -15,53 +14,8 @@ import pytest
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from tests.remote.stations import LINK_TOKEN, WATCHDOG_S, RelayProcess, station
-from tests.support.server import ServerProcess
-from tests.support.tiers import tier
+from tests.remote.stations import DELAY_MS, JITTER_MS, LINK_TOKEN, WATCHDOG_S, Pair
 from tests.support.wait import wait_until
-
-DELAY_MS = 50.0
-JITTER_MS = 5.0
-
-
-class Pair:
-    def __init__(self, slave: ServerProcess, relay: RelayProcess, master: ServerProcess) -> None:
-        self.slave, self.relay, self.master = slave, relay, master
-
-    def links(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        return self.master.health()["link"], self.slave.health()["link"]
-
-    def reset_both(self) -> None:
-        """The experimenter's reset on the master (forwarded to the slave) until both run."""
-
-        def ok() -> bool:
-            m, s = self.master.health(), self.slave.health()
-            if m["safety"]["state"] == "ok" and s["safety"]["state"] == "ok":
-                return True
-            self.master.call("POST", "/api/control/reset")
-            return False
-
-        wait_until(ok, what="both stations reset", interval_s=0.5, timeout_s=180.0)
-
-
-@pytest.fixture(scope="module")
-@tier("process")
-def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Pair]:
-    root = tmp_path_factory.mktemp("stations")
-    slave = station(root / "slave", "slave")
-    relay: RelayProcess | None = None
-    master: ServerProcess | None = None
-    try:
-        slave.start()
-        relay = RelayProcess(
-            slave.base, ("--delay-ms", str(DELAY_MS), "--jitter-ms", str(JITTER_MS))
-        ).start()
-        master = station(root / "master", "master", "--slave", relay.base).start()
-        yield Pair(slave, relay, master)
-    finally:
-        for proc in (master, relay, slave):
-            if proc is not None:
-                proc.kill()
 
 
 def up(link: dict[str, Any]) -> bool:
