@@ -164,7 +164,7 @@ def tables(results: list[dict[str, Any]], materials: tuple[str, ...]) -> str:
     bare = {m: bare_q2_j(m) for m in materials}
     n = len(materials)
     out = [
-        "### Stability, limits and transparency against delay (all materials)",
+        "#### Stability, limits and transparency against delay (all materials)",
         "",
         f"{n} materials; one-way delay d each way with 10 % jitter and 1 % loss; touch 1 s, "
         f"release 9 s; {RATE_HZ:g} Hz. Stable / in limits: runs out of {n}. Q2/bare: median "
@@ -203,7 +203,7 @@ def tables(results: list[dict[str, Any]], materials: tuple[str, ...]) -> str:
     for label in (lab for lab in (CHOSEN, "temperature-flux") if lab in labels):
         out += [
             "",
-            f"### {label}: Q2 per material (J; bare finger first), and vs its 0 ms value",
+            f"#### {label}: Q2 per material (J; bare finger first), and vs its 0 ms value",
             "",
             "| material | bare finger | "
             + " | ".join(f"{d * 1000:.0f} ms" for d in DELAYS_S)
