@@ -41,6 +41,7 @@ from server.tuning.proposal import propose
 
 MATERIAL_NAMES = tuple(m for m in MATERIALS if m != "skin")
 CONTACT_S, RELEASE_S, END_S, BASELINE_S = 1.0, 9.0, 11.0, 0.1
+Q2_MIN_J = 0.05
 
 
 def perturbed(seed: int, perturb: float) -> tuple[PlantConfig, dict[str, float]]:
@@ -52,8 +53,8 @@ def perturbed(seed: int, perturb: float) -> tuple[PlantConfig, dict[str, float]]
     return config_from_plant_values(truth), truth
 
 
-def one(args: tuple[str, str, dict[str, Any] | None, PlantConfig]) -> dict[str, Any]:
-    coupling, material, gains, cfg = args
+def one(args: tuple[str, str, dict[str, Any] | None, bool, PlantConfig]) -> dict[str, Any]:
+    coupling, material, gains, tuned, cfg = args
     sc = Scenario(
         coupling=coupling,
         material=material,
@@ -76,7 +77,7 @@ def one(args: tuple[str, str, dict[str, Any] | None, PlantConfig]) -> dict[str, 
     return {
         "coupling": coupling,
         "material": material,
-        "tuned": gains is not None,
+        "tuned": tuned,
         "q2_j": q2,
         "settling_s": s.get("settling_s"),
         "stable": bool(s["stable"]),
@@ -91,7 +92,19 @@ def main() -> int:
     parser.add_argument("--perturb", type=float, default=0.3)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--coupling", choices=COUPLINGS, action="append")
+    parser.add_argument("--method", choices=("margin", "matched"), default="margin")
+    parser.add_argument(
+        "--reference",
+        help="the reference gains, JSON {coupling: {loop: gains}} (bench/gain_sweep.py "
+        "--station TRUTH --json-out: the sweep on the perturbed rig); default the shipped ones",
+    )
     args = parser.parse_args()
+    reference: dict[str, Any] = {}
+    if args.reference:
+        import json
+
+        with open(args.reference) as fh:
+            reference = json.load(fh)
     couplings = args.coupling or list(COUPLINGS)
     t0 = time.perf_counter()
     cfg, truth = perturbed(args.seed, args.perturb)
@@ -108,7 +121,7 @@ def main() -> int:
         print(f"  {key:28} true {true:9.4g}  error master {errs[0]:+5.1f} % (se {ses[0]:.1f})"
               f"  slave {errs[1]:+5.1f} % (se {ses[1]:.1f})")  # fmt: skip
     t1 = time.perf_counter()
-    proposal = propose(config_from_station(profile))
+    proposal = propose(config_from_station(profile), method=args.method)
     print(f"proposal ({time.perf_counter() - t1:.0f} s):")
     for scheme in couplings:
         e = proposal["schemes"][scheme]
@@ -117,10 +130,10 @@ def main() -> int:
             f" PM {e['margins'][loop]['phase_margin_deg']:.0f})" for loop, g in e["gains"].items()
         ) + f"; bilateral x{e['bilateral']['scale']:.3g}")  # fmt: skip
     jobs = [
-        (c, m, g, cfg)
+        (c, m, g, tuned, cfg)
         for c in couplings
         for m in MATERIAL_NAMES
-        for g in (None, proposal["schemes"][c]["gains"])
+        for g, tuned in ((reference.get(c), False), (proposal["schemes"][c]["gains"], True))
     ]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         rows = list(pool.map(one, jobs))
@@ -134,7 +147,9 @@ def main() -> int:
         bad = 0
         for m in MATERIAL_NAMES:
             a, b = by[(c, m, False)], by[(c, m, True)]
-            rq = b["q2_j"] / a["q2_j"] if a["q2_j"] else math.nan
+            # Q2 near 0 (a slow object, a flux-master scheme) is the baseline's noise: its ratio
+            # means nothing, so it is judged only where the reference draws >= Q2_MIN_J
+            rq = b["q2_j"] / a["q2_j"] if abs(a["q2_j"]) >= Q2_MIN_J else math.nan
             sa, sb = a["settling_s"], b["settling_s"]
             rs = sb / sa if sa and sb is not None and sa is not None else math.nan
             wq = max(wq, abs(rq - 1)) if math.isfinite(rq) else wq
@@ -144,7 +159,8 @@ def main() -> int:
                   f" {sb or math.nan:7.2f} {rs:6.2f}  {a['stable']!s:5}/{b['stable']!s:5}"
                   f" {b['why'][:40]}")  # fmt: skip
         worst[c] = (wq, ws, bad)
-    print("\nsummary (worst |ratio - 1| over materials; unstable or safety-event runs, tuned):")
+    print(f"\nsummary (worst |ratio - 1| over materials, Q2 where the reference's >= {Q2_MIN_J} J;"
+          " unstable or safety-event runs, tuned):")  # fmt: skip
     for c, (wq, ws, bad) in worst.items():
         print(f"  {c:24} Q2 {100 * wq:5.1f} %  settling {100 * ws:5.1f} %  bad {bad}")
     print(f"total {time.perf_counter() - t0:.0f} s")

@@ -2,6 +2,8 @@
 
     .venv/bin/python bench/gain_sweep.py            # sweep, print the tables and the choice
     .venv/bin/python bench/gain_sweep.py --verify   # check the shipped DEFAULT_GAINS end to end
+    .venv/bin/python bench/gain_sweep.py --station PROFILE --json-out chosen.json
+                                                    # the same sweep on a station profile's rig
 
 What it does (deterministic: fixed seeds, no wall clock in the results):
 
@@ -62,6 +64,21 @@ FLUX_KI_RATIO = 5.0
 LIMITS_C = (15.0, 43.0)
 
 _O = {name: k for k, name in enumerate(OUTPUTS)}
+
+#: A station profile (drivers/sim/station.py) whose rig the sweep runs on; None: the nominal rig.
+#: An environment variable so that the worker processes see it too.
+STATION_ENV = "TELETHERM_SWEEP_STATION"
+
+
+def _station_config() -> PlantConfig:
+    import os
+
+    path = os.environ.get(STATION_ENV)
+    if not path:
+        return PlantConfig()
+    from drivers.sim.station import load_station
+
+    return load_station(path)
 
 
 class VecPID:
@@ -126,7 +143,8 @@ def simulate(coupling: str, points: list[Point]) -> list[dict[str, dict[str, flo
     m_loop, s_loop = loops_of(coupling)
     base = DEFAULT_GAINS[coupling]
     scen = list(itertools.product(range(len(points)), MATERIAL_NAMES))
-    cfgs = [PlantConfig(material=MATERIALS[m], object_temp_c=OBJECT_C) for _, m in scen]
+    rig = _station_config()
+    cfgs = [rig.with_(material=MATERIALS[m], object_temp_c=OBJECT_C) for _, m in scen]
     plant = BatchPlant(cfgs, dt_s=DT)
     tc = cfgs[0].thermocouple
     fs = cfgs[0].flux_sensor
@@ -296,7 +314,7 @@ def verify_one(args: tuple[str, str]) -> str:
         release_at_s=RELEASE_S,
         duration_s=END_S,
     )
-    s = run_scenario(sc).summary()
+    s = run_scenario(sc, plant_config=_station_config()).summary()
     return (
         f"{coupling:24} {material:17} stable={s['stable']!s:5} events={s['safety_events']}"
         f" rms_T={s['rms_temperature_error_c']:.3f} C rms_phi={s['rms_flux_error_w']:.3f} W"
@@ -310,7 +328,14 @@ def main() -> int:
     parser.add_argument("--verify", action="store_true", help="check the shipped defaults")
     parser.add_argument("--coupling", choices=COUPLINGS, action="append")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--station", help="sweep the rig of this station profile")
+    parser.add_argument("--json-out", help="write the chosen gains, {coupling: {loop: gains}}")
     args = parser.parse_args()
+    if args.station:
+        import os
+
+        os.environ[STATION_ENV] = args.station
+        _station_config()  # a bad file stops here, with its name
     couplings = args.coupling or list(COUPLINGS)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         if args.verify:
@@ -327,6 +352,17 @@ def main() -> int:
             print()
             choices.append(choice)
     print("\n".join(["chosen defaults:", *choices]))
+    if args.json_out:
+        import json
+        import re
+
+        chosen: dict[str, dict[str, dict[str, float]]] = {}
+        for line in choices:
+            coupling, _, rest = line.partition(": ")
+            for loop, kp, ki in re.findall(r"(\w+)=PIDGains\(kp=([\d.e-]+), ki=([\d.e-]+)\)", rest):
+                chosen.setdefault(coupling, {})[loop] = {"kp": float(kp), "ki": float(ki)}
+        with open(args.json_out, "w") as fh:
+            json.dump(chosen, fh, indent=2)
     return 0
 
 

@@ -57,6 +57,9 @@ def register(sub: Any) -> None:
         help="the control loop's rate the gains are for (default %(default)s)")  # fmt: skip
     add("--gain-margin", type=float, default=2.0, help="target gain margin (default 2)")
     add("--phase-margin", type=float, default=45.0, help="target phase margin, deg (default 45)")
+    add("--method", choices=("margin", "matched"), default="margin",
+        help="margin: temperature loops designed for the margins from the model (default); "
+        "matched: the sweep's validated gains rescaled to this rig's plant")  # fmt: skip
     add("--json", action="store_true", help="print the proposal on stdout")
     parser.set_defaults(func=run)
 
@@ -112,6 +115,7 @@ def _from_station(args: argparse.Namespace) -> dict[str, Any] | None:
         gain_margin=args.gain_margin,
         phase_margin_deg=args.phase_margin,
         station=str(args.station),
+        method=args.method,
     )
 
 

@@ -109,7 +109,9 @@ def run(args: argparse.Namespace) -> int:
     if hardware:
         from drivers.rig import Rig
 
-        board = Rig.from_ports(args.master_port, args.slave_port, baudrate=args.baud)
+        board = Rig.from_ports(
+            args.master_port, args.slave_port, baudrate=args.baud, stale_after_s=0.25
+        )
         source = f"serial {args.master_port}" + (f" {args.slave_port}" if args.slave_port else "")
     else:
         board, truth = _sim_board(args)

@@ -13,7 +13,8 @@ What runs (finger off the display, nothing touching the robot finger; refused ot
    back at full amplitude until it has returned (a bounded excursion whatever the plant).
 
 Every command passes the safety supervisor (server/control/supervisor.py, default limits: the
-display's 15-43 C, 2.8 A ...); a trip stops the run (`Refused("safety_trip")`), drives off.
+display's 15-43 C, 2.8 A ...; a 0.25 s stale limit, see run_excitation); a trip stops the run
+(`Refused("safety_trip")`), drives off.
 The run is bounded in time: `duration_s` of plant time, and on a real-time board at most
 `duration_s + timeout_margin_s` of wall time (a starved host is a timeout, not a hang).
 The fit uses the *reported* current (what the board drove, after any clipping), not the
@@ -33,6 +34,7 @@ import numpy as np
 
 from drivers.base import Board, DriveCommand, Side
 from drivers.sim.board import SimBoard
+from server.control.limits import SafetyLimits
 from server.control.supervisor import Supervisor
 from server.tuning.errors import InvalidArgument, Refused
 from server.tuning.sidemodel import FloatArray
@@ -173,10 +175,14 @@ def run_excitation(
     `realtime` defaults to False for a `SimBoard` (plant time k / rate, as fast as it computes)
     and True otherwise (ticks paced on `clock`). Raises Refused (module docstring).
     """
-    sup = supervisor or Supervisor(rate_hz=plan.rate_hz)
-    plan.validate(sup.limits.max_current_a)
     if realtime is None:
         realtime = not isinstance(board, SimBoard)
+    # A late host (a loaded machine) leaves a reading unrefreshed for a tick or two: at <= 0.8 A
+    # inside the band that is a gap in the data, not a danger, so the stale limit is 0.25 s
+    # here instead of the loop's 50 ms (~0.3 C at the excitation's fastest slew, ~1 C/s);
+    # a serial board is opened with the same `stale_after_s` (identify-plant does).
+    sup = supervisor or Supervisor(SafetyLimits(stale_s=0.25), rate_hz=plan.rate_hz)
+    plan.validate(sup.limits.max_current_a)
     sched = {side: plan.schedule(side) for side in (Side.MASTER, Side.SLAVE)}
     n = len(sched[Side.MASTER])
     dt = 1.0 / plan.rate_hz

@@ -1,19 +1,23 @@
 """Gains for every loop of every scheme, from a station's identified model: the JSON to apply.
 
-Per loop (loops.py: each with its loads, in both drive directions):
+Per loop (loops.py: each with its loads, in both drive directions), two methods:
 
-- temperature loops (master_temp, slave_temp: the coupled laws' and the neutral regulation's) -
-  method "margin": design.py's PI for gain margin >= 2 and phase margin >= 45 deg on every load,
-  designed on the heating and the cooling plant together (each direction's own design is
-  reported beside it: the heating plant, R I0 adding to alpha T, has the higher gain).
-- flux loops (master_flux, slave_flux) - method "matched": their local margin design (also
-  reported, `local_limit`) allows ~100 A/W, three orders above what the bilateral loop tolerates:
-  bench/gain_sweep.py finds flux-master schemes drifting on metals (display still moving
-  > 0.5 C/s after 8 s on copper) from 0.05 A/W. That limit is the scheme's (the flux-flux common
-  mode has only the loads' physics to hold it), not the loop's, so the validated gains are kept
-  and rescaled to this rig: kp, ki times |P_nominal / P_station| at the reference loop's
-  crossover (geometric mean over loads and directions), which keeps the loop gain, hence the
-  crossover and the margins, the sweep validated on the nominal plant.
+- "margin" (design.py, the default): the PI for gain margin >= 2 and phase margin >= 45 deg on
+  every load, designed on the heating and the cooling plant together (each direction's own design is
+  reported beside it, `loops`: the heating plant, R I0 adding to alpha T, has the higher gain).
+  A design from the model alone, for every loop; but the flux loops' local limit (~100 A/W) is
+  three orders above what the bilateral loop tolerates: bench/gain_sweep.py finds the
+  flux-master schemes drifting on metals (display still moving > 0.5 C/s after 8 s on copper)
+  from 0.05 A/W - the scheme's limit (the flux-flux common mode has only the loads' physics to
+  hold it), not the loop's - so under "margin" the flux loops are still "matched".
+- "matched": each scheme's validated gains (schemes.DEFAULT_GAINS, chosen by the
+  sweep on the nominal rig) rescaled to this rig: kp, ki times |P_nominal / P_station| at the
+  reference loop's crossover on the nominal rig (geometric mean over loads and directions).
+  That keeps each loop's gain at its crossover, hence its crossover frequency and margins, and
+  the bilateral behaviour the sweep validated - closer to the sweep's Q2, but on a +-30 % rig
+  flux-temperature still drifts on copper and aluminium, where "margin" is stable on every
+  object (bench/autotune_check.py, docs/bringup.md part 2).
+The margins of the gains proposed are stated on the station's plants either way.
 
 Per scheme, the pair used in contact is then checked as a bilateral loop (coupled.py: stable at
 twice the gains on every object, both directions) and scaled down if it is not. Each scheme's
@@ -46,6 +50,7 @@ from server.tuning.design import (
 from server.tuning.loops import DIRECTION_A, LoopPlant, loop_plants
 
 FORMAT = "teletherm-gains-proposal/1"
+METHODS = ("matched", "margin")
 STEP = {"temp": (1.0, "C", 10.0), "flux": (0.1, "W", 20.0)}
 
 
@@ -90,11 +95,18 @@ def propose(
     nominal: PlantConfig | None = None,
     station: str | None = None,
     steps: bool = True,
+    method: str = "margin",
 ) -> dict[str, Any]:
     """The proposal for a station's model `cfg` (module docstring)."""
     nominal = nominal or PlantConfig()
     plants = {loop: _plants(cfg, loop) for loop in LOOPS}
-    nominal_plants = {loop: _plants(nominal, loop) for loop in LOOPS if _kind(loop) == "flux"}
+    if method not in METHODS:
+        raise ValueError(f"method {method!r}: one of {', '.join(METHODS)}")
+    nominal_plants = {
+        loop: _plants(nominal, loop)
+        for loop in LOOPS
+        if _kind(loop) == "flux" or method == "matched"
+    }
     loops: dict[str, Any] = {}
     designs: dict[str, Design] = {}
     responses = {loop: Responses.of(plants[loop], rate_hz) for loop in LOOPS}
@@ -115,19 +127,19 @@ def propose(
             x for x in ("master_temp", "slave_temp") if x not in (m_loop, s_loop)
         ]
         gains: dict[str, PIDGains] = {}
-        method: dict[str, str] = {}
+        how: dict[str, str] = {}
         note: dict[str, float] = {}
         for loop in used:
-            if _kind(loop) == "temp":
+            if _kind(loop) == "temp" and method == "margin":
                 d = designs[loop]
                 gains[loop] = PIDGains(kp=d.kp, ki=d.ki)
-                method[loop] = "margin"
+                how[loop] = "margin"
             else:
                 ref = getattr(DEFAULT_GAINS[scheme], loop)
                 gains[loop], note[loop] = matched_gains(
                     ref, nominal_plants[loop], plants[loop], rate_hz
                 )
-                method[loop] = "matched"
+                how[loop] = "matched"
         scale, bil_margin, worst = coupled_scale(
             cfg, CHANNELS[scheme], gains[m_loop], gains[s_loop], rate_hz, gain_margin
         )
@@ -164,7 +176,7 @@ def propose(
         body = {"coupling": scheme, "gains": {k: v.as_dict() for k, v in gains.items()}}
         schemes[scheme] = {
             "gains": body["gains"],
-            "method": method,
+            "method": how,
             "matched_factor": note,
             "margins": stated,
             "bilateral": {
@@ -181,6 +193,7 @@ def propose(
         "created": dt.datetime.now(dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "station": station,
         "rate_hz": rate_hz,
+        "method": method,
         "targets": {"gain_margin": gain_margin, "phase_margin_deg": phase_margin_deg},
         "loops": loops,
         "schemes": schemes,

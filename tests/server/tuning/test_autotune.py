@@ -23,10 +23,10 @@ from tests.server.tuning.boards import Miswired, perturbed_config
 FREE = PlantConfig(finger_present=False)
 
 
-@pytest.fixture(scope="module")
-def proposal() -> dict[str, Any]:
+@pytest.fixture(scope="module", params=["matched", "margin"])
+def proposal(request: pytest.FixtureRequest) -> dict[str, Any]:
     cfg, _ = perturbed_config(5, 0.3)
-    return propose(cfg, steps=True)
+    return propose(cfg, steps=True, method=request.param)
 
 
 def test_every_scheme_gets_gains_the_gains_api_takes_with_stated_margins(
@@ -40,8 +40,12 @@ def test_every_scheme_gets_gains_the_gains_api_takes_with_stated_margins(
         merged = merge_gains(DEFAULT_GAINS[scheme], body["gains"])  # what the API does
         make_controller(scheme, rate_hz=1000.0, gains=merged)
         for loop, m in entry["margins"].items():
-            assert m["gain_margin"] >= 2.0 - 1e-6, (scheme, loop, m)
-            assert m["phase_margin_deg"] >= 35.0, (scheme, loop, m)
+            assert entry["method"][loop] in ("matched", "margin")
+            if entry["method"][loop] == "margin":
+                assert m["gain_margin"] >= 2.0 - 1e-6, (scheme, loop, m)
+                assert m["phase_margin_deg"] >= 45.0 - 1.0, (scheme, loop, m)
+            else:  # the sweep's gains, rescaled: the margins they had on the nominal rig
+                assert m["gain_margin"] >= 2.0 and m["phase_margin_deg"] >= 25.0, (scheme, loop, m)
             step = entry["predicted_step"][loop]
             assert len(step["t_s"]) == len(step["y"]) == len(step["u_a"]) > 10
             # the predicted response reaches the step: integral action, a stable loop
@@ -113,3 +117,38 @@ def test_a_relay_on_an_inverted_drive_is_refused() -> None:
     assert board.drive_currents == (0.0, 0.0)
     # and it stopped well inside the display's limits (band 4 C around the start)
     assert 32.0 - 4.5 < board.plant.truth().T_display_c < 32.0 + 4.5
+
+
+class _StarvedClock:
+    """A host clock on a starved machine: every look at it, a second has gone."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        self.now += 1.0
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds
+
+
+def test_real_time_runs_give_up_on_a_starved_host_with_the_drives_off() -> None:
+    from server.tuning.excitation import ExcitationPlan, run_excitation
+
+    board = SimBoard(Plant(FREE))
+    board.connect()
+    clock = _StarvedClock()
+    with pytest.raises(Refused) as info:
+        run_excitation(board, ExcitationPlan(duration_s=20.0), clock=clock, sleep=clock.sleep,
+                       realtime=True)  # fmt: skip
+    assert info.value.reason == "timeout" and "wall time" in str(info.value)
+    assert clock.now < 20.0 + 30.0 + 5.0  # the plan's duration + its margin, not forever
+    assert board.drive_currents == (0.0, 0.0)
+    clock = _StarvedClock()
+    with pytest.raises(Refused) as info:
+        run_relay(board, RelayPlan(max_duration_s=20.0), clock=clock, sleep=clock.sleep,
+                  realtime=True)  # fmt: skip
+    assert info.value.reason == "timeout"
+    assert clock.now < 20.0 + 30.0 + 5.0
+    assert board.drive_currents == (0.0, 0.0)
