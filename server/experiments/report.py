@@ -135,6 +135,18 @@ def session_report(
         "n_scored": len(scored),
         "percent_correct": A.percent_correct(scored),
         "percent_correct_by_coupling": A.percent_correct(scored, by="coupling"),
+        # trials whose stimulus the supervisor clipped (server.control.limiting): not rendered
+        # as the protocol asked; the experimenter decides whether they count
+        "limited_trials": [
+            {
+                "trial_id": r["trial_id"],
+                "index": r["index"],
+                "limited_events": r["metrics"]["limited_events"],
+                "limited_s": r["metrics"].get("limited_s"),
+            }
+            for r in rows
+            if r["metrics"].get("limited_events")
+        ],
     }
     answered = [r for r in scored if r["correct"] is not None]
     kind = definition.kind

@@ -139,6 +139,11 @@ class ExperimentService:
             if live is not None:
                 live.record_identification(msg)
             return
+        if msg.get("event") == "limited":  # the rendering was clipped: stored with its trial
+            live = self.active()
+            if live is not None:
+                live.record_limited(msg)
+            return
         if msg.get("event") in SAFETY_EVENTS:
             live = self.active()
             if live is not None:

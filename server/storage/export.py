@@ -56,6 +56,8 @@ METRIC_COLUMNS = (
     "lag_s",
     "settling_s",
     "stable",
+    "limited_events",
+    "limited_s",
 )
 TRIAL_COLUMNS = (
     "session_id",
@@ -145,6 +147,12 @@ DATA_DICTIONARY: dict[str, dict[str, Any]] = {
     "lag_s": {"Description": "display lag behind the robot (cross-correlation)", "Units": "s"},
     "settling_s": {"Description": "settling time of the display after contact", "Units": "s"},
     "stable": {"Description": "1 when the coupling stayed stable, else 0"},
+    "limited_events": {
+        "Description": "stretches in which the supervisor clipped the rendering during the trial"
+        " (fade-out near the limits, rate or current limit: the stimulus was not rendered as"
+        " asked; the `limited` events say cause, requested and rendered); empty when none"
+    },
+    "limited_s": {"Description": "total time the rendering was clipped", "Units": "s"},
 }
 
 

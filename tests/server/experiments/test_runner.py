@@ -276,6 +276,48 @@ def test_the_start_announces_the_blocks_objects_before_the_first_touch(tmp_path:
     asyncio.run(scenario())
 
 
+def _limited(duration_s: float, ongoing: bool = False) -> dict[str, Any]:
+    """A `limited` event as the loop sends it (server.control.limiting, SafetyEvent.as_dict)."""
+    return {
+        "event": "limited",
+        "kind": "limited",
+        "cause": "fade_out",
+        "side": "master",
+        "message": "master limited by fade_out",
+        "values": {
+            "requested": -2.0,
+            "rendered": -0.4,
+            "duration_s": duration_s,
+            "ongoing": 1.0 if ongoing else 0.0,
+        },
+    }
+
+
+def test_a_clipped_rendering_is_stored_and_tallied_with_its_trial(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        clock, station = Clock(), StubStation()
+        factory, runner = setup(tmp_path, VIRT, station, clock)
+        await runner.start()
+        first = runner.trial_id
+        runner.record_limited(_limited(0.5, ongoing=True))  # reported while still going
+        runner.record_limited(_limited(0.82))  # ... and at its end: one stretch
+        await runner.abort("enough")
+        clock.advance(0.3)
+        runner.record_limited(_limited(0.1))  # ended with the withdraw: still that trial's
+        clock.advance(5.0)
+        runner.record_limited(_limited(0.2))  # long after: the session's, no trial's
+        with factory() as s:
+            rows = s.scalars(select(Event).where(Event.kind == "limited")).all()
+            assert [r.trial_id for r in rows] == [first, first, first, None]
+            assert all(r.name == "fade_out" and r.source == "loop" for r in rows)
+            assert rows[1].data["values"]["rendered"] == -0.4
+            metrics = s.get_one(Trial, first).metrics
+            assert metrics["limited_events"] == 2
+            assert metrics["limited_s"] == pytest.approx(0.92)
+
+    asyncio.run(scenario())
+
+
 def test_station_failure_aborts_cleanly(tmp_path: Path) -> None:
     async def scenario() -> None:
         clock, station = Clock(), StubStation(fail_on="present")

@@ -216,21 +216,23 @@ const METRIC_KEYS = ["rms_temperature_error_c", "max_temperature_error_c", "rms_
 function renderTrialTable(trials, plots) {
   const table = $("#report-trials");
   table.querySelector("thead").replaceChildren(
-    el("tr", {}, ...["#", "stimulus", "answer", "ok", "RT s", ...METRIC_KEYS.map((k) => k.replace(/_/g, " ")), ""].map((h) => el("th", {}, h))),
+    el("tr", {}, ...["#", "stimulus", "answer", "ok", "RT s", ...METRIC_KEYS.map((k) => k.replace(/_/g, " ")), "clipped", ""].map((h) => el("th", {}, h))),
   );
   table.querySelector("tbody").replaceChildren(
     ...trials.map((t) => {
       const m = t.metrics ?? {};
       const r = t.response;
+      const clipped = Boolean(m.limited_events);
       return el(
         "tr",
-        { dataset: { trial: t.id } },
+        { dataset: { trial: t.id }, class: clipped ? "clipped" : "" },
         el("td", {}, t.index + 1),
         el("td", {}, stimulusText(t.stimulus)),
         el("td", {}, r?.answer ?? "–"),
         el("td", {}, r?.correct == null ? "–" : r.correct ? "✓" : "✗"),
         el("td", {}, fmt(r?.reaction_time_s, 2)),
         ...METRIC_KEYS.map((k) => el("td", {}, typeof m[k] === "boolean" ? (m[k] ? "yes" : "NO") : fmt(m[k], 3))),
+        el("td", { "data-testid": clipped ? "clipped" : "" }, clipped ? `${fmt(m.limited_s, 2)} s (${m.limited_events}×)` : "–"),
         el("td", {}, el("button", { type: "button", class: "replay", onclick: () => replay(t, plots) }, "replay")),
       );
     }),
@@ -287,6 +289,7 @@ function renderSummary(trials, a) {
     ["threshold", fmt(threshold, 3)],
     ["median RT", `${fmt(median(ans.map((t) => t.response.reaction_time_s).filter((v) => v != null)), 2)} s`],
     ["session", a.state ?? ""],
+    ["clipped trials", String((a.limited_trials ?? []).length)],
   ];
   const box = $("#report-summary");
   box.replaceChildren(...items.map(([k, v]) => el("div", {}, el("span", { class: "muted" }, k), el("b", {}, v))));

@@ -13,7 +13,7 @@ import { EP } from "../lib/endpoints.js";
 import { renderQr } from "../lib/qr.js";
 
 const LIVE = new Set(["running", "paused"]);
-const cur = { id: null, snapshot: null, key: "", answered: new Set(), timer: 0 };
+const cur = { id: null, snapshot: null, key: "", answered: new Set(), timer: 0, limitedTimer: 0 };
 /** id -> display name, for the session lists (sessions carry only the ids). */
 export const names = { subjects: new Map(), protocols: new Map() };
 
@@ -96,6 +96,25 @@ export function holdText(h) {
   return `PAUSED — ${why}${h.message ? `: ${h.message}` : ""}.${trial}\n${next}`;
 }
 
+/**
+ * A `limited` event of the loop (docs/api.md: the supervisor clipped the rendering) in words.
+ * The stimulus was not rendered as the protocol asked: the experimenter must see it at once,
+ * and the trial is flagged in the answers and the report (its `metrics.limited_events`).
+ */
+export function limitedText(ev) {
+  const v = ev.values ?? {};
+  const going = v.ongoing ? "still clipped" : "clipped";
+  return `Rendering ${going} on the ${ev.side ?? "display"} by ${ev.cause} for ${fmt(v.duration_s, 2)} s (requested ${fmt(v.requested, 2)}, rendered ${fmt(v.rendered, 2)}): this trial's stimulus was not rendered as asked.`;
+}
+
+function showLimited(ev) {
+  const note = $("#limited-note");
+  note.textContent = limitedText(ev);
+  note.hidden = false;
+  clearTimeout(cur.limitedTimer);
+  cur.limitedTimer = setTimeout(() => (note.hidden = true), 15_000);
+}
+
 function setButtons(snap) {
   const st = snap?.state;
   const trial = snap?.trial;
@@ -135,9 +154,10 @@ function renderTrials(trials) {
       const r = t.response ?? t;
       const isNew = !cur.answered.has(t.id);
       cur.answered.add(t.id);
+      const clipped = Boolean(t.metrics?.limited_events);
       return el(
         "tr",
-        { class: isNew ? "flash" : "", dataset: { trial: t.id } },
+        { class: `${isNew ? "flash" : ""}${clipped ? " clipped" : ""}`, dataset: { trial: t.id }, title: clipped ? `rendering clipped for ${fmt(t.metrics.limited_s, 2)} s` : "" },
         el("td", {}, t.index + 1),
         el("td", {}, stimulusText(t.stimulus)),
         el("td", {}, r.answer),
@@ -227,6 +247,9 @@ export function initSession() {
   ]) {
     $(id).addEventListener("click", () => action(name));
   }
+  document.addEventListener("teletherm:event", (e) => {
+    if (e.detail?.type === "event" && e.detail.event === "limited") showLimited(e.detail);
+  });
   setButtons(null);
   window.teletherm.currentSession = () => cur.id;
   window.teletherm.selectSession = selectSession; // tests and the report tab pick a session
