@@ -247,6 +247,8 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
             app.state.runtime = None
             app.state.identifier = None
             app.state.link = None
+            if link is not None:
+                link.closing = True  # a stop is no link loss: no e-stop, no report
             if dialer is not None:
                 dialer.cancel()
                 with contextlib.suppress(BaseException):
