@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import importlib
 import logging
+import ssl
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
@@ -239,8 +240,14 @@ def create_app(settings: Settings | None = None, **spec_overrides: Any) -> FastA
                 from server.remote.client import dial_forever
 
                 assert settings.link_token is not None and settings.slave_url is not None
+                ca = settings.link_ca_file
                 dialer = asyncio.create_task(
-                    dial_forever(link, settings.slave_url, settings.link_token.get_secret_value())
+                    dial_forever(
+                        link,
+                        settings.slave_url,
+                        settings.link_token.get_secret_value(),
+                        ssl_context=ssl.create_default_context(cafile=str(ca)) if ca else None,
+                    )
                 )
             yield
         finally:

@@ -17,6 +17,8 @@ setting can never loosen a limit past what the supervisor accepts.
     TELETHERM_SLAVE_URL=http://slave:8000         (the master's peer)
     TELETHERM_LINK_TOKEN=...                      (the link's shared token, >= 16 chars)
     TELETHERM_LINK_WATCHDOG_S=0.3                 (no message this long: link lost, drives off)
+    TELETHERM_LINK_CA_FILE=slave.pem              (the master's trust anchor for the slave's TLS)
+    TELETHERM_SSL_CERTFILE=... TELETHERM_SSL_KEYFILE=...   (serve over TLS: https, wss)
 """
 
 from __future__ import annotations
@@ -61,6 +63,11 @@ class Settings(BaseSettings):
     slave_url: str | None = None
     link_token: SecretStr | None = None
     link_watchdog_s: float = Field(default=0.3, ge=0.05, le=5.0)
+    #: the master's trust anchor for the slave's TLS certificate (else the system's store)
+    link_ca_file: Path | None = None
+    # TLS for the whole server (console, API, the slave's /ws/link): uvicorn's own
+    ssl_certfile: Path | None = None
+    ssl_keyfile: Path | None = None
 
     # safety start-up settings
     coupling: str = "none"
@@ -148,6 +155,8 @@ class Settings(BaseSettings):
                 f"role {self.role} needs a link token of at least 16 characters "
                 "(TELETHERM_LINK_TOKEN, the same on both stations)"
             )
+        if (self.ssl_certfile is None) != (self.ssl_keyfile is None):
+            raise ValueError("TLS needs both --ssl-certfile and --ssl-keyfile")
         if self.role == "master" and not self.slave_url:
             raise ValueError("role master needs the slave's URL (--slave URL)")
         if self.role == "slave" and self.slave_url:

@@ -47,6 +47,8 @@ def register(sub: Any) -> None:
         metavar="S",
         help="no message from the peer this long: link lost, both drives off (default 0.3)",
     )
+    parser.add_argument("--ssl-certfile", metavar="PEM", help="serve over TLS (https, wss)")
+    parser.add_argument("--ssl-keyfile", metavar="PEM", help="the TLS certificate's key")
     parser.set_defaults(func=run)
 
 
@@ -69,6 +71,8 @@ def run(args: argparse.Namespace) -> int:
             role=args.role,
             slave_url=args.slave,
             link_watchdog_s=args.link_watchdog,
+            ssl_certfile=args.ssl_certfile,
+            ssl_keyfile=args.ssl_keyfile,
         )
     except ValidationError as exc:
         problems = "; ".join(
@@ -172,7 +176,9 @@ def serve(settings: Any) -> int:
     from server.api.auth import login_url
     from server.app import create_app
 
-    warn_if_exposed(settings.host)
+    tls = settings.ssl_certfile is not None
+    if not tls:
+        warn_if_exposed(settings.host)
     app = create_app(settings)
     config = uvicorn.Config(
         app,
@@ -183,9 +189,13 @@ def serve(settings: Any) -> int:
         lifespan="on",
         log_level="info",
         access_log=False,
+        ssl_certfile=str(settings.ssl_certfile) if tls else None,
+        ssl_keyfile=str(settings.ssl_keyfile) if tls else None,
     )
     server = _server_class()(config)
     url = login_url(settings.host, settings.port, app.state.token)
+    if tls:
+        url = "https://" + url.removeprefix("http://")
     mode = "simulator" if settings.simulated else "boards"
     if settings.role != "one-host":
         mode += f", {settings.role} station"
