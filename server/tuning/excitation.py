@@ -161,6 +161,34 @@ def check_polarity(rec: Recording, k_rest: int, k_end: int) -> dict[str, dict[st
     return out
 
 
+def wait_for_readings(
+    board: Board,
+    clock: Callable[[], float],
+    sleep: Callable[[float], None],
+    timeout_s: float = 3.0,
+) -> None:
+    """Poll a real-time board until both sides report a fresh, finite reading (a link just
+    opened has sent no telemetry yet); Refused("timeout") after `timeout_s`."""
+    start = clock()
+    while True:
+        now = clock()
+        readings = board.read(now)
+        ready = [
+            side
+            for side in (Side.MASTER, Side.SLAVE)
+            if side in readings and not readings[side].stale and readings[side].finite
+        ]
+        if len(ready) == 2:
+            return
+        if now - start > timeout_s:
+            raise Refused(
+                "timeout",
+                f"no fresh telemetry from {', '.join(s.value for s in Side if s not in ready)} "
+                f"within {timeout_s:g} s of connecting",
+            )
+        sleep(0.01)
+
+
 def run_excitation(
     board: Board,
     plan: ExcitationPlan,
@@ -189,6 +217,8 @@ def run_excitation(
     k_rest = round(plan.rest_s * plan.rate_hz)
     k_probe = k_rest + round(plan.probe_s * plan.rate_hz)
     rec = Recording(rate_hz=plan.rate_hz)
+    if realtime:
+        wait_for_readings(board, clock, sleep)
     start = clock()
     deadline = start + plan.duration_s + plan.timeout_margin_s
     center: dict[Side, float] = {}

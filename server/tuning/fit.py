@@ -2,12 +2,14 @@
 
 Unknowns: the twelve physical parameters as z = ln(theta / theta_start) (positive by
 construction; z's standard error is the relative one), started from the datasheet/nominal values
-(`PlantConfig()`: Table I module, the stack's defaults), and five nuisance temperatures (ambient
-and the initial state, started from the first readings). Residuals: every reading (face, plate,
-flux, voltage) minus the model's, each divided by that channel's noise sigma, estimated from the
-recording itself (MAD of second differences, floored at the converter's resolution: 0.005 C,
-1e-4 W, 1 mV). `scipy.optimize.least_squares` (trust-region reflective, bounds z in +-ln 4) with
-the Jacobian by forward differences computed as one batch (sidemodel.simulate).
+(`PlantConfig()`: Table I module, the stack's defaults), five nuisance temperatures (ambient
+and the initial state, started from the first readings) and the command latency (0..0.9 tick:
+a serial link applies a new level ~1 ms into the step, sidemodel.py). Residuals: every reading
+(face, plate, flux, voltage) minus the model's, each divided by that channel's noise sigma,
+estimated from the recording itself (MAD of second differences, floored at the converter's
+resolution: 0.005 C, 1e-4 W, 1 mV). `scipy.optimize.least_squares` (trust-region reflective,
+bounds z in +-ln 4) with the Jacobian by forward differences computed as one batch
+(sidemodel.simulate).
 
 Uncertainty: the Gauss-Newton covariance s^2 (J^T J)^-1 at the optimum (s^2 the weighted residual
 variance) - the Cramer-Rao bound for white Gaussian noise of the estimated sigmas. `stderr_rel`
@@ -117,7 +119,7 @@ def fit_side(
     levels, level_of = current_levels(held)
     sigma = np.array([noise_sigma(meas[:, j], NOISE_FLOOR[j]) for j in range(4)])
     f0, p0 = float(meas[0, 0]), float(meas[0, 1])
-    nuis0 = np.array([p0, f0, f0, p0, p0])
+    nuis0 = np.array([p0, f0, f0, p0, p0, 0.0])
     n_z = len(PARAMS)
 
     def thetas(v: FloatArray) -> FloatArray:
@@ -132,6 +134,7 @@ def fit_side(
 
     def jac(v: FloatArray) -> FloatArray:
         h = np.where(np.arange(v.size) < n_z, 1e-5, 1e-4)
+        h[-1] = 1e-2 * dt  # latency_s
         rows = [thetas(v)]
         for j in range(v.size):
             w = v.copy()
@@ -143,6 +146,7 @@ def fit_side(
     v0 = np.concatenate([np.zeros(n_z), nuis0])
     lo = np.concatenate([np.full(n_z, -Z_BOUND), nuis0 - 30.0])
     hi = np.concatenate([np.full(n_z, Z_BOUND), nuis0 + 30.0])
+    lo[-1], hi[-1] = 0.0, 0.9 * dt  # the command latency, s
     sol = least_squares(fun, v0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
                         max_nfev=60, xtol=1e-10, ftol=1e-10)  # fmt: skip
     r = sol.fun.reshape(-1, 4)

@@ -44,6 +44,7 @@ from drivers.base import Board, DriveCommand, Side
 from drivers.sim.board import SimBoard
 from server.control.supervisor import Supervisor
 from server.tuning.errors import InvalidArgument, Refused
+from server.tuning.excitation import wait_for_readings
 
 #: Tyreus-Luyben PI (module docstring).
 TL_KP_DIV, TL_TI_MUL = 3.2, 2.2
@@ -147,6 +148,8 @@ def run_relay(
     ext = math.nan
     d = plan.amplitude_a
     raised = 0
+    if realtime:
+        wait_for_readings(board, clock, sleep)
     start = clock()
     deadline = start + plan.max_duration_s + plan.timeout_margin_s
     try:

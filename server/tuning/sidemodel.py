@@ -50,7 +50,11 @@ PARAMS: tuple[str, ...] = (
     "convection_w_per_k",
 )
 #: Nuisance parameters after them: ambient, then the initial Ts, Tf, Th, Tk, all deg C.
-NUISANCE: tuple[str, ...] = ("ambient_c", "sensor0_c", "face0_c", "plate0_c", "sink0_c")
+#: and the command latency, s: a new level reaches the module `latency_s` into the step (a serial
+#: link's ~1 ms; 0 on the simulator), the previous level held until then.
+NUISANCE: tuple[str, ...] = (
+    "ambient_c", "sensor0_c", "face0_c", "plate0_c", "sink0_c", "latency_s",
+)  # fmt: skip
 OUTPUTS: tuple[str, ...] = ("face_temp_c", "plate_temp_c", "flux_w", "voltage_v")
 
 _P = {name: k for k, name in enumerate(PARAMS)}
@@ -100,17 +104,31 @@ def simulate(
     th = np.atleast_2d(np.asarray(thetas, dtype=float))
     n_p = th.shape[0]
     n = current_a.shape[0]
-    mats = np.empty((n_p, len(levels_a), 4, 6))
+    n_l = len(levels_a)
+    # step k-1 -> k: the previous level for latency_s, then the new one (pairs in the data only)
+    prev = np.concatenate([level_of_step[:1], level_of_step[:-1]])
+    pair_of_step = prev * n_l + level_of_step
+    pairs = np.unique(pair_of_step)
+    mats = np.empty((n_p, n_l * n_l, 4, 6))
     for p in range(n_p):
-        for j, level in enumerate(levels_a):
-            mats[p, j] = _step_matrix(th[p], level, dt_s)
+        lat = float(np.clip(th[p, 17], 0.0, dt_s)) if th.shape[1] > 17 else 0.0
+        full = {j: _step_matrix(th[p], levels_a[j], dt_s) for j in range(n_l)}
+        for pair in pairs:
+            a, b = divmod(int(pair), n_l)
+            if a == b or lat <= 0.0:
+                mats[p, pair] = full[b]
+                continue
+            m1 = _step_matrix(th[p], levels_a[a], lat)
+            m2 = _step_matrix(th[p], levels_a[b], dt_s - lat)
+            phi = m2[:, :4] @ m1[:, :4]
+            mats[p, pair] = np.hstack([phi, m2[:, :4] @ m1[:, 4:] + m2[:, 4:]])
     u = np.stack([th[:, 12], np.ones(n_p)], axis=1)  # (P, 2)
     x = th[:, 13:17].copy()  # (P, 4)
     states = np.empty((n, n_p, 4))
     states[0] = x
     rows = np.arange(n_p)
     for k in range(1, n):
-        m = mats[rows, level_of_step[k]]  # (P, 4, 6)
+        m = mats[rows, pair_of_step[k]]  # (P, 4, 6)
         x = np.einsum("pij,pj->pi", m[:, :, :4], x) + np.einsum("pij,pj->pi", m[:, :, 4:], u)
         states[k] = x
     states = states.transpose(1, 0, 2)  # (P, N, 4)

@@ -143,12 +143,12 @@ def test_real_time_runs_give_up_on_a_starved_host_with_the_drives_off() -> None:
         run_excitation(board, ExcitationPlan(duration_s=20.0), clock=clock, sleep=clock.sleep,
                        realtime=True)  # fmt: skip
     assert info.value.reason == "timeout" and "wall time" in str(info.value)
-    assert clock.now < 20.0 + 30.0 + 5.0  # the plan's duration + its margin, not forever
+    assert clock.now < 20.0 + 30.0 + 10.0  # duration + margin (+ the first readings), not forever
     assert board.drive_currents == (0.0, 0.0)
     clock = _StarvedClock()
     with pytest.raises(Refused) as info:
         run_relay(board, RelayPlan(max_duration_s=20.0), clock=clock, sleep=clock.sleep,
                   realtime=True)  # fmt: skip
     assert info.value.reason == "timeout"
-    assert clock.now < 20.0 + 30.0 + 5.0
+    assert clock.now < 20.0 + 30.0 + 10.0  # + the wait for the first fresh readings
     assert board.drive_currents == (0.0, 0.0)
