@@ -29,6 +29,7 @@ from drivers.base import Board
 from drivers.sim.board import SimBoard
 from drivers.sim.materials import MATERIALS, Material, get_material
 from drivers.sim.plant import OUTPUTS
+from drivers.sim.slave_board import VirtualSlaveBoard
 from server.control.errors import InvalidArgument, NotSupported
 from server.control.events import Cause
 from server.control.fourchannel import CouplingGains
@@ -275,7 +276,11 @@ class ControlSession:
             raise InvalidArgument(str(exc), "neutral_c") from exc
 
     def _sim_board(self) -> SimBoard:
+        """The simulator whose robot finger touches the virtual objects: the all-simulated
+        station's board, or the one behind a hybrid station's `VirtualSlaveBoard`."""
         for board in self.loop.boards:
             if isinstance(board, SimBoard):
                 return board
-        raise NotSupported("touch/release exist only on the simulator", "mode")
+            if isinstance(board, VirtualSlaveBoard):
+                return board.sim
+        raise NotSupported("touch/release need the simulator's robot finger", "mode")

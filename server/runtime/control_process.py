@@ -48,7 +48,7 @@ from server.runtime import realtime, wire
 from server.runtime.commands import apply_command
 from server.runtime.cpu import CpuWindow
 from server.runtime.errors import BadArgument, CommandCrashed, CommandRefused
-from server.runtime.parts import LoopSpec, build_supervisor, resolve
+from server.runtime.parts import LoopSpec, build_supervisor, resolve, station_mode
 from server.runtime.tracefile import TraceFile
 
 #: Replies and events waiting for room in the socket. Generous (a trip or a contact is a few
@@ -203,7 +203,7 @@ class ControlRuntime:
                 "columns": list(self.loop.columns),
                 "rate_hz": self.spec.rate_hz,
                 "t0_monotonic_s": self.t0,
-                "mode": "sim" if self.spec.simulated else "hardware",
+                "mode": station_mode(self.spec, self.boards),
                 "policy": self.policy,
                 "realtime": self.realtime,
                 "pid": os.getpid(),

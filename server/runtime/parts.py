@@ -7,7 +7,9 @@ one without patching (tests/reliability/slow_controller.py does); the defaults a
 
 - boards: `build_boards(spec)` — the simulator (`drivers.sim.board.SimBoard` over a `Plant`)
   when no port is given, else `drivers.serial_board.SerialBoard` on the master/slave ports
-  (one board when both sides are on the same port or only `master_port` is given).
+  (one board when both sides are on the same port, or a two-channel board on a lone
+  `master_port`); a one-channel master board on a lone `master_port` gets the simulator's
+  robot finger (`drivers.sim.slave_board.VirtualSlaveBoard`) as its slave: "hybrid".
 - controller: `server.control.schemes.make_controller(coupling, rate_hz, gains, neutral_c)`.
 - supervisor: `build_supervisor(spec)` — `Supervisor(SafetyLimits(**spec.limits), rate_hz)`
   (always the real one: the supervisor is not a part to substitute).
@@ -21,11 +23,14 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from drivers.base import Board
+from drivers.base import Board, Side
 from server.control.limits import SafetyLimits
 from server.control.supervisor import Supervisor
+
+if TYPE_CHECKING:
+    from drivers.sim.board import SimBoard
 
 
 @dataclass(slots=True)
@@ -86,16 +91,15 @@ def resolve(name: str) -> Callable[..., Any]:
 
 
 def build_boards(spec: LoopSpec) -> Sequence[Board]:
-    """The real boards: the simulator, or serial boards on the given ports (not yet connected)."""
-    if spec.simulated:
-        from drivers.sim.board import SimBoard
-        from drivers.sim.plant import Plant, PlantConfig
+    """The real boards: the simulator, or serial boards on the given ports.
 
-        board = SimBoard(Plant(PlantConfig(), seed=spec.seed))
-        # the worker that computes a new virtual object's physics off the tick starts now
-        # (~1.5 s, in the background), so a session's first objects find it ready
-        board.start_preparer()
-        return [board]
+    Serial boards are returned not yet connected, except the one on a lone `master_port`: it is
+    connected here to learn its sides. A two-channel board there carries both sides, as before;
+    a one-channel master board gets the simulator's robot finger as its slave
+    (`drivers.sim.slave_board.VirtualSlaveBoard`, the "hybrid" station: virtual objects on a
+    real display)."""
+    if spec.simulated:
+        return [_simulator(spec)]
     from drivers.serial_board import SerialBoard
 
     kwargs: dict[str, Any] = {}
@@ -104,7 +108,36 @@ def build_boards(spec: LoopSpec) -> Sequence[Board]:
     ports = [p for p in (spec.master_port, spec.slave_port) if p]
     if len(ports) == 2 and ports[0] != ports[1]:
         return [SerialBoard(ports[0], **kwargs), SerialBoard(ports[1], **kwargs)]
-    return [SerialBoard(ports[0], **kwargs)]
+    board = SerialBoard(ports[0], **kwargs)
+    if spec.slave_port or spec.master_port is None:
+        return [board]
+    board.connect()  # the runtime's connect is then a no-op
+    if Side.SLAVE in board.info.sides:
+        return [board]
+    from drivers.sim.slave_board import VirtualSlaveBoard
+
+    return [board, VirtualSlaveBoard(_simulator(spec))]
+
+
+def _simulator(spec: LoopSpec) -> SimBoard:
+    from drivers.sim.board import SimBoard
+    from drivers.sim.plant import Plant, PlantConfig
+
+    board = SimBoard(Plant(PlantConfig(), seed=spec.seed))
+    # the worker that computes a new virtual object's physics off the tick starts now
+    # (~1.5 s, in the background), so a session's first objects find it ready
+    board.start_preparer()
+    return board
+
+
+def station_mode(spec: LoopSpec, boards: Sequence[Board]) -> str:
+    """What the station is (health's `mode`): "sim" (all simulator), "hybrid" (a real display
+    and the simulator's robot finger) or "hardware"."""
+    if spec.simulated:
+        return "sim"
+    from drivers.sim.slave_board import VirtualSlaveBoard
+
+    return "hybrid" if any(isinstance(b, VirtualSlaveBoard) for b in boards) else "hardware"
 
 
 def build_supervisor(spec: LoopSpec) -> Supervisor:

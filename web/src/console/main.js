@@ -75,7 +75,8 @@ async function pollHealth() {
     state.health = h;
     renderHealth(h);
     document.body.dataset.mode = h?.mode ?? "";
-    $("#sim-card").hidden = h?.mode && h.mode !== "sim";
+    // the virtual object: the simulator's robot finger, all-simulated or on a real display
+    $("#sim-card").hidden = h?.mode && h.mode !== "sim" && h.mode !== "hybrid";
   } catch (err) {
     $("#loop-badge").textContent = `server unreachable`;
     $("#loop-badge").className = "badge bad";
