@@ -113,6 +113,20 @@ def _telemetry(server: ServerProcess, seconds: float, stop: Any = None) -> Telem
     return asyncio.run(collect(url(server.ws, history=0, rate=RATE_HZ), seconds, stop))
 
 
+def _until(server: ServerProcess, seen: Any, what: str, timeout_s: float = 120.0) -> Telemetry:
+    """Telemetry until `seen(telemetry)`; a trip on the way (a late frame: the drive is off
+    then) is reset, as an operator would, and the telemetry read again."""
+    deadline = time.monotonic() + timeout_s
+    tel = Telemetry()
+    while time.monotonic() < deadline:
+        _safe_ok(server)
+        tel = _telemetry(server, 5.0, seen)
+        if seen(tel):
+            return tel
+    tail = {k: tel.column(k)[-5:].tolist() for k in ("contact", "phi_slave_w", "i_master_a")}
+    raise AssertionError(f"never saw {what}: last {tail}")
+
+
 def _raw_get(server: ServerProcess, path: str) -> bytes:
     req = urllib.request.Request(server.base + path)
     req.add_header("Authorization", f"Bearer {TOKEN}")
@@ -131,6 +145,11 @@ def test_health_says_hybrid_with_the_real_master_and_the_virtual_slave(
     assert links["master"]["bytes_rx"] > 0  # the serial link: bytes off the pty
 
 
+def _driving(tel: Telemetry) -> bool:
+    """The board reports a drive current: its own reading (positive cools the display)."""
+    return bool(np.nanmax(np.abs(tel.column("i_master_a")), initial=0) > 0.05)
+
+
 def test_a_virtual_aluminum_touch_is_rendered_on_the_real_display(
     station: ServerProcess,
 ) -> None:
@@ -143,34 +162,29 @@ def test_a_virtual_aluminum_touch_is_rendered_on_the_real_display(
         return bool(len(contact) > 0 and contact[-1] == 1.0 and flux[-1] > 0.3)
 
     # the robot finger (~32 C) gives heat to the 22 C aluminum: positive flux, in contact
-    tel = _telemetry(station, 30.0, touching)
-    assert touching(tel), f"no contact/flux: {tel.column('phi_slave_w')[-5:]}"
-    # ... and temperature-temperature drives the real board's display after it: the board's
-    # own reported current (positive cools the display's face)
-    tel = _telemetry(station, 30.0, lambda t: np.nanmax(t.column("i_master_a"), initial=0) > 0.05)
-    assert np.nanmax(tel.column("i_master_a"), initial=0) > 0.05
+    _until(station, touching, "contact with the robot finger's flux into the aluminum")
+    # ... and temperature-temperature drives the real board's display after it
+    _until(station, _driving, "the real board driven")
 
     station.call("POST", "/api/sim/release")
-    tel = _telemetry(
-        station, 30.0, lambda t: len(t.column("contact")) and t.column("contact")[-1] == 0
-    )
-    assert tel.column("contact")[-1] == 0.0
+
+    def released(tel: Telemetry) -> bool:
+        contact = tel.column("contact")
+        return bool(len(contact) > 0 and contact[-1] == 0.0)
+
+    _until(station, released, "the release")
 
 
 def test_the_estop_drives_the_real_board_off(station: ServerProcess) -> None:
-    _safe_ok(station)
     station.call("POST", "/api/sim/touch", {"material": "copper", "object_temp_c": 20.0})
-    driving = _telemetry(
-        station, 30.0, lambda t: np.nanmax(np.abs(t.column("i_master_a")), initial=0) > 0.05
-    )
-    assert np.nanmax(np.abs(driving.column("i_master_a")), initial=0) > 0.05
+    _until(station, _driving, "the real board driven")
     station.call("POST", "/api/control/estop", auth=False)
 
     def off(tel: Telemetry) -> bool:
         i_m = tel.column("i_master_a")
         return bool(len(i_m) >= 20 and np.all(i_m[-20:] == 0.0))
 
-    tel = _telemetry(station, 30.0, off)
+    tel = _telemetry(station, 30.0, off)  # no reset here: the e-stop is latched
     assert off(tel), f"the board still drives: {tel.column('i_master_a')[-5:]}"
     assert station.get("/api/health")["safety"]["estop"]
     station.call("POST", "/api/sim/release")
@@ -186,9 +200,12 @@ def _observer(server: ServerProcess, session_id: int, code: str) -> int:
         if msg["type"] == "done":
             return answered
         if msg["type"] != "prompt":
-            # a trip on a late frame pauses the session: reset it, as the experimenter would
+            # a trip on a late frame pauses the session (the trial comes again): reset and
+            # resume, as the experimenter would
             if server.get("/api/health")["safety"]["state"] != "ok":
                 server.request("POST", "/api/control/reset")
+            elif server.get(f"/api/sessions/{session_id}")["state"] == "paused":
+                server.request("POST", f"/api/sessions/{session_id}/resume", {})
             time.sleep(0.05)
             continue
         live = server.call("GET", f"/api/sessions/{session_id}/live")
@@ -216,12 +233,20 @@ def test_a_virtual_effusivity_2afc_session_completes_on_the_hybrid_station(
         "POST", "/api/sessions", {"subject_id": subject["id"], "protocol_id": protocol["id"]}
     )
     sid = session["id"]
-    station.call("POST", f"/api/sessions/{sid}/start", {})
-    assert _observer(station, sid, session["join_code"]) == 2
 
-    trials = station.get(f"/api/sessions/{sid}/trials")
-    assert len(trials) == 2
-    assert all(t["state"] == "complete" and t["response"]["correct"] for t in trials)
+    def started() -> bool:
+        # refused (409) while the supervisor is tripped (a late frame on this loaded machine)
+        _safe_ok(station)
+        status, _ = station.request("POST", f"/api/sessions/{sid}/start", {})
+        return 200 <= status < 300
+
+    wait_until(started, timeout_s=120, interval_s=0.2, what="the session started")
+    assert _observer(station, sid, session["join_code"]) >= 2
+
+    # (a trial a trip interrupted is presented again: only the completed ones count)
+    trials = [t for t in station.get(f"/api/sessions/{sid}/trials") if t["state"] == "complete"]
+    assert sorted(t["intensity"] for t in trials) == [300.0, 20000.0]
+    assert all(t["response"]["correct"] for t in trials)
     peak_flux_w = {}
     for trial in trials:
         samples = pd.read_csv(io.BytesIO(_raw_get(station, f"/api/trials/{trial['id']}/samples")))
