@@ -41,13 +41,12 @@ import datetime as dt
 import logging
 import secrets
 import time
-from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 from sqlalchemy.orm import Session, sessionmaker
 
-from server.control.limiting import QUIET_S
+from server.experiments.clipping import ClipLedger
 from server.experiments.errors import Conflict, InvalidArgument, StationFailed
 from server.experiments.hub import SubjectChannel
 from server.experiments.plan import PlannedTrial
@@ -102,11 +101,8 @@ class SessionRunner:
         self.finished = asyncio.Event()
         #: why the session is held (a safety stop or a stalled loop), None when it is not
         self.hold: dict[str, Any] | None = None
-        #: [trial id, start ns, end ns or None] of the last few trials, to give a `limited`
-        #: stretch to the trial it started in (`record_limited`)
-        self._recent_trials: deque[list[Any]] = deque(maxlen=8)
-        #: side -> (trial id, seconds counted) of a stretch reported `ongoing`, not yet ended
-        self._open_stretches: dict[str, tuple[int | None, float]] = {}
+        #: the trials' spans, to give a `limited` stretch to the trial it started in
+        self._clips = ClipLedger()
 
     # -- clocks ---------------------------------------------------------------------------------
     def _wall(self, mono_ns: int) -> dt.datetime:
@@ -382,7 +378,7 @@ class SessionRunner:
             db.add(trial)
             db.flush()
             self.trial_id = trial.id
-            self._recent_trials.append([trial.id, now, None])
+            self._clips.trial_started(trial.id, now)
         self.trial_index += 1
         self.machine = TrialMachine(plan)
         self._persisted = 0
@@ -434,7 +430,7 @@ class SessionRunner:
                 with self.factory() as db, db.begin():
                     trial = db.get_one(Trial, self.trial_id)  # keeps a `limited` tally
                     trial.metrics = {**(trial.metrics or {}), **metrics}
-        self._trial_ended()
+        self._clips.trial_ended(self.clock_ns())
         self.machine = None
         self.instruction = None
         self.awaiting_confirm = False
@@ -556,58 +552,24 @@ class SessionRunner:
 
     def record_limited(self, msg: dict[str, Any]) -> None:
         """Store a `limited` event of the loop (server.control.limiting: the supervisor clipped
-        the rendering — cause, requested vs rendered, duration) with the trial it clipped, and
-        tally it in that trial's metrics (`limited_events`, `limited_s`: exports and the report
-        flag the trial). A stretch is reported when it ends (`QUIET_S` after its last clipped
-        tick) or, while still going, after `ONGOING_S` (counted then: it may outlast the session),
-        and goes with the trial in which it started (now minus its duration and that quiet
-        time), even if another has begun since; its end then adds only the rest of its time."""
+        the rendering — cause, requested vs rendered, duration) with the trial it clipped (the
+        one it started in: server.experiments.clipping), and tally it in that trial's metrics
+        (`limited_events`, `limited_s`: the exports' columns; the report flags the trial)."""
         now = self.clock_ns()
         cause = str(msg.get("cause") or "limited")
         row = self._event("limited", cause, now, str(msg.get("message", "")))
-        raw = msg.get("values")
-        values: dict[str, Any] = raw if isinstance(raw, dict) else msg
-        ongoing = bool(values.get("ongoing"))
-        duration_s = float(values.get("duration_s") or 0.0)
-        side = str(msg.get("side") or "")
-        opened = self._open_stretches.pop(side, None)  # its `ongoing` report came first
-        if opened is not None:
-            trial_id, counted_s = opened
-        else:
-            began_ns = now - round((duration_s + (0.0 if ongoing else QUIET_S)) * 1e9)
-            trial_id, counted_s = self._trial_at(began_ns, default=row.trial_id), None
-        if ongoing:
-            self._open_stretches[side] = (trial_id, duration_s if counted_s is None else counted_s)
-        row.trial_id = trial_id
+        clip = self._clips.record(msg, now, live_trial=row.trial_id)
+        row.trial_id = clip.trial_id
         row.source = "loop"
         row.data = _jsonable(msg)
         with self.factory() as db, db.begin():
             db.add(row)
-            if trial_id is not None and counted_s is None:  # a new stretch
-                trial = db.get_one(Trial, trial_id)
+            if clip.trial_id is not None and (clip.stretches or clip.seconds):
+                trial = db.get_one(Trial, clip.trial_id)
                 metrics = dict(trial.metrics or {})
-                metrics["limited_events"] = int(metrics.get("limited_events") or 0) + 1
-                metrics["limited_s"] = float(metrics.get("limited_s") or 0.0) + duration_s
+                metrics["limited_events"] = int(metrics.get("limited_events") or 0) + clip.stretches
+                metrics["limited_s"] = float(metrics.get("limited_s") or 0.0) + clip.seconds
                 trial.metrics = metrics
-            elif trial_id is not None and not ongoing:  # the end of one reported as ongoing
-                trial = db.get_one(Trial, trial_id)
-                metrics = dict(trial.metrics or {})
-                extra_s = max(0.0, duration_s - float(counted_s or 0.0))
-                metrics["limited_s"] = float(metrics.get("limited_s") or 0.0) + extra_s
-                trial.metrics = metrics
-
-    def _trial_ended(self) -> None:
-        if self._recent_trials and self._recent_trials[-1][2] is None:
-            self._recent_trials[-1][2] = self.clock_ns()
-
-    def _trial_at(self, t_ns: int, default: int | None) -> int | None:
-        """The trial that was live at `t_ns` (up to `LIMITED_GRACE_S` after its end, for the
-        delivery of its last events), else `default`."""
-        grace_ns = LIMITED_GRACE_S * 1e9
-        for trial_id, start_ns, end_ns in reversed(self._recent_trials):
-            if start_ns <= t_ns and (end_ns is None or t_ns <= end_ns + grace_ns):
-                return int(trial_id)
-        return default
 
     def _action(self, name: str, message: str = "") -> None:
         with self.factory() as db, db.begin():
@@ -746,7 +708,7 @@ class SessionRunner:
                 )
             )
         if m is not None:
-            self._trial_ended()
+            self._clips.trial_ended(self.clock_ns())
         self.machine = None
         self.prompt_id = None
         self.instruction = None
@@ -765,9 +727,6 @@ class SessionRunner:
             await self._end_session(SessionState.INTERRUPTED, "server shutting down")
 
 
-#: A `limited` stretch that began up to this long after a trial ended still goes with it, s (a
-#: clip the withdraw itself ends, delivered late on a busy machine).
-LIMITED_GRACE_S = 0.5
 TERMINAL = (TrialState.COMPLETE, TrialState.SKIPPED, TrialState.ABORTED, TrialState.INTERRUPTED)
 
 
