@@ -37,7 +37,8 @@ from drivers.base import (
     Side,
 )
 from drivers.sim.board import SimBoard
-from server.remote.feed import Estimate, FeedReceiver, FeedSample
+from drivers.sim.materials import get_material
+from server.remote.feed import Estimate, FeedReceiver, FeedSample, FeedSender
 
 #: The module limits the remote side is judged by (the seed's TEC1-12706-class module; the
 #: peer's own board enforces its real ones).
@@ -154,6 +155,7 @@ class OneSideSimBoard(SimBoard):
     def __init__(self, side: Side, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.local_side = side
+        self._touch_out: FeedSender | None = None
         info = self._info
         self._info = BoardInfo(
             board_id=info.board_id,
@@ -167,6 +169,35 @@ class OneSideSimBoard(SimBoard):
 
     def read(self, now_s: float) -> Mapping[Side, ChannelReading]:
         return {self.local_side: super().read(now_s)[self.local_side]}
+
+    def touch(self, material: Any, object_temp_c: float) -> None:
+        """On the master's station the object is the slave's: its properties go out through the
+        feed (the server forwards them over the link, server/remote/station.py), so a virtual
+        object of any effusivity reaches the slave, not only a catalogue name. The local plant
+        touches it too (its slave half is idle; it keeps the session's touch reply the same)."""
+        super().touch(material, object_temp_c)
+        if self.local_side is not Side.MASTER:
+            return
+        import os
+
+        from server.remote.feed import OUT, json_datagram
+
+        feed = os.environ.get(FEED_ENV)
+        if not feed:
+            return
+        mat = get_material(material) if isinstance(material, str) else material
+        props = {
+            "name": mat.name,
+            "conductivity": mat.conductivity,
+            "density": mat.density,
+            "specific_heat": mat.specific_heat,
+            "group": mat.group,
+        }
+        if self._touch_out is None:
+            self._touch_out = FeedSender(feed + OUT)
+        self._touch_out.send(
+            json_datagram({"event": "touch", "material": props, "object_temp_c": object_temp_c})
+        )
 
     def command(self, commands: Mapping[Side, DriveCommand]) -> None:
         cmd = commands.get(self.local_side)

@@ -89,6 +89,19 @@ def address(name: str) -> str:
 OUT = "-out"
 
 
+#: A JSON event out of the control process (the simulated object touched, with its properties):
+#: a datagram starting with "{", padded to at least this many bytes so that its size is never
+#: one of the structs'.
+JSON_MIN_BYTES = 64
+
+
+def json_datagram(event: dict[str, object]) -> bytes:
+    import orjson
+
+    data = orjson.dumps(event)
+    return data + b" " * max(0, JSON_MIN_BYTES - len(data))
+
+
 class FeedSender:
     """The server's end: send a sample without ever blocking (False when dropped)."""
 
@@ -99,9 +112,10 @@ class FeedSender:
         self.sent = 0
         self.dropped = 0
 
-    def send(self, sample: FeedSample | Estimate) -> bool:
+    def send(self, sample: FeedSample | Estimate | bytes) -> bool:
+        data = sample if isinstance(sample, bytes) else sample.pack()
         try:
-            self.sock.sendto(sample.pack(), self.addr)
+            self.sock.sendto(data, self.addr)
         except (BlockingIOError, ConnectionRefusedError, FileNotFoundError, OSError):
             self.dropped += 1  # full, or the control process has not bound it (yet / any more)
             return False
@@ -121,6 +135,7 @@ class FeedReceiver:
         self.sock.setblocking(False)
         self.bad = 0
         self.estimate: Estimate | None = None  # the latest one drained
+        self.events: list[dict[str, object]] = []  # JSON events drained, oldest first
 
     def drain(self) -> list[FeedSample]:
         """The samples waiting, oldest first (an estimate is kept in `estimate`)."""
@@ -134,6 +149,13 @@ class FeedReceiver:
                 out.append(FeedSample.unpack(data))
             elif len(data) == ESTIMATE.size:
                 self.estimate = Estimate.unpack(data)
+            elif data[:1] == b"{" and len(data) >= JSON_MIN_BYTES:
+                import orjson
+
+                try:
+                    self.events.append(orjson.loads(data))
+                except orjson.JSONDecodeError:
+                    self.bad += 1
             else:
                 self.bad += 1
 

@@ -18,6 +18,7 @@ straight onto the local samples' axis.
     reset   -                           master -> slave: the experimenter's reset
     control coupling, gains, neutral_c  master -> slave: the coupling in force
     touch   material, object_temp_c     master -> slave: the simulated slave touches an object
+            (a catalogue name or the properties of a virtual one)
     release -
 
 `decode` refuses anything else with `MessageError` (a bad message is counted and dropped, never
@@ -35,7 +36,9 @@ import orjson
 MAX_BYTES = 16_384
 
 #: Required fields per type and their kinds: "f" finite float, "b" bool, "i" int, "s" string,
-#: "s?" string or null, "d" object, "d?" object or null, "f?" finite float or null.
+#: "s?" string or null, "d" object, "d?" object or null, "f?" finite float or null, "m" a
+#: material: a catalogue name, or {name, conductivity, density, specific_heat, group?} with
+#: positive finite numbers (a virtual object).
 SCHEMA: dict[str, dict[str, str]] = {
     "sig": {
         "t_s": "f",
@@ -54,7 +57,7 @@ SCHEMA: dict[str, dict[str, str]] = {
     "estop": {"reason": "s"},
     "reset": {},
     "control": {"coupling": "s?", "gains": "d?", "neutral_c": "f?"},
-    "touch": {"material": "s", "object_temp_c": "f"},
+    "touch": {"material": "m", "object_temp_c": "f"},
     "release": {},
 }
 
@@ -88,6 +91,18 @@ def _ok(kind: str, value: Any) -> bool:
         return isinstance(value, str) and len(value) <= 500
     if kind == "d":
         return isinstance(value, dict)
+    if kind == "m":
+        if isinstance(value, str):
+            return _ok("s", value)
+        return (
+            isinstance(value, dict)
+            and _ok("s", value.get("name"))
+            and all(
+                _ok("f", value.get(k)) and value[k] > 0
+                for k in ("conductivity", "density", "specific_heat")
+            )
+            and (value.get("group") is None or _ok("s", value.get("group")))
+        )
     return False
 
 

@@ -156,6 +156,16 @@ class LinkStation:
     def _on_out_feed(self) -> None:
         """The control process's estimates (readable socket): keep the latest, send it."""
         self.out_feed.drain()
+        for event in self.out_feed.events:
+            if event.get("event") == "touch" and self.role == "master" and self.state == "up":
+                self._spawn(
+                    self._send(
+                        "touch",
+                        material=event.get("material"),
+                        object_temp_c=float(event.get("object_temp_c", math.nan)),  # type: ignore[arg-type]
+                    )
+                )
+        self.out_feed.events.clear()
         est = self.out_feed.estimate
         if est is None or est is self.estimate:
             return
@@ -222,15 +232,7 @@ class LinkStation:
                     neutral_c=msg.get("neutral_c"),
                 )
             )
-        elif name == "touch":
-            self._spawn(
-                self._send(
-                    "touch",
-                    material=str(msg.get("material")),
-                    object_temp_c=float(msg.get("object_temp_c", math.nan)),
-                )
-            )
-        elif name == "release":
+        elif name == "release":  # (a touch goes with its properties: `_on_out_feed`)
             self._spawn(self._send("release"))
 
     # -- a session -----------------------------------------------------------------------------

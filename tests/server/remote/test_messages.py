@@ -50,3 +50,13 @@ def test_oversized_messages_are_refused() -> None:
     big = orjson.dumps({"type": "estop", "seq": 1, "reason": "x" * messages.MAX_BYTES})
     with pytest.raises(MessageError, match="exceeds"):
         decode(big)
+
+
+def test_a_touch_carries_a_catalogue_name_or_a_virtual_objects_properties() -> None:
+    props = {"name": "v-1200", "conductivity": 0.5, "density": 1200.0, "specific_heat": 2400.0,
+             "group": "virtual"}  # fmt: skip
+    assert decode(encode("touch", 1, material="wood", object_temp_c=24.0))["material"] == "wood"
+    assert decode(encode("touch", 2, material=props, object_temp_c=24.0))["material"] == props
+    for bad in ({**props, "density": -1.0}, {**props, "conductivity": None}, {"name": "x"}, 3):
+        with pytest.raises(MessageError):
+            decode(orjson.dumps({"type": "touch", "seq": 3, "material": bad, "object_temp_c": 1}))
