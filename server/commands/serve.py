@@ -3,6 +3,8 @@
     teletherm serve                                   simulator, ./data, http://127.0.0.1:8000
     teletherm serve --master-port /dev/ttyUSB0 --slave-port /dev/ttyUSB1
     teletherm serve --master-port /dev/pts/5          one two-channel board (or the emulator)
+    teletherm serve --master-port /dev/ttyACM0        a display-only board: the slave is the
+                                                      simulator's finger on virtual objects (hybrid)
     teletherm serve --role slave --port 8001          the robot finger's station (docs/remote.md)
     teletherm serve --role master --slave http://slave:8001   the display's station
 
