@@ -75,7 +75,7 @@ class SessionCreate(_In):
     subject_id: BodyId
     protocol_id: BodyId
     experimenter: str = Field(default="", max_length=128)
-    device_mode: Literal["sim", "hardware"] | None = None  # default: what the station runs
+    device_mode: Literal["sim", "hybrid", "hardware"] | None = None  # default: the station's
     coupling: str = "flux-temperature"
     gains: dict[str, Any] = Field(default_factory=dict)
     room_temp_c: float | None = Field(default=None, ge=-10, le=50)

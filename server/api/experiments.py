@@ -286,7 +286,10 @@ def create_session(
 ) -> ExperimentSession:
     runtime = conn.app.state.runtime
     spec = None if runtime is None else runtime.spec
-    mode = body.device_mode or ("hardware" if spec is not None and not spec.simulated else "sim")
+    station = "hardware" if spec is not None and not spec.simulated else "sim"
+    if runtime is not None:  # the station's own word: "sim", "hybrid" or "hardware"
+        station = str(runtime.status().get("mode") or station)
+    mode = body.device_mode or station
     now = utcnow()
     with factory() as db, db.begin():
         _referenced(db, Subject, body.subject_id, "subject_id")

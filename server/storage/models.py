@@ -145,7 +145,7 @@ class ExperimentSession(Base):
     subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id"), index=True)
     protocol_id: Mapped[int] = mapped_column(ForeignKey("protocols.id"), index=True)
     experimenter: Mapped[str] = mapped_column(String(128), default="")
-    device_mode: Mapped[str] = mapped_column(String(16), default="sim")  # sim | hardware
+    device_mode: Mapped[str] = mapped_column(String(16), default="sim")  # sim | hybrid | hardware
     coupling: Mapped[str] = mapped_column(String(32), default="flux-temperature")
     gains: Mapped[dict[str, Any]] = mapped_column(default=dict)
     room_temp_c: Mapped[float | None] = mapped_column(Float)

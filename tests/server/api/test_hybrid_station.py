@@ -233,6 +233,7 @@ def test_a_virtual_effusivity_2afc_session_completes_on_the_hybrid_station(
         "POST", "/api/sessions", {"subject_id": subject["id"], "protocol_id": protocol["id"]}
     )
     sid = session["id"]
+    assert session["device_mode"] == "hybrid"  # the session says what it ran on
 
     def started() -> bool:
         # refused (409) while the supervisor is tripped (a late frame on this loaded machine)
