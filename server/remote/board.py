@@ -23,7 +23,7 @@ the serial board on the local side's port; then the peer's side, fed by the link
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from drivers.base import (
@@ -37,7 +37,7 @@ from drivers.base import (
     Side,
 )
 from drivers.sim.board import SimBoard
-from drivers.sim.materials import get_material
+from drivers.sim.materials import Material, get_material
 from server.remote.feed import Estimate, FeedReceiver, FeedSample, FeedSender
 
 #: The module limits the remote side is judged by (the seed's TEC1-12706-class module; the
@@ -148,6 +148,17 @@ def active_remote() -> RemoteSideBoard | None:
     return _ACTIVE
 
 
+def _properties(mat: Material) -> dict[str, Any]:
+    """A material as the link carries it (messages.py kind "m")."""
+    return {
+        "name": mat.name,
+        "conductivity": mat.conductivity,
+        "density": mat.density,
+        "specific_heat": mat.specific_heat,
+        "group": mat.group,
+    }
+
+
 class OneSideSimBoard(SimBoard):
     """The simulator showing one side only (a `SimBoard`, so touch/release and the plant's
     truth columns still work); the plant's other half is never commanded and stays idle."""
@@ -178,6 +189,22 @@ class OneSideSimBoard(SimBoard):
         super().touch(material, object_temp_c)
         if self.local_side is not Side.MASTER:
             return
+        mat = get_material(material) if isinstance(material, str) else material
+        self._send_out(
+            {"event": "touch", "material": _properties(mat), "object_temp_c": object_temp_c}
+        )
+
+    def prepare(self, materials: Iterable[Material | str]) -> int:
+        """On the master's station the next objects are the slave's: announced to it through
+        the feed (forwarded over the link as `prepare`), so the slave computes them off its
+        own tick; the local plant prepares them too (its touch reply stays the same)."""
+        mats = [get_material(m) if isinstance(m, str) else m for m in materials]
+        queued = super().prepare(mats)
+        if self.local_side is Side.MASTER and mats:
+            self._send_out({"event": "prepare", "materials": [_properties(m) for m in mats]})
+        return queued
+
+    def _send_out(self, event: dict[str, Any]) -> None:
         import os
 
         from server.remote.feed import OUT, json_datagram
@@ -185,19 +212,9 @@ class OneSideSimBoard(SimBoard):
         feed = os.environ.get(FEED_ENV)
         if not feed:
             return
-        mat = get_material(material) if isinstance(material, str) else material
-        props = {
-            "name": mat.name,
-            "conductivity": mat.conductivity,
-            "density": mat.density,
-            "specific_heat": mat.specific_heat,
-            "group": mat.group,
-        }
         if self._touch_out is None:
             self._touch_out = FeedSender(feed + OUT)
-        self._touch_out.send(
-            json_datagram({"event": "touch", "material": props, "object_temp_c": object_temp_c})
-        )
+        self._touch_out.send(json_datagram(event))
 
     def command(self, commands: Mapping[Side, DriveCommand]) -> None:
         cmd = commands.get(self.local_side)

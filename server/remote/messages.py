@@ -20,6 +20,8 @@ straight onto the local samples' axis.
     touch   material, object_temp_c     master -> slave: the simulated slave touches an object
             (a catalogue name or the properties of a virtual one)
     release -
+    prepare materials                   master -> slave: the next trials' objects (at most
+            MAX_PREPARE), so the slave's simulator computes them off its tick (sim/prepare.py)
 
 `decode` refuses anything else with `MessageError` (a bad message is counted and dropped, never
 acted on): unknown types, missing or mistyped fields, non-finite numbers, oversized messages.
@@ -38,7 +40,7 @@ MAX_BYTES = 16_384
 #: Required fields per type and their kinds: "f" finite float, "b" bool, "i" int, "s" string,
 #: "s?" string or null, "d" object, "d?" object or null, "f?" finite float or null, "m" a
 #: material: a catalogue name, or {name, conductivity, density, specific_heat, group?} with
-#: positive finite numbers (a virtual object).
+#: positive finite numbers (a virtual object); "ml" a list of materials.
 SCHEMA: dict[str, dict[str, str]] = {
     "sig": {
         "t_s": "f",
@@ -59,7 +61,10 @@ SCHEMA: dict[str, dict[str, str]] = {
     "control": {"coupling": "s?", "gains": "d?", "neutral_c": "f?"},
     "touch": {"material": "m", "object_temp_c": "f"},
     "release": {},
+    "prepare": {"materials": "ml"},
 }
+#: The most objects one `prepare` may carry (as the runtime's own command, runtime/commands.py).
+MAX_PREPARE = 64
 
 
 class MessageError(ValueError):
@@ -91,6 +96,12 @@ def _ok(kind: str, value: Any) -> bool:
         return isinstance(value, str) and len(value) <= 500
     if kind == "d":
         return isinstance(value, dict)
+    if kind == "ml":
+        return (
+            isinstance(value, list)
+            and len(value) <= MAX_PREPARE
+            and all(_ok("m", v) for v in value)
+        )
     if kind == "m":
         if isinstance(value, str):
             return _ok("s", value)

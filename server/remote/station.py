@@ -62,7 +62,19 @@ SIDE_COLUMNS: dict[str, tuple[str | None, ...]] = {
 ACCEPTS = {
     "master": frozenset({"sig", "est", "ping", "pong", "status", "estop"}),
     "slave": frozenset(
-        {"sig", "est", "ping", "pong", "status", "estop", "reset", "control", "touch", "release"}
+        {
+            "sig",
+            "est",
+            "ping",
+            "pong",
+            "status",
+            "estop",
+            "reset",
+            "control",
+            "touch",
+            "release",
+            "prepare",
+        }
     ),
 }
 #: The reason prefix of an e-stop applied for the peer (never echoed back).
@@ -157,6 +169,10 @@ class LinkStation:
         """The control process's estimates (readable socket): keep the latest, send it."""
         self.out_feed.drain()
         for event in self.out_feed.events:
+            if event.get("event") == "prepare" and self.role == "master" and self.state == "up":
+                materials = event.get("materials")
+                if isinstance(materials, list):
+                    self._spawn(self._send("prepare", materials=materials))
             if event.get("event") == "touch" and self.role == "master" and self.state == "up":
                 self._spawn(
                     self._send(
@@ -354,6 +370,8 @@ class LinkStation:
             self._spawn(self._command("touch", **args))
         elif kind == "release":
             self._spawn(self._command("release"))
+        elif kind == "prepare":
+            self._spawn(self._command("prepare", materials=msg["materials"]))
 
     def _on_sig(self, msg: dict[str, Any], t: float) -> None:
         if msg["seq"] <= self.last_sig_seq:

@@ -60,3 +60,13 @@ def test_a_touch_carries_a_catalogue_name_or_a_virtual_objects_properties() -> N
     for bad in ({**props, "density": -1.0}, {**props, "conductivity": None}, {"name": "x"}, 3):
         with pytest.raises(MessageError):
             decode(orjson.dumps({"type": "touch", "seq": 3, "material": bad, "object_temp_c": 1}))
+
+
+def test_a_prepare_carries_the_next_objects_within_its_bound() -> None:
+    props = {"name": "v-800", "conductivity": 0.3, "density": 900.0, "specific_heat": 1800.0}
+    msg = decode(encode("prepare", 4, materials=["copper", props]))
+    assert msg["materials"] == ["copper", props]
+    too_many = ["copper"] * (messages.MAX_PREPARE + 1)
+    for bad in (too_many, [{"name": "x"}], "copper", None):
+        with pytest.raises(MessageError):
+            decode(orjson.dumps({"type": "prepare", "seq": 5, "materials": bad}))
