@@ -27,9 +27,25 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import optimize, special, stats
+from scipy import special
+
+# scipy.optimize and scipy.stats are imported where used: together ~1.5 s of the server's
+# start-up on this machine (issue 14 item 4), for functions that run only when a report is
+# asked for. The normal distribution's functions come from scipy.special (ndtr, ndtri).
 
 Family = Literal["logistic", "weibull", "normal"]
+
+
+def _norm_ppf(p: Any) -> Any:
+    """The standard normal's quantile function (scipy.stats.norm.ppf), from scipy.special."""
+    return special.ndtri(p)
+
+
+def _norm_pdf(x: Any) -> Any:
+    """The standard normal's density, exp(-x^2/2)/sqrt(2 pi)."""
+    return np.exp(-0.5 * np.square(x)) / math.sqrt(2.0 * math.pi)
+
+
 LAPSE_MAX = 0.06
 
 
@@ -37,7 +53,7 @@ LAPSE_MAX = 0.06
 def wilson_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     if n == 0:
         return (math.nan, math.nan)
-    z = float(stats.norm.ppf(0.5 + level / 2))
+    z = float(_norm_ppf(0.5 + level / 2))
     p = k / n
     denom = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
@@ -100,7 +116,7 @@ def dprime_yes_no(
     """d' = z(H) - z(F), with rates of 0 or 1 corrected (module docstring)."""
     h = _rate(hits, n_signal, correction)
     f = _rate(false_alarms, n_noise, correction)
-    return float(stats.norm.ppf(h) - stats.norm.ppf(f))
+    return float(_norm_ppf(h) - _norm_ppf(f))
 
 
 def criterion_yes_no(
@@ -109,12 +125,12 @@ def criterion_yes_no(
     """c = -(z(H) + z(F)) / 2."""
     h = _rate(hits, n_signal, correction)
     f = _rate(false_alarms, n_noise, correction)
-    return float(-(stats.norm.ppf(h) + stats.norm.ppf(f)) / 2)
+    return float(-(_norm_ppf(h) + _norm_ppf(f)) / 2)
 
 
 def dprime_2afc(n_correct: int, n: int, correction: str = "half") -> float:
     """d' = sqrt(2) z(Pc) for two-alternative forced choice (unbiased observer)."""
-    return float(math.sqrt(2.0) * stats.norm.ppf(_rate(n_correct, n, correction)))
+    return float(math.sqrt(2.0) * _norm_ppf(_rate(n_correct, n, correction)))
 
 
 def dprime_nafc(pc: float, m: int) -> float:
@@ -124,8 +140,10 @@ def dprime_nafc(pc: float, m: int) -> float:
 
     def pc_of(d: float) -> float:
         x = np.linspace(-10, 10 + d, 4001)
-        y = stats.norm.pdf(x - d) * stats.norm.cdf(x) ** (m - 1)
+        y = _norm_pdf(x - d) * special.ndtr(x) ** (m - 1)
         return float(np.trapezoid(y, x))
+
+    from scipy import optimize
 
     return float(optimize.brentq(lambda d: pc_of(d) - pc, 0.0, 12.0))
 
@@ -167,7 +185,7 @@ class PsychometricFit:
         if self.family == "logistic":
             return a + b * math.log(p_core / (1 - p_core))
         if self.family == "normal":
-            return a + b * float(stats.norm.ppf(p_core))
+            return a + b * float(_norm_ppf(p_core))
         return a * (-math.log(1 - p_core)) ** (1 / b)
 
     def as_dict(self) -> dict[str, Any]:
@@ -217,6 +235,8 @@ def fit_psychometric(
     seed: int = 0,
 ) -> PsychometricFit:
     """ML fit to k successes of n at levels x. `guess`/`lapse` None: free (lapse in [0, 0.06])."""
+    from scipy import optimize
+
     xa, ka, na = (np.asarray(v, dtype=float) for v in (x, k, n))
     if not (xa.shape == ka.shape == na.shape) or xa.size < 2:
         raise ValueError("x, k and n need the same shape and at least two levels")

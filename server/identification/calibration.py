@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from server.identification.errors import InvalidArgument
 from server.identification.estimator import (
@@ -111,6 +110,8 @@ def _contact_residual(
     res = prob.profile(np.exp(grid), np.full(grid.size, logw[0]))[1][:, :n_fit]
     k = int(np.argmin(np.sum(res**2, axis=1)))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    from scipy.optimize import minimize_scalar  # here: ~1 s of the server's start-up otherwise
+
     best = minimize_scalar(sse, bounds=(lo, hi), method="bounded", options={"xatol": 1e-4})
     return float(best.fun), math.exp(float(best.x)), n_fit
 
@@ -142,6 +143,8 @@ def fit_calibration(
         )
 
     try:
+        from scipy.optimize import minimize_scalar
+
         res = minimize_scalar(total, bounds=gain_bounds, method="bounded", options={"xatol": 1e-3})
         gain = float(res.x)
         fits = [

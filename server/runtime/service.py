@@ -49,6 +49,20 @@ SampleListener = Callable[[np.ndarray], None]
 EventListener = Callable[[dict[str, Any]], None]
 
 
+#: The longest a control process that keeps making progress is waited for at start-up, s.
+START_CAP_S = 600.0
+
+
+def _cpu_time_s(pid: int) -> float | None:
+    """User + system CPU time of a process, s (Linux /proc; None elsewhere or once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 class Runtime:
     """Owns the control process and everything the server hears from it."""
 
@@ -102,6 +116,34 @@ class Runtime:
         self._tick_col = -1
 
     # -- start -----------------------------------------------------------------------------------
+    async def _await_hello(self, sock: socket.socket) -> bytes:
+        """The control process's first packet. A starting process that is making progress (its
+        CPU time grows: imports on a loaded machine took 9-68 s here, issue 14 item 4) is waited
+        for up to `START_CAP_S`; one that has made none for `start_timeout_s`, or has exited, is
+        given up. A thread runner (no process to watch) gets `start_timeout_s`."""
+        assert self._aloop is not None
+        recv = asyncio.ensure_future(self._aloop.sock_recv(sock, 1 << 16))
+        began = last_progress = time.monotonic()
+        cpu = -1.0
+        try:
+            while True:
+                done, _ = await asyncio.wait({recv}, timeout=1.0)
+                if done:
+                    return recv.result()
+                now = time.monotonic()
+                used = _cpu_time_s(self._proc.pid) if self._proc is not None else None
+                if self._proc is not None and self._proc.poll() is not None:
+                    raise OSError(f"exited with status {self._proc.returncode} during start-up")
+                if used is not None and used > cpu:
+                    cpu, last_progress = used, now
+                if now - last_progress > self.start_timeout_s or now - began > START_CAP_S:
+                    raise TimeoutError(
+                        f"no hello after {now - began:.0f} s "
+                        f"({now - last_progress:.0f} s without progress)"
+                    )
+        finally:
+            recv.cancel()
+
     async def start(self) -> None:
         self._aloop = asyncio.get_running_loop()
         ours, theirs = wire.socketpair()
@@ -126,9 +168,7 @@ class Runtime:
             self._thread = run_in_thread(theirs, self.spec)
         ours.setblocking(False)
         try:
-            packet = await asyncio.wait_for(
-                self._aloop.sock_recv(ours, 1 << 16), self.start_timeout_s
-            )
+            packet = await self._await_hello(ours)
         except (TimeoutError, OSError) as exc:
             await self._reap(0.5)
             raise LoopUnavailable(f"the control loop did not start: {exc!r}") from exc
