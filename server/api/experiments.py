@@ -539,10 +539,15 @@ def trial_samples(
     _: Experimenter,
     factory: Factory,
     format: Annotated[Literal["csv"], Query()] = "csv",
+    recording: Annotated[int | None, Query(ge=1, le=2**62)] = None,
 ) -> StreamingResponse:
-    """The trial's recorded samples at the loop rate, lossless floats."""
+    """The trial's recorded samples at the loop rate, lossless floats: every recording of the
+    trial in order (or the one `recording`); `X-Teletherm-Recordings` names them."""
     try:
-        parts = export.trial_samples_csv(factory, trial_id)
+        ids = export.trial_samples_recordings(factory, trial_id, recording)
+        parts = export.trial_samples_csv(factory, trial_id, recording)
     except export.ExportError as exc:
         raise HTTPException(404, str(exc)) from exc
-    return _stream(parts, "text/csv", f"trial-{trial_id}-samples.csv")
+    response = _stream(parts, "text/csv", f"trial-{trial_id}-samples.csv")
+    response.headers["X-Teletherm-Recordings"] = ",".join(str(i) for i in ids)
+    return response

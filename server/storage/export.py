@@ -444,19 +444,75 @@ def load_trial_samples(factory: sessionmaker[Session], trial_id: int) -> dict[st
     return {name: data[:, i].copy() for i, name in enumerate(names)}
 
 
-def trial_samples_csv(factory: sessionmaker[Session], trial_id: int) -> Iterator[bytes]:
-    """The trial's samples as CSV, chunk by chunk, floats lossless (`server.storage.samples`)."""
+def trial_recording_ids(db: Session, trial_id: int) -> list[int]:
+    """Every recording attached to the trial, oldest first (the runner's own, and any the
+    experimenter started for it: the recorder holds one at a time, so they never overlap)."""
+    query = select(Recording.id).where(Recording.trial_id == trial_id).order_by(Recording.id)
+    return list(db.scalars(query))
+
+
+def trial_samples_recordings(
+    factory: sessionmaker[Session], trial_id: int, recording_id: int | None = None
+) -> list[int]:
+    """The recordings a trial's samples export holds: all of the trial's, in order (nothing
+    recorded is hidden), or the one `recording_id` of them; ExportError when there are none."""
     with factory() as db:
         if db.get(Trial, trial_id) is None:
             raise ExportError(f"no trial {trial_id}")
-        rec = trial_recording_id(db, trial_id)
-    if rec is None:
+        ids = trial_recording_ids(db, trial_id)
+    if recording_id is not None:
+        if recording_id not in ids:
+            raise ExportError(f"recording {recording_id} is not one of trial {trial_id}'s {ids}")
+        ids = [recording_id]
+    if not ids:
         raise ExportError(f"trial {trial_id} has no recorded samples")
-    return _samples_csv(factory, rec)
+    return ids
 
 
-def _samples_csv(factory: sessionmaker[Session], recording_id: int) -> Iterator[bytes]:
+def trial_samples_csv(
+    factory: sessionmaker[Session], trial_id: int, recording_id: int | None = None
+) -> Iterator[bytes]:
+    """The trial's samples as CSV, chunk by chunk, floats lossless (`server.storage.samples`):
+    the recordings `trial_samples_recordings` names, one header."""
+    return _samples_csv(factory, trial_samples_recordings(factory, trial_id, recording_id))
+
+
+def recording_samples_csv(factory: sessionmaker[Session], recording_id: int) -> Iterator[bytes]:
+    """Any recording's samples (a free one too) as CSV, floats lossless."""
+    with factory() as db:
+        if db.get(Recording, recording_id) is None:
+            raise ExportError(f"no recording {recording_id}")
+    return _samples_csv(factory, recording_id)
+
+
+def list_recordings(
+    factory: sessionmaker[Session], session_id: int | None = None, trial_id: int | None = None
+) -> list[dict[str, Any]]:
+    """Every recording (free ones too), newest first, optionally of a session or a trial."""
+    query = select(Recording).order_by(Recording.id.desc())
+    if session_id is not None:
+        query = query.where(Recording.session_id == session_id)
+    if trial_id is not None:
+        query = query.where(Recording.trial_id == trial_id)
+    with factory() as db:
+        return [
+            {
+                "id": r.id,
+                "session_id": r.session_id,
+                "trial_id": r.trial_id,
+                "state": r.state,
+                "rate_hz": r.rate_hz,
+                "started_at": r.started_at,
+                "ended_at": r.ended_at,
+                "n_samples": r.n_samples,
+            }
+            for r in db.scalars(query)
+        ]
+
+
+def _samples_csv(factory: sessionmaker[Session], recording_ids: int | list[int]) -> Iterator[bytes]:
+    ids = [recording_ids] if isinstance(recording_ids, int) else recording_ids
     try:
-        yield from recording_csv(factory, [recording_id])
+        yield from recording_csv(factory, ids)
     except SamplesError as exc:
         raise ExportError(str(exc)) from exc

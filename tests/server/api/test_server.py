@@ -421,3 +421,15 @@ def test_a_free_recording_stores_every_sample(server: ServerProcess) -> None:
     assert np.all(np.diff(np.concatenate(ticks)) == 1), why  # every sample, in order
     status, _ = server.request("POST", "/api/recording/stop")
     assert status == 409
+    # a free recording is listed and exported over REST like any other (issue 14 item 6)
+    listed = server.get("/api/recordings")
+    mine = next(r for r in listed if r["id"] == rec_id)
+    assert mine["trial_id"] is None and mine["n_samples"] == n_rec
+    status, text = server.request("GET", f"/api/recordings/{rec_id}/samples")
+    assert status == 200
+    lines = str(text).splitlines()
+    assert lines[0].split(",") == columns and len(lines) == 1 + n_rec
+    exported = [float(line.split(",")[columns.index("tick")]) for line in lines[1:]]
+    assert exported == list(np.concatenate(ticks))
+    assert server.request("GET", f"/api/recordings/{rec_id}/samples", auth=False)[0] == 401
+    assert server.request("GET", "/api/recordings/999999/samples")[0] == 404

@@ -183,3 +183,53 @@ def test_sample_export_streams_in_constant_memory(tmp_path: object) -> None:
     assert big_total > 15 * small_total
     assert big_peak < 3 * small_peak + 2_000_000
     assert big_peak < big_total / 3
+
+
+def _add_recording(factory, trial_id: int | None, t0_s: float, n: int) -> tuple[int, np.ndarray]:  # type: ignore[no-untyped-def]
+    """A complete one-chunk recording of `n` samples from `t0_s`, for the trial or free."""
+    t = t0_s + np.arange(n) / 1000.0
+    block = np.column_stack([t, 31 + t, t * 1e-3, np.ones(n)])
+    with factory() as s, s.begin():
+        rec = Recording(trial_id=trial_id, rate_hz=1000.0, state="complete", n_samples=n)
+        s.add(rec)
+        s.flush()
+        s.add(
+            SampleChunk(
+                recording_id=rec.id,
+                chunk_index=0,
+                t_start_s=float(t[0]),
+                t_end_s=float(t[-1]),
+                n_samples=n,
+                columns=",".join(COLUMNS),
+                data=chunk_bytes(block),
+            )
+        )
+        return rec.id, block
+
+
+def test_nothing_recorded_is_hidden(db_url: str) -> None:
+    """Issue 14 item 6: a second recording attached to a trial is added to its samples export,
+    not put in place of the first; a free recording has its own export; both are listed."""
+    engine, factory, (_sid, t0, _t1), first = populate(db_url, n_chunks=2, chunk_n=5)
+    second_id, second = _add_recording(factory, t0, 1.0, 6)
+    free_id, free = _add_recording(factory, None, 5.0, 4)
+    ids = export.trial_samples_recordings(factory, t0)
+    assert len(ids) == 2 and ids[1] == second_id  # oldest first, both named
+    lines = b"".join(export.trial_samples_csv(factory, t0)).decode().splitlines()
+    parsed = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    assert np.array_equal(parsed, np.vstack([first, second]))
+    only = b"".join(export.trial_samples_csv(factory, t0, recording_id=second_id)).decode()
+    assert len(only.splitlines()) == 1 + len(second)
+    with pytest.raises(export.ExportError, match="not one of trial"):
+        export.trial_samples_recordings(factory, t0, recording_id=free_id)
+    text = b"".join(export.recording_samples_csv(factory, free_id)).decode()
+    assert np.array_equal(
+        np.array([[float(v) for v in line.split(",")] for line in text.splitlines()[1:]]), free
+    )
+    listed = export.list_recordings(factory)
+    assert [r["id"] for r in listed][:2] == [free_id, second_id]
+    assert next(r for r in listed if r["id"] == free_id)["trial_id"] is None
+    assert [r["id"] for r in export.list_recordings(factory, trial_id=t0)] == ids[::-1]
+    with pytest.raises(export.ExportError):
+        export.recording_samples_csv(factory, 99999)
+    engine.dispose()
