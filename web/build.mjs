@@ -1,6 +1,6 @@
 // Build the two pages (and the login page) into web/dist with esbuild.
-//   dist/console.html  dist/subject.html  dist/login.html   (copied from src/*/index.html)
-//   dist/assets/{console,subject,login}.{js,css}             (bundled, minified, with sourcemaps)
+//   dist/console.html  dist/subject.html  dist/login.html  dist/station.html  (src/*/index.html)
+//   dist/assets/{console,subject,login,station}.{js,css}             (bundled, minified, with sourcemaps)
 // Each page's main.js imports its CSS; esbuild writes it beside the script.
 // `node build.mjs --watch` rebuilds on change. The server (server/api/pages.py) serves dist/.
 import { build, context } from "esbuild";
@@ -11,7 +11,7 @@ import { fileURLToPath } from "node:url";
 const here = dirname(fileURLToPath(import.meta.url));
 const src = join(here, "src");
 const dist = join(here, "dist");
-const pages = ["console", "subject", "login"];
+const pages = ["console", "subject", "login", "station"];
 
 rmSync(dist, { recursive: true, force: true });
 mkdirSync(join(dist, "assets"), { recursive: true });

@@ -81,6 +81,15 @@ def console(request: Request) -> Response:
     return _page("console")
 
 
+@router.get("/station")
+def station_page(request: Request) -> Response:
+    """A station's own status page (safety, loop, link, e-stop): what a slave station shows
+    beside the robot finger (docs/remote.md); the console stays the master's."""
+    if not auth.is_experimenter(request):
+        return RedirectResponse("/login?next=/station", status_code=303)
+    return _page("station")
+
+
 @router.get("/login")
 def login_page(
     request: Request,

@@ -208,6 +208,8 @@ def serve(settings: Any) -> int:
         await original_startup(sockets)
         if server.started:
             print(f"teletherm: console ({mode}, {settings.rate:g} Hz): {url}", flush=True)
+            if settings.role == "slave":  # the page for whoever stands by the robot finger
+                print(f"teletherm: station page: {url}&next=/station", flush=True)
 
     server.startup = startup  # type: ignore[method-assign]
     try:

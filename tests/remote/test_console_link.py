@@ -46,3 +46,27 @@ def test_the_master_console_shows_delay_jitter_loss_offset_and_the_slaves_state(
     table = page.locator("#remote-health").text_content()
     for label in ("clock offset", "RTT min", "slave safety", "watchdog", "last loss"):
         assert label in table, table
+
+
+@pytest.mark.browser
+def test_the_slave_has_a_status_page_of_its_own(page: Any, pair: Pair) -> None:
+    """The slave's /station page: its role, safety, loop and the link to the master (issue 17
+    item 5); a login on the slave's own token, in its own browser context."""
+    ctx = page.context.browser.new_context(viewport={"width": 1024, "height": 768})
+    try:
+        pg = ctx.new_page()
+        base = pair.slave.base
+        pg.goto(f"{base}/login?token={TOKEN}&next={urllib.parse.quote('/station')}")
+        pg.wait_for_url(f"{base}/station")
+        pg.wait_for_function(
+            "(() => { const b = document.querySelector('#remote-badge');"
+            " return b && !b.hidden && b.textContent.includes('master'); })()",
+            timeout=60_000,
+        )
+        assert "slave" in (pg.text_content("[data-testid=station-role]") or "")
+        assert pg.text_content("[data-testid=station-safety]") in ("OK", "E-STOP", "TRIPPED")
+        assert "Hz" in (pg.text_content("[data-testid=station-loop]") or "")
+        assert "master safety" in (pg.text_content("#remote-health") or "")
+        assert pg.is_hidden("[data-testid=no-link]")
+    finally:
+        ctx.close()
