@@ -8,6 +8,8 @@ Runs at 500 Hz (as tools/compare_delay.py) to keep them short; the whole sweep i
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -119,12 +121,21 @@ def test_the_guard_engages_and_settles_a_limit_cycle_the_delay_causes() -> None:
     assert plain_pair.master.guard is None
 
 
+#: The slow tier's short form (it runs in `make test`): one material of each group, from the
+#: best conductor to the best insulator. The whole catalogue (300 runs, ~8 min quiet) is
+#: `TELETHERM_FULL_SWEEP=1`, or tools/compare_delay.py, which also reports Q2 and stability.
+SHORT_SWEEP = ("copper", "granite", "glass", "nylon", "pine", "polystyrene_foam")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("delay_s", DELAYS_S)
 def test_every_scheme_every_material_stays_in_limits(delay_s: float) -> None:
     from drivers.sim.materials import MATERIALS
 
+    full = os.environ.get("TELETHERM_FULL_SWEEP") == "1"
+    materials = [m for m in MATERIALS if m != "skin" and (full or m in SHORT_SWEEP)]
+    assert full or len(materials) == len(SHORT_SWEEP)  # the names are the catalogue's
     for coupling in REMOTE_COUPLINGS:
-        for material in (m for m in MATERIALS if m != "skin"):
+        for material in materials:
             res, _ = run(coupling, delay_s, material=material, guard=coupling != MODEL_MEDIATED)
             assert_in_limits(res)
