@@ -13,8 +13,12 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from server.runtime.parts import LoopSpec
 from server.runtime.service import Runtime
+
+pytestmark = pytest.mark.process  # real child processes, seconds of CPU each
 
 BUSY_THEN_HELLO = """
 import os, socket, sys, time

@@ -13,6 +13,7 @@ from drivers.sim.station import FORMAT, config_from_station, load_station, plant
 from server.cli import main
 
 
+@pytest.mark.slow  # three CLI runs in subprocesses, ~15 s quiet; the refusals below stay fast
 def test_identify_then_simulate_then_autotune(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -37,7 +37,10 @@ def _check(fit, truth, slack: float) -> list[str]:  # type: ignore[no-untyped-de
     return bad
 
 
-@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=pytest.mark.slow)])
+# slow: ~25 s each on a quiet machine (a 60 s excitation simulated and fitted): `make check`
+# stays fast, `make test` runs both
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
 def test_perturbed_simulator_is_recovered(seed: int) -> None:
     cfg, truth = perturbed_config(seed, 0.3, FREE)
     board = SimBoard(Plant(cfg, seed=seed))
