@@ -74,7 +74,7 @@ def health(request: Request) -> dict[str, Any]:
     state, reasons = assess(body)
     if not is_experimenter(request):
         safety = body.get("safety") or {}
-        return {
+        public: dict[str, Any] = {
             "status": state,
             "reasons": reasons,
             "version": __version__,
@@ -83,8 +83,10 @@ def health(request: Request) -> dict[str, Any]:
                 k: v for k, v in (body.get("loop") or {}).items() if k not in PRIVATE_LOOP_KEYS
             },
             "safety": {"state": safety.get("state"), "estop": bool(safety.get("estop"))},
-            "link": _public_link(request.app.state.link),
         }
+        if request.app.state.link is not None:  # two stations: the link's role and state only
+            public["link"] = _public_link(request.app.state.link)
+        return public
     body["status"] = state
     body["reasons"] = reasons
     body["version"] = __version__

@@ -19,6 +19,7 @@ from drivers.emulator import Emulator, FaultConfig
 from drivers.protocol.messages import Telemetry
 from drivers.serial_board import SerialBoard
 from tests.drivers.standin import LIMITS, StandInBoard
+from tests.support.wait import wait_until
 
 BOUND_S = 20.0  # bound of every wait: generous, since this machine is shared (not a timing)
 
@@ -235,12 +236,20 @@ def test_corrupted_commands_are_dropped_by_the_board(board: SerialBoard, emu: Em
     for i in range(200):
         board.command({Side.MASTER: DriveCommand.current(0.001 * i)})
         time.sleep(0.002)
+    time.sleep(0.05)  # the last faulty frames through the pty (a pause, not a wait for a state)
+    faulty = emu.stats("board")
     emu.set_faults(FaultConfig())
-    board.command({Side.MASTER: DriveCommand.current(0.5)})
-    assert board.wait_for(lambda: emu.drive("board")[Side.MASTER].value == 0.5, BOUND_S)
-    e = emu.stats("board")
-    assert e.rx_bitflips > 10 and e.rx_errors >= 1
-    assert e.commands_rx < 201  # the corrupted ones never reached the drive
+
+    # A flipped frame delimiter merges the next frame into the garbage (COBS resyncs at the
+    # following delimiter), so the first clean command may be lost too; the loop sends its
+    # command every tick, and so does this: re-sent until the drive has it.
+    def applied() -> bool:
+        board.command({Side.MASTER: DriveCommand.current(0.5)})
+        return board.wait_for(lambda: emu.drive("board")[Side.MASTER].value == 0.5, 0.05)
+
+    assert wait_until(applied, timeout_s=BOUND_S, interval_s=0.0, what="the clean command")
+    assert faulty.rx_bitflips > 10 and faulty.rx_errors >= 1
+    assert faulty.commands_rx < 200  # the corrupted ones never reached the drive
 
 
 def test_unplug_replug_recovers_by_itself(board: SerialBoard, emu: Emulator) -> None:
