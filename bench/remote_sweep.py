@@ -30,10 +30,10 @@ and each station's own report is printed: last message -> drive off, against the
 
     .venv/bin/python bench/remote_sweep.py [--quick | --full] [--delays 0,50,200,500]
         [--schemes a,b] [--materials a,b] [--hold 3] [--settle 2] [--settle-max 8] [--watchdog 1]
-        [--json-out FILE]
+        [--json-out FILE] | --from-json FILE (reprint the tables of an earlier run)
 
 `--quick` (default): all materials for model-mediated, aluminum, pine, nylon for the other four
-(~10 min on a 2-core machine). `--full`: every material for every scheme (~25 min). Print
+(~17 min on this shared 2-core VM at load 5-8). `--full`: every material for every scheme. Print
 `uptime` with the figures: on a loaded machine the stations add delay and may trip.
 """
 
@@ -229,6 +229,7 @@ class Sweep:
         self.master: Server | None = None
         self.relay: Relay | None = None
         self.env = env
+        self.delay_s = 0.0
 
     def start(self) -> None:
         self.slave = Server(TELETHERM_ROLE="slave", **self.env).start()
@@ -259,6 +260,7 @@ class Sweep:
         assert self.slave is not None
         if self.relay is not None:
             self.relay.kill()
+        self.delay_s = delay_ms / 1000.0
         self.relay = Relay(
             self.slave.base, self.relay_port, delay_ms, self.args.jitter, self.args.loss
         )
@@ -295,33 +297,57 @@ class Sweep:
         )
         wait(lambda: s.request("GET", "/api/control")[1]["coupling"] == scheme, what="forwarded")
 
+    def slave_contact(self) -> bool:
+        """The slave's own contact switch now (its last sample)."""
+        return bool(history(self.pair[1], 1)["contact"][-1] > 0.5)
+
+    def command(self, path: str, body: Any, contact: bool) -> int:
+        """POST the sim command until the slave's contact is `contact`; returns the re-sends.
+
+        The relay drops any message with the loss probability, commands too (a TCP link would
+        retransmit them): a lost touch or release is sent again after 2 x delay + 1.5 s.
+        """
+        m = self.pair[0]
+        for n in range(5):
+            wait(lambda: m.request("POST", path, body)[0] == 200, what=path)
+            try:
+                wait(lambda: self.slave_contact() == contact, 2 * self.delay_s + 1.5, path)
+                return n
+            except TimeoutError:
+                continue
+        raise TimeoutError(f"{path}: the slave never followed")
+
+    def safety(self) -> list[dict[str, Any]]:
+        return [dict(x.health()["safety"]) for x in self.pair]
+
     def trial(self, material: str) -> dict[str, Any]:
         m, s = self.pair
         a = self.args
-        trips = self.reset_both()
+        self.reset_both()
         body = {"material": material, "object_temp_c": OBJECT_C}
         t_post = time.monotonic()
-        wait(lambda: m.request("POST", "/api/sim/touch", body)[0] == 200, what="touch")
-        time.sleep(a.hold)
-        wait(lambda: m.request("POST", "/api/sim/release")[0] == 200, what="release")
+        resent = self.command("/api/sim/touch", body, True)
+        time.sleep(max(0.0, a.hold - self.delay_s))
+        resent += self.command("/api/sim/release", None, False)
         time.sleep(a.settle)
         settled, settle_extra = self.wait_neutral()
+        after = self.safety()
+        tripped = [x for x in after if x.get("state") != "ok"]
         offset = m.health()["link"]["clock"]["offset_s"]  # slave minus master, s
         span = min(60, math.ceil(time.monotonic() - t_post + 2.0))
         ms, ss = history(m, span), history(s, span)
         edge = rising_edge_s(ss["t_s"], ss["contact"])
         out: dict[str, Any] = {
-            "material": material, "resets_before": trips, "settle_extra_s": settle_extra,
-            "settled": settled,
+            "material": material, "resent": resent, "settle_extra_s": settle_extra,
+            "settled": settled, "tripped": bool(tripped),
+            "safety_after": tripped,
         }  # fmt: skip
         if edge is None or offset is None:
-            out.update(error="no contact on the slave")
+            out.update(error="no contact edge on the slave")
             return out
         touch_m = edge - offset
         out.update(trial_figures(ms, touch_m))
         out["stable"] = bool(out["no_growth"] and settled)
-        # the sensation is judged from the robot's touch; the request's own trip to the slave
-        # (one way through the relay) is before it and not counted
         return out
 
     def wait_neutral(self) -> tuple[bool, float]:
@@ -403,16 +429,17 @@ def _f(x: float | None, nd: int = 2) -> str:
 def table(delay_ms: float, rows: list[dict[str, Any]], zero: dict[tuple[str, str], float]) -> str:
     out = [
         f"one way {delay_ms:g} ms:",
-        "| scheme | n | limits ok | stable | display min..max C | Q2 J (median) | Q2 kept vs 0 ms "
-        "| first sensation s | resets | drift | not stable |",
+        "| scheme | runs | limits ok | stable | display min..max C | Q2 J (median) "
+        "| Q2 kept vs 0 ms | first sensation s | trips | drift | not stable |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for sc in dict.fromkeys(r["scheme"] for r in rows):
         rs = [r for r in rows if r["scheme"] == sc and "error" not in r]
         n_all = sum(r["scheme"] == sc for r in rows)
         if not rs:
-            out.append(f"| {sc} | {n_all} | - | - | - | - | - | - | - | - | no contact |")
+            out.append(f"| {sc} | 0/{n_all} | - | - | - | - | - | - | - | - | no contact |")
             continue
+        n = len(rs)
         kept = [
             r["q2_j"] / zero[(sc, r["material"])]
             for r in rs
@@ -421,18 +448,44 @@ def table(delay_ms: float, rows: list[dict[str, Any]], zero: dict[tuple[str, str
         ons = [r["onset_s"] for r in rs if math.isfinite(r["onset_s"])]
         bad = [r["material"] for r in rs if not r["stable"]]
         out.append(
-            f"| {sc} | {n_all} | {sum(r['in_limits'] for r in rs)}/{n_all} "
-            f"| {sum(r['stable'] for r in rs)}/{n_all} "
+            f"| {sc} | {n}/{n_all} | {sum(r['in_limits'] for r in rs)}/{n} "
+            f"| {sum(r['stable'] for r in rs)}/{n} "
             f"| {min(r['display_min_c'] for r in rs):.1f}.."
             f"{max(r['display_max_c'] for r in rs):.1f} "
             f"| {_f(statistics.median(r['q2_j'] for r in rs), 3)} "
             f"| {_f(statistics.median(kept)) if kept else '-'} "
             f"| {_f(statistics.median(ons)) if ons else '-'} "
-            f"| {sum(r['resets_before'] for r in rs)} "
+            f"| {sum(bool(r.get('tripped')) for r in rs)} "
             f"| {sum(r['divergence'].startswith('drift') for r in rs)} "
             f"| {', '.join(bad[:4]) + (' ...' if len(bad) > 4 else '')} |"
         )
     return "\n".join(out)
+
+
+def pull_line(pull: dict[str, Any]) -> str:
+    ml, sl = pull["master"], pull["slave"]
+    return (
+        f"pulled mid-contact ({CHOSEN}, aluminum; watchdog {pull['watchdog_s']:g} s): "
+        f"master detect {ml['detected_after_s']:.3f} s / drive off "
+        f"{ml['drive_off_after_s']:.3f} s, slave detect {sl['detected_after_s']:.3f} s / "
+        f"drive off {sl['drive_off_after_s']:.3f} s"
+    )
+
+
+def report(result: dict[str, Any]) -> None:
+    """Print every delay's table and pull line from a --json-out file's contents."""
+    trials = result["trials"]
+    zero = {
+        (r["scheme"], r["material"]): r["q2_j"]
+        for r in trials
+        if r["delay_ms"] == 0.0 and "error" not in r
+    }
+    pulls = {p["delay_ms"]: p for p in result["pulls"]}
+    for d in dict.fromkeys(r["delay_ms"] for r in trials):
+        print(table(d, [r for r in trials if r["delay_ms"] == d], zero))
+        if d in pulls:
+            print(pull_line(pulls[d]))
+        print()
 
 
 def main() -> int:
@@ -451,7 +504,11 @@ def main() -> int:
     p.add_argument("--jitter", type=float, default=0.1, help="fraction of the delay")
     p.add_argument("--loss", type=float, default=0.01)
     p.add_argument("--json-out", type=Path)
+    p.add_argument("--from-json", type=Path, help="print the tables of an earlier --json-out")
     args = p.parse_args()
+    if args.from_json:
+        report(json.loads(args.from_json.read_text()))
+        return 0
     work = plan(args)
     delays = [float(x) for x in args.delays.split(",")]
     result: dict[str, Any] = {
@@ -480,13 +537,9 @@ def main() -> int:
             result["trials"] += rows
             result["pulls"].append(pull)
             print(table(d, rows, zero), flush=True)
-            ml, sl = pull["master"], pull["slave"]
             print(
-                f"pulled mid-contact ({CHOSEN}, aluminum; watchdog {args.watchdog:g} s): "
-                f"master detect {ml['detected_after_s']:.3f} s / drive off "
-                f"{ml['drive_off_after_s']:.3f} s, slave detect {sl['detected_after_s']:.3f} s / "
-                f"drive off {sl['drive_off_after_s']:.3f} s  "
-                f"[{time.monotonic() - t_start:.0f} s, load {os.getloadavg()[0]:.1f}]\n",
+                f"{pull_line(pull)}  [{time.monotonic() - t_start:.0f} s, "
+                f"load {os.getloadavg()[0]:.1f}]\n",
                 flush=True,
             )
     finally:
