@@ -10,7 +10,8 @@ What runs (finger off the display, nothing touching the robot finger; refused ot
 3. a random multi-level sequence (levels -1, -1/2, 0, 1/2, 1 x amplitude, holds log-uniform in
    `min_hold_s..max_hold_s`: the fast hot-plate mode (~60 ms) and the slow sink (~60 s) are both
    excited), independent on the two sides. A side whose face leaves `start +- band_c` is pushed
-   back at full amplitude until it has returned (a bounded excursion whatever the plant).
+   back at full amplitude until it has returned (a bounded excursion whatever the plant); the
+   probe of step 2 stops driving a side once its face has moved by `band_c`.
 
 Every command passes the safety supervisor (server/control/supervisor.py, default limits: the
 display's 15-43 C, 2.8 A ...; a 0.25 s stale limit, see run_excitation); a trip stops the run
@@ -130,16 +131,20 @@ def _noise_c(values: list[float]) -> float:
     return 1.4826 * mad / math.sqrt(6.0)
 
 
-def check_polarity(rec: Recording, k_rest: int, k_end: int) -> dict[str, dict[str, float]]:
+def check_polarity(
+    rec: Recording, k_rest: int, k_end: int, ends: dict[Side, int] | None = None
+) -> dict[str, dict[str, float]]:
     """Face and plate change over the probe, per side, against the rest's noise; raises Refused
-    naming the side when the drive goes the wrong way or does nothing."""
+    naming the side when the drive goes the wrong way or does nothing. A side whose probe was
+    cut short (its face left the band: `ends[side]`, the tick it was cut) is judged there."""
     out: dict[str, dict[str, float]] = {}
     for side, r in rec.sides.items():
+        k_last = ends.get(side, k_end) if ends else k_end
         rest_face = r.face_c[max(0, k_rest - 20) : k_rest]
         sigma = max(_noise_c(r.face_c[:k_rest]), 0.005)
-        d_face = float(np.mean(r.face_c[k_end - 5 : k_end]) - np.mean(rest_face))
+        d_face = float(np.mean(r.face_c[k_last - 5 : k_last]) - np.mean(rest_face))
         d_plate = float(
-            np.mean(r.plate_c[k_end - 5 : k_end]) - np.mean(r.plate_c[k_rest - 20 : k_rest])
+            np.mean(r.plate_c[k_last - 5 : k_last]) - np.mean(r.plate_c[k_rest - 20 : k_rest])
         )
         out[side.value] = {"face_change_c": d_face, "plate_change_c": d_plate, "noise_c": sigma}
         threshold = 6.0 * sigma
@@ -223,6 +228,11 @@ def run_excitation(
     deadline = start + plan.duration_s + plan.timeout_margin_s
     center: dict[Side, float] = {}
     pushing: dict[Side, float] = {Side.MASTER: 0.0, Side.SLAVE: 0.0}
+    #: a side whose probe already moved its face by `band_c` (its direction is plain): off
+    #: for the rest of the probe, so the probe too stays inside the band (a weak or slow plant
+    #: moved 7 C in a 1.5 s probe at 0.8 A before)
+    probed: dict[Side, bool] = {Side.MASTER: False, Side.SLAVE: False}
+    probe_ends: dict[Side, int] = {}
     try:
         for k in range(n):
             if realtime:
@@ -270,6 +280,12 @@ def run_excitation(
                 s.current_a.append(r.current_a)
                 s.voltage_v.append(r.voltage_v)
                 level = float(sched[side][k])
+                if k_rest <= k < k_probe:
+                    if not probed[side] and abs(r.face_temp_c - center[side]) > plan.band_c:
+                        probed[side] = True
+                        probe_ends[side] = k + 1  # judged on the samples up to this one
+                    if probed[side]:
+                        level = 0.0
                 if k >= k_probe:
                     off = r.face_temp_c - center[side]
                     if abs(off) > plan.band_c:
@@ -283,7 +299,7 @@ def run_excitation(
                 cmds[side] = DriveCommand.current(current) if current else DriveCommand.off()
             rec.t_s.append(k * dt)
             if k == k_probe:
-                rec.probe = check_polarity(rec, k_rest, k_probe)
+                rec.probe = check_polarity(rec, k_rest, k_probe, probe_ends)
             board.command(sup.filter(now, readings, cmds))
     finally:
         board.safe_off()
