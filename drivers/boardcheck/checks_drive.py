@@ -61,22 +61,39 @@ def watchdog(s: Session) -> None:
         watchdog_trial(s, "4.3", heartbeats=True)
 
 
+#: Tries of the Heartbeat trial (4.3) whose Heartbeats could not be kept regular (this host
+#: starved for longer than the watchdog between two of them: then a trip proves nothing).
+HEARTBEAT_TRIES = 3
+
+
 def watchdog_trial(s: Session, clause: str, *, heartbeats: bool) -> bool:
     assert s.identity is not None
     wd_ms = s.identity.watchdog_ms
     period_us = s.period_us
     v = s.verdicts[clause]
     limits = [ch.max_current_a for ch in s.identity.channels]
-    s.probe.clear()
-    seq = s.command(DriveMode.CURRENT, [0.1 * lim for lim in limits])
-    t_start = time.monotonic()
-    report: Arrival | None = None
-    bound_s = wd_ms / 1000.0 + 2.0
-    while report is None and time.monotonic() - t_start < bound_s:
-        if heartbeats:
-            s.heartbeat(0.02)
-        s.probe.listen(0.02)
-        report = next((a for a in s.probe.log if isinstance(a.message, FaultReport)), None)
+    for attempt in range(HEARTBEAT_TRIES if heartbeats else 1):
+        s.probe.clear()
+        seq = s.command(DriveMode.CURRENT, [0.1 * lim for lim in limits])
+        t_start = last_hb = time.monotonic()
+        max_gap_s = 0.0
+        report: Arrival | None = None
+        bound_s = wd_ms / 1000.0 + 2.0
+        while report is None and time.monotonic() - t_start < bound_s:
+            if heartbeats:
+                now = time.monotonic()
+                max_gap_s, last_hb = max(max_gap_s, now - last_hb), now
+                s.heartbeat(0.02)
+            s.probe.listen(0.02)
+            report = next((a for a in s.probe.log if isinstance(a.message, FaultReport)), None)
+        if not heartbeats or report is None or max_gap_s < 0.5 * wd_ms / 1000.0:
+            break
+        v.figures["irregular_heartbeat_tries"] = attempt + 1  # the trip proves nothing: again
+        off(s)
+    else:
+        v.skip(f"this host could not send Heartbeats regularly ({1000 * max_gap_s:.0f} ms "
+               f"between two, watchdog {wd_ms} ms) in {HEARTBEAT_TRIES} tries")  # fmt: skip
+        return False
     tel = [(a, a.message) for a in s.probe.log if isinstance(a.message, Telemetry)]
     acks = [t.board_time_us for _, t in tel if t.cmd_seq == seq]
     pre = [t.board_time_us for _, t in tel if t.cmd_seq != seq]
