@@ -533,7 +533,11 @@ def get_trial(trial_id: PathId, _: Experimenter, factory: Factory) -> TrialOut:
         return item
 
 
-@router.get("/trials/{trial_id}/samples", response_model=None)
+@router.get(
+    "/trials/{trial_id}/samples",
+    response_model=None,
+    responses={200: {"content": {"text/csv": {}}, "description": "the samples, lossless"}},
+)
 def trial_samples(
     trial_id: PathId,
     _: Experimenter,

@@ -72,6 +72,7 @@ def list_recordings(
     "/api/recordings/{recording_id}/samples",
     summary="A recording's samples as CSV",
     response_model=None,
+    responses={200: {"content": {"text/csv": {}}, "description": "the samples, lossless"}},
 )
 def recording_samples(
     recording_id: PathId, factory: SessionFactoryDep, _: Experimenter
