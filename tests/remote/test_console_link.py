@@ -52,7 +52,8 @@ def test_the_master_console_shows_delay_jitter_loss_offset_and_the_slaves_state(
 def test_the_slave_has_a_status_page_of_its_own(page: Any, pair: Pair) -> None:
     """The slave's /station page: its role, safety, loop and the link to the master (issue 17
     item 5); a login on the slave's own token, in its own browser context."""
-    ctx = page.context.browser.new_context(viewport={"width": 1024, "height": 768})
+    # bypass_csp: playwright's polling wait_for_function evaluates strings (as the module's page)
+    ctx = page.context.browser.new_context(viewport={"width": 1024, "height": 768}, bypass_csp=True)
     try:
         pg = ctx.new_page()
         base = pair.slave.base
