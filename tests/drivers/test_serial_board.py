@@ -236,7 +236,6 @@ def test_corrupted_commands_are_dropped_by_the_board(board: SerialBoard, emu: Em
     for i in range(200):
         board.command({Side.MASTER: DriveCommand.current(0.001 * i)})
         time.sleep(0.002)
-    time.sleep(0.05)  # the last faulty frames through the pty (a pause, not a wait for a state)
     faulty = emu.stats("board")
     emu.set_faults(FaultConfig())
 
