@@ -351,6 +351,7 @@ class Runtime:
         loop.setdefault("policy", self.hello.get("policy"))
         loop.setdefault("missed_deadlines", 0)
         loop.setdefault("overruns", 0)
+        loop.setdefault("uptime_s", 0.0)  # the loop's own clock: none of it counted yet
         for key in ("lateness_us", "compute_us"):
             loop.setdefault(key, {"p50": None, "p99": None, "max": None})
         loop["samples_received"] = self.samples_received

@@ -118,7 +118,7 @@ def test_serial_faults_counted_safe_and_recovered(rig) -> None:
     # 0. The loop's own rate on this machine right now, without faults (a loaded CI machine
     # starves a SCHED_OTHER loop: the faults must not slow it further, whatever the load).
     # Judged on the loop's own numbers: the share of its deadlines it kept (ticked on time).
-    hb = server.health()
+    hb = server.wait_loop_time(0.5)  # the loop's own stats, not the zeros before its first
     h0, l0 = server.wait_loop_time(2.0), _link(server)
     baseline_kept = _kept(hb, h0)
 

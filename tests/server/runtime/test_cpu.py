@@ -62,3 +62,28 @@ def test_health_reads_the_loop_share_right_after_start_up() -> None:
     first = asyncio.run(scenario())
     # one loop thread on one core (sleeping between ticks at 500 Hz): never above one core
     assert 0.0 <= first <= 105.0, first
+
+
+def test_health_before_the_first_stats_has_the_keys_the_stats_bring() -> None:
+    """`/api/health` before the loop's first stats (a loaded machine: a second or more) reads
+    the same loop keys its callers index, with nothing counted yet (the Dec 22 CI failure:
+    `loop.uptime_s` was missing then)."""
+
+    async def scenario() -> tuple[dict[str, object], dict[str, object]]:
+        rt = Runtime(LoopSpec(rate_hz=200.0, realtime=False), runner="thread", history_s=2.0)
+        before = dict(rt.status()["loop"])  # not started: no stats can have come
+        await rt.start()
+        try:
+            deadline = time.monotonic() + 60
+            while not rt.stats and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            assert rt.stats, "no stats from the loop"
+            return before, dict(rt.status()["loop"])
+        finally:
+            await rt.stop()
+
+    before, after = asyncio.run(scenario())
+    for key in ("ticks", "missed_deadlines", "overruns", "uptime_s", "lateness_us", "compute_us"):
+        assert key in before, key
+        assert type(before[key]) is type(after[key]) or before[key] is None, key
+    assert before["uptime_s"] == 0.0 and before["ticks"] == 0
