@@ -17,20 +17,9 @@ Experimenter actions: start, pause, resume, confirm, repeat, skip, abort, answer
 subject's behalf). Anything out of order raises `server.experiments.errors.Conflict`, a bad
 value `InvalidArgument`, a failed station step `StationFailed` (the session is aborted).
 
-Holds (issue 14 items 1 and 3): an e-stop, any supervisor trip or loop error (the loop's safety
-events, `on_safety`), or a control loop that stops ticking (`Station.loop_progress()` "stalled",
-or a command the loop did not answer, `StationTimeout`) PAUSES the session at once — it never
-goes on as if the stimulus had been rendered, and a stall no longer aborts it:
-
-- the live trial, unless it is already in its inter-trial interval (stimulus rendered, answer or
-  timeout booked: it completes as it was), ends `aborted` with outcome `safety_stop` (or
-  `loop_stalled`) and the cause in its transition; it is not scored, and its plan is presented
-  again, as a new trial with `repeat_of_id`, when the session resumes;
-- the subject's page shows "please wait" (nothing about why), the station goes safe;
-- every safety event of the loop is stored (`events` kind "safety", with the live trial), and so
-  is the hold itself (kind "safety", name "hold"); the snapshot's `hold` says why.
-Only the experimenter resumes (`resume`), and only once the supervisor is reset and the loop
-ticks: until then `resume` is a 409 that says what is still wrong.
+Holds (server/experiments/holds.py): a safety stop or a loop that stops ticking pauses the
+session at once; the stopped trial comes again; only the experimenter resumes, once the station
+is fit. `Holds` decides; this runner carries the hold out in its own sequence (`_hold`).
 """
 
 from __future__ import annotations
@@ -48,6 +37,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from server.experiments.clipping import ClipLedger
 from server.experiments.errors import Conflict, InvalidArgument, StationFailed
+from server.experiments.holds import Holds, safety_cause
 from server.experiments.hub import SubjectChannel
 from server.experiments.plan import PlannedTrial
 from server.experiments.protocols import ExperimentProtocol, ProtocolStatus
@@ -99,10 +89,15 @@ class SessionRunner:
         self._lock = asyncio.Lock()
         self._task: asyncio.Task[None] | None = None
         self.finished = asyncio.Event()
-        #: why the session is held (a safety stop or a stalled loop), None when it is not
-        self.hold: dict[str, Any] | None = None
+        #: the session's hold (`holds.current`: why it is paused for safety, None when it is not)
+        self.holds = Holds(station)
         #: the trials' spans, to give a `limited` stretch to the trial it started in
         self._clips = ClipLedger()
+
+    @property
+    def hold(self) -> dict[str, Any] | None:
+        """Why the session is held (a safety stop or a stalled loop), None when it is not."""
+        return self.holds.current
 
     # -- clocks ---------------------------------------------------------------------------------
     def _wall(self, mono_ns: int) -> dt.datetime:
@@ -113,7 +108,7 @@ class SessionRunner:
         async with self._lock:
             if self.state is not SessionState.CREATED:
                 raise Conflict(f"session is {self.state.value}, not created")
-            problem = self._station_problem()
+            problem = self.holds.problem()
             if problem is not None:
                 raise Conflict(f"{problem}; the session was not started")
             self.state = SessionState.RUNNING
@@ -140,11 +135,7 @@ class SessionRunner:
                 raise Conflict(f"cannot {action} a session that is {self.state.value}")
             message = ""
             if action == "resume" and self.hold is not None:
-                problem = self._station_problem()
-                if problem is not None:
-                    raise Conflict(f"{problem}; the session stays paused")
-                message = f"after a hold: {self.hold['cause']}"
-                self.hold = None
+                message = self.holds.release()  # a Conflict while the station is unfit
             self.state = to
             now = self.clock_ns()
             with self.factory() as db, db.begin():
@@ -210,7 +201,7 @@ class SessionRunner:
             m = self._live_machine()
             if source == "subject" and (prompt_id is None or prompt_id != self.prompt_id):
                 raise Conflict("this prompt is no longer open")
-            problem = self._station_problem()
+            problem = self.holds.problem()
             if problem is not None:  # the stop's event may still be on its way: hold now
                 await self._hold("safety", "station", problem)
                 raise Conflict("the session is paused; this answer was not booked")
@@ -300,12 +291,10 @@ class SessionRunner:
     async def _tick(self) -> None:
         if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
             return
-        if self.hold is None:
-            progress = self.station.loop_progress()
-            if progress.get("state") == "stalled":
-                why = "; ".join(progress.get("reasons") or []) or "the loop stopped ticking"
-                await self._hold("stall", "loop_stalled", why)
-                return
+        why = self.holds.stall()
+        if why is not None:
+            await self._hold("stall", "loop_stalled", why)
+            return
         try:
             if self.machine is not None and not self.machine.done:
                 await self._apply(self.machine.tick(self.clock_ns()))
@@ -582,7 +571,7 @@ class SessionRunner:
             raise Conflict("no trial is running")
         return self.machine
 
-    # -- holds: safety stops and a stalled loop ---------------------------------------------------
+    # -- holds: safety stops and a stalled loop (server/experiments/holds.py) --------------------
     async def on_safety(self, msg: dict[str, Any]) -> None:
         """A safety event of the loop (docs/api.md, telemetry events: `estop`, `safety`,
         `safety_state`, `reset`, `loop_error`, `loop_ended`): stored with the session (and the
@@ -591,64 +580,28 @@ class SessionRunner:
             if self.state not in (SessionState.RUNNING, SessionState.PAUSED):
                 return
             name = str(msg.get("event") or "safety")
-            cause, message = _safety_cause(msg)
+            cause, message = safety_cause(msg)
             row = self._event("safety", name, self.clock_ns(), message)
             row.source = "loop"
             row.data = _jsonable(msg)
             with self.factory() as db, db.begin():
                 db.add(row)
-            if cause is None:
-                return
-            hold = self.hold
-            if hold is not None and hold["kind"] == "safety" and hold["cause"] in STATE_NAMES:
-                # held on the state change; the supervisor's own event names the cause
-                hold["cause"], hold["message"] = cause, message
+            if cause is None or self.holds.refine(cause, message):
                 return
             await self._hold("safety", cause, message)
 
-    def _station_problem(self) -> str | None:
-        """What keeps the station from rendering a stimulus now, in words (None: nothing)."""
-        progress = self.station.loop_progress()
-        if progress.get("state") == "stalled":  # then its last safety state is stale too
-            why = "; ".join(progress.get("reasons") or []) or "it does not tick"
-            return f"the control loop is stalled ({why})"
-        safety = self.station.safety_state()
-        if safety.get("estop"):
-            return "the e-stop is engaged: reset it first (POST /api/control/reset)"
-        state = str(safety.get("state", "ok"))
-        if state not in ("ok", "unknown"):
-            faults = ", ".join(str(f) for f in safety.get("faults") or []) or state
-            return f"the supervisor is {state} ({faults}): reset it first"
-        return None
-
     async def _hold(self, kind: str, cause: str, message: str) -> None:
         """Pause at once for a safety stop (`kind` "safety") or a stalled loop ("stall")."""
-        if self.state not in (SessionState.RUNNING, SessionState.PAUSED) or self.hold is not None:
+        live = (SessionState.RUNNING, SessionState.PAUSED)
+        if self.state not in live or self.hold is not None:
             return
         now = self.clock_ns()
         m = self.machine
-        live = m is not None and not m.done
         trial_id = self.trial_id if m is not None else None
-        repeat = False
-        if m is not None and live:
-            why = f"{kind}: {cause}" + (f": {message}" if message else "")
-            if m.state is TrialState.INTER_TRIAL:
-                m.cut_short(now, f"{why} (during the inter-trial interval)")
-            else:
-                repeat = True
-                self._repeat = (m.plan, trial_id)
-                outcome = "safety_stop" if kind == "safety" else "loop_stalled"
-                m.abort(now, why, outcome)
+        if self.holds.take(kind, cause, message, m, trial_id, now, self._wall(now).isoformat()):
+            assert m is not None
+            self._repeat = (m.plan, trial_id)
         self.state = SessionState.PAUSED
-        self.hold = {
-            "kind": kind,
-            "cause": cause,
-            "message": message,
-            "trial_id": trial_id,
-            "trial_outcome": None if m is None else m.outcome,
-            "trial_repeated": repeat,
-            "since": self._wall(now).isoformat(),
-        }
         self._persist()
         self.prompt_id = None
         self.instruction = None
@@ -712,7 +665,7 @@ class SessionRunner:
         self.machine = None
         self.prompt_id = None
         self.instruction = None
-        self.hold = None
+        self.holds.current = None
         self.channel.publish({"type": "done", "message": "thank you"})
         self.finished.set()
 
@@ -728,31 +681,6 @@ class SessionRunner:
 
 
 TERMINAL = (TrialState.COMPLETE, TrialState.SKIPPED, TrialState.ABORTED, TrialState.INTERRUPTED)
-
-
-#: Causes that only name the supervisor's state (its `safety_state` event comes first).
-STATE_NAMES = frozenset({"tripped", "estop", "station"})
-
-
-def _safety_cause(msg: dict[str, Any]) -> tuple[str | None, str]:
-    """(the cause, when the event takes the drive off — else None; a message in words)."""
-    name = msg.get("event")
-    if name == "estop":
-        return "estop", str(msg.get("reason") or "e-stop")
-    if name == "safety":
-        kind = str(msg.get("kind"))
-        text = str(msg.get("message") or "")
-        return (str(msg.get("cause") or kind) if kind in ("trip", "estop") else None), text
-    if name == "safety_state":
-        state = str(msg.get("state"))
-        return (None if state == "ok" else state), f"safety state {state}"
-    if name == "loop_error":
-        return "loop_error", str(msg.get("error") or "")
-    if name == "loop_ended":
-        return "loop_ended", str(msg.get("reason") or "the control loop ended")
-    if name == "reset":
-        return None, "reset " + ("done" if msg.get("ok") else "refused")
-    return None, str(msg.get("message") or "")
 
 
 def _jsonable(value: Any) -> Any:

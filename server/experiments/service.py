@@ -36,7 +36,7 @@ JOIN_ALPHABET = "23456789ABCDEFGHJKMNPQRSTUVWXYZ"
 JOIN_LENGTH = 8
 JOIN_TTL = dt.timedelta(hours=12)
 #: The loop's events that concern safety (docs/api.md, telemetry): stored with the live session,
-#: and those that take the drive off hold it (runner.py, "Holds").
+#: and those that take the drive off hold it (holds.py).
 SAFETY_EVENTS = frozenset({"estop", "safety", "safety_state", "reset", "loop_error", "loop_ended"})
 
 

@@ -254,7 +254,7 @@ class TrialMachine:
 
     def cut_short(self, now_ns: int, cause: str) -> list[Effect]:
         """End the inter-trial interval now: the stimulus was rendered and the answer (or its
-        timeout) is in, so the trial completes with its outcome (a safety hold, runner.py)."""
+        timeout) is in, so the trial completes with its outcome (a safety hold, holds.py)."""
         if self.state is not TrialState.INTER_TRIAL:
             raise TrialError(f"no inter-trial interval to cut short while {self.state.value}")
         self._go(TrialState.COMPLETE, now_ns, cause)
