@@ -36,6 +36,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import _markdown as md  # tools/_markdown.py
 import numpy as np
 from physical_limit import CATALOGUE, compute  # tools/physical_limit.py
 
@@ -205,23 +206,39 @@ def tables(
         "stays within max(0.25 C, 10 % of its swing) of where it ends. Stable 60 s: one "
         f"contact of {LONG_CONTACT_S:g} s on {', '.join(LONG_MATERIALS)}.",
         "",
-        "| rendering | "
-        + " | ".join(MATERIALS_RUN)
-        + " | pairs told apart | seed pairs | excursion K | settling s (worst) "
-        "| stable 8 s | stable 60 s |",
-        "|---|" + "---|" * (len(MATERIALS_RUN) + 6),
+        *md.header(
+            "rendering",
+            *MATERIALS_RUN,
+            "pairs told apart",
+            "seed pairs",
+            "excursion K",
+            "settling s (worst)",
+            "stable 8 s",
+            "stable 60 s",
+        ),
     ]
     out.append(
-        "| bare finger (model) | "
-        + " | ".join("1.00" for _ in MATERIALS_RUN)
-        + f" | {_pairs_cell(bare)} | 0 | - | - | - |"
+        md.row(
+            "bare finger (model)",
+            *("1.00" for _ in MATERIALS_RUN),
+            _pairs_cell(bare),
+            0,
+            "-",
+            "-",
+            "-",
+        )
     )
     lq = {m: lim[m]["q2_limit_j"] for m in MATERIALS_RUN}
     out.append(
-        "| **physical limit** | "
-        + " | ".join(f"{lim[m]['ratio']:.2f}" for m in MATERIALS_RUN)
-        + f" | {_pairs_cell(lq)} | "
-        + f"{max(physical_excursion(lim[m]) for m in MATERIALS_RUN):.2f} | - | - | - |"
+        md.row(
+            "**physical limit**",
+            *(f"{lim[m]['ratio']:.2f}" for m in MATERIALS_RUN),
+            _pairs_cell(lq),
+            f"{max(physical_excursion(lim[m]) for m in MATERIALS_RUN):.2f}",
+            "-",
+            "-",
+            "-",
+        )
     )
     for cpl in COUPLINGS:
         q = {m: by[(cpl, m)]["q2_j"] for m in MATERIALS_RUN}
@@ -236,10 +253,15 @@ def tables(
             if bad:
                 st60 += " (" + ", ".join(bad) + ")"
         out.append(
-            f"| {cpl} | "
-            + " | ".join(f"{q[m] / bare[m]:.2f}" for m in MATERIALS_RUN)
-            + f" | {_pairs_cell(q)} | {exc:.2f} | {fmt(worst)} "
-            + f"| {st8}/{len(MATERIALS_RUN)} | {st60} |"
+            md.row(
+                cpl,
+                *(f"{q[m] / bare[m]:.2f}" for m in MATERIALS_RUN),
+                _pairs_cell(q),
+                f"{exc:.2f}",
+                fmt(worst),
+                f"{st8}/{len(MATERIALS_RUN)}",
+                st60,
+            )
         )
     out += [
         "",
@@ -250,66 +272,90 @@ def tables(
         "relaxation helps most (ratio with each relaxed in brackets: current and voltage x10, "
         "no rate limit, display window 0-60 C), or the display's thermal mass when none helps.",
         "",
-        "| material | Q2 ideal (no Rc) | Q2 bare finger (model) | Q2 limit | ratio | binding "
-        "| relaxed: I/V, rate, temp | display range C | peak I A | peak V V |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        *md.header(
+            "material",
+            "Q2 ideal (no Rc)",
+            "Q2 bare finger (model)",
+            "Q2 limit",
+            "ratio",
+            "binding",
+            "relaxed: I/V, rate, temp",
+            "display range C",
+            "peak I A",
+            "peak V V",
+        ),
     ]
     for r in limit:
         rel = r["relaxed_ratio"]
         out.append(
-            f"| {r['material']} | {r['q2_ideal_j']:.2f} | {r['q2_bare_j']:.3f} "
-            f"| {r['q2_limit_j']:.3f} | {r['ratio']:.2f} | {r['binding']} "
-            f"| {rel['current/voltage']:.2f}, {rel['rate limit']:.2f}, "
-            f"{rel['temperature limit']:.2f} "
-            f"| {r['display_min_c']:.1f}..{r['display_max_c']:.1f} "
-            f"| {r['peak_current_a']:.2f} | {r['peak_voltage_v']:.2f} |"
+            md.row(
+                r["material"],
+                f"{r['q2_ideal_j']:.2f}",
+                f"{r['q2_bare_j']:.3f}",
+                f"{r['q2_limit_j']:.3f}",
+                f"{r['ratio']:.2f}",
+                r["binding"],
+                f"{rel['current/voltage']:.2f}, {rel['rate limit']:.2f}, "
+                f"{rel['temperature limit']:.2f}",
+                f"{r['display_min_c']:.1f}..{r['display_max_c']:.1f}",
+                f"{r['peak_current_a']:.2f}",
+                f"{r['peak_voltage_v']:.2f}",
+            )
         )
     out += [
         "",
         "### Transparency and stability (contact window 1-9 s; default gains; supervisor on)",
         "",
-        "| coupling | material | stable | safety events | rms T err C | max T err C "
-        "| rms flux err W | lag s | settling s (robot) | display min..max C | excursion K "
-        "| divergence |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *md.header(
+            "coupling",
+            "material",
+            "stable",
+            "safety events",
+            "rms T err C",
+            "max T err C",
+            "rms flux err W",
+            "lag s",
+            "settling s (robot)",
+            "display min..max C",
+            "excursion K",
+            "divergence",
+        ),
     ]
     for cpl in COUPLINGS:
         for mat in MATERIALS_RUN:
             r = by[(cpl, mat)]
             s = r["summary"]
             out.append(
-                f"| {cpl} | {mat} | {fmt(s['stable'])} | {s['safety_events']} "
-                f"| {fmt(s['rms_temperature_error_c'])} | {fmt(s['max_temperature_error_c'])} "
-                f"| {fmt(s['rms_flux_error_w'])} | {fmt(s.get('lag_s'))} "
-                f"| {fmt(s.get('settling_s'))} "
-                f"| {s['display_temp_min_c']:.1f}..{s['display_temp_max_c']:.1f} "
-                f"| {r['excursion_c']:.2f} | {s.get('divergence') or ''} |"
+                md.row(
+                    cpl,
+                    mat,
+                    fmt(s["stable"]),
+                    s["safety_events"],
+                    fmt(s["rms_temperature_error_c"]),
+                    fmt(s["max_temperature_error_c"]),
+                    fmt(s["rms_flux_error_w"]),
+                    fmt(s.get("lag_s")),
+                    fmt(s.get("settling_s")),
+                    f"{s['display_temp_min_c']:.1f}..{s['display_temp_max_c']:.1f}",
+                    f"{r['excursion_c']:.2f}",
+                    s.get("divergence") or "",
+                )
             )
     out += [
         "",
         "### Q2 in joules",
         "",
-        "| rendering | " + " | ".join(MATERIALS_RUN) + " | pairs told apart | seed pairs |",
-        "|---|" + "---|" * (len(MATERIALS_RUN) + 2),
+        *md.header("rendering", *MATERIALS_RUN, "pairs told apart", "seed pairs"),
     ]
     ideal = {m: ideal_q2(m) for m in MATERIALS_RUN}
-    for label, q in (
+    q2_rows: list[tuple[str, dict[str, float]]] = [
         ("bare finger, ideal (no contact resistance)", ideal),
         ("bare finger (model)", bare),
         ("physical limit", lq),
-    ):
-        out.append(
-            f"| {label} | "
-            + " | ".join(f"{q[m]:.2f}" for m in MATERIALS_RUN)
-            + f" | {_pairs_cell(q)} |"
-        )
-    for cpl in COUPLINGS:
-        q = {m: by[(cpl, m)]["q2_j"] for m in MATERIALS_RUN}
-        out.append(
-            f"| {cpl} | "
-            + " | ".join(f"{q[m]:.2f}" for m in MATERIALS_RUN)
-            + f" | {_pairs_cell(q)} |"
-        )
+    ]
+    q2_rows += [(cpl, {m: by[(cpl, m)]["q2_j"] for m in MATERIALS_RUN}) for cpl in COUPLINGS]
+    for label, q in q2_rows:
+        out.append(md.row(label, *(f"{q[m]:.2f}" for m in MATERIALS_RUN), _pairs_cell(q)))
     base = by[("none", MATERIALS_RUN[0])]["baseline_j"]
     out += [
         "",
@@ -318,15 +364,10 @@ def tables(
         "",
         "Finger-surface drop at 2 s of contact (C, true skin surface):",
         "",
-        "| coupling | " + " | ".join(MATERIALS_RUN) + " |",
-        "|---|" + "---|" * len(MATERIALS_RUN),
+        *md.header("coupling", *MATERIALS_RUN),
     ]
     for cpl in COUPLINGS:
-        out.append(
-            f"| {cpl} | "
-            + " | ".join(f"{by[(cpl, m)]['drop2_c']:.2f}" for m in MATERIALS_RUN)
-            + " |"
-        )
+        out.append(md.row(cpl, *(f"{by[(cpl, m)]['drop2_c']:.2f}" for m in MATERIALS_RUN)))
     out += [
         "",
         "Plots (sensed display vs robot face temperature, and both fluxes; grey: contact):",
@@ -382,12 +423,7 @@ def plots(results: list[dict[str, Any]]) -> None:
 
 
 def write_doc(text: str) -> None:
-    doc = DOC.read_text() if DOC.exists() else f"# Couplings\n\n{BEGIN}\n{END}\n"
-    if BEGIN not in doc or END not in doc:
-        doc += f"\n{BEGIN}\n{END}\n"
-    head, rest = doc.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    DOC.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}")
+    md.write_generated(DOC, text, BEGIN, END, "# Couplings")
 
 
 def main() -> int:

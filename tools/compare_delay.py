@@ -35,6 +35,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import _markdown as md  # tools/_markdown.py
 import numpy as np
 from physical_limit import CATALOGUE, DT_S, WINDOW_S, bare_finger_flux  # tools/physical_limit.py
 
@@ -173,9 +174,19 @@ def tables(results: list[dict[str, Any]], materials: tuple[str, ...]) -> str:
         "ratio of two near-zero heats is noise). onset: median delay of the first sensation. "
         "guard: mean seconds per run with the guard engaged.",
         "",
-        "| scheme | d ms | stable | in limits | trips | display min..max C | Q2/bare | vs 0 ms "
-        "| onset s | guard s | not stable |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *md.header(
+            "scheme",
+            "d ms",
+            "stable",
+            "in limits",
+            "trips",
+            "display min..max C",
+            "Q2/bare",
+            "vs 0 ms",
+            "onset s",
+            "guard s",
+            "not stable",
+        ),
     ]
     for label, _, _ in SCHEMES:
         for d in DELAYS_S:
@@ -188,16 +199,20 @@ def tables(results: list[dict[str, Any]], materials: tuple[str, ...]) -> str:
             onsets = [r["onset_s"] for r in rows if math.isfinite(r["onset_s"])]
             bad = [r["material"] for r in rows if not r["stable"]]
             out.append(
-                f"| {label} | {d * 1000:.0f} | {sum(r['stable'] for r in rows)}/{n} "
-                f"| {sum(r['in_limits'] for r in rows)}/{n} "
-                f"| {sum(r['safety_events'] for r in rows)} "
-                f"| {min(r['display_min_c'] for r in rows):.1f}.."
-                f"{max(r['display_max_c'] for r in rows):.1f} "
-                f"| {statistics.median(r['q2_j'] / bare[r['material']] for r in rows):.2f} "
-                f"| {_fmt(statistics.median(ratio0)) if ratio0 else '-'} "
-                f"| {_fmt(statistics.median(onsets)) if onsets else '-'} "
-                f"| {statistics.mean(r['guard_s'] for r in rows):.1f} "
-                f"| {', '.join(bad[:4]) + (' ...' if len(bad) > 4 else '')} |"
+                md.row(
+                    label,
+                    f"{d * 1000:.0f}",
+                    f"{sum(r['stable'] for r in rows)}/{n}",
+                    f"{sum(r['in_limits'] for r in rows)}/{n}",
+                    sum(r["safety_events"] for r in rows),
+                    f"{min(r['display_min_c'] for r in rows):.1f}.."
+                    f"{max(r['display_max_c'] for r in rows):.1f}",
+                    f"{statistics.median(r['q2_j'] / bare[r['material']] for r in rows):.2f}",
+                    _fmt(statistics.median(ratio0)) if ratio0 else "-",
+                    _fmt(statistics.median(onsets)) if onsets else "-",
+                    f"{statistics.mean(r['guard_s'] for r in rows):.1f}",
+                    ", ".join(bad[:4]) + (" ..." if len(bad) > 4 else ""),
+                )
             )
     labels = {lab for lab, _, _ in SCHEMES}
     for label in (lab for lab in (CHOSEN, "temperature-flux") if lab in labels):
@@ -205,22 +220,18 @@ def tables(results: list[dict[str, Any]], materials: tuple[str, ...]) -> str:
             "",
             f"#### {label}: Q2 per material (J; bare finger first), and vs its 0 ms value",
             "",
-            "| material | bare finger | "
-            + " | ".join(f"{d * 1000:.0f} ms" for d in DELAYS_S)
-            + " | "
-            + " | ".join(f"vs 0 @ {d * 1000:.0f}" for d in DELAYS_S[1:])
-            + " |",
-            "|---|---|" + "---|" * (2 * len(DELAYS_S) - 1),
+            *md.header(
+                "material",
+                "bare finger",
+                *(f"{d * 1000:.0f} ms" for d in DELAYS_S),
+                *(f"vs 0 @ {d * 1000:.0f}" for d in DELAYS_S[1:]),
+            ),
         ]
         for m in materials:
             q = [by[(label, d, m)]["q2_j"] for d in DELAYS_S]
             rel = [x / q[0] if abs(q[0]) >= 0.05 else math.nan for x in q[1:]]
             out.append(
-                f"| {m} | {bare[m]:.2f} | "
-                + " | ".join(f"{x:.3f}" for x in q)
-                + " | "
-                + " | ".join(_fmt(x) for x in rel)
-                + " |"
+                md.row(m, f"{bare[m]:.2f}", *(f"{x:.3f}" for x in q), *(_fmt(x) for x in rel))
             )
     out += [
         "",
@@ -297,12 +308,7 @@ def plots(results: list[dict[str, Any]], materials: tuple[str, ...]) -> None:
 
 
 def write_doc(text: str) -> None:
-    doc = DOC.read_text() if DOC.exists() else "# Teleoperation across a network\n"
-    if BEGIN not in doc or END not in doc:
-        doc += f"\n{BEGIN}\n{END}\n"
-    head, rest = doc.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    DOC.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}")
+    md.write_generated(DOC, text, BEGIN, END, "# Teleoperation across a network")
 
 
 def main() -> int:
