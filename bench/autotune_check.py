@@ -92,7 +92,7 @@ def main() -> int:
     parser.add_argument("--perturb", type=float, default=0.3)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--coupling", choices=COUPLINGS, action="append")
-    parser.add_argument("--method", choices=("margin", "matched"), default="margin")
+    parser.add_argument("--method", choices=("margin", "matched", "sweep"), default="margin")
     parser.add_argument(
         "--reference",
         help="the reference gains, JSON {coupling: {loop: gains}} (bench/gain_sweep.py "
@@ -121,7 +121,7 @@ def main() -> int:
         print(f"  {key:28} true {true:9.4g}  error master {errs[0]:+5.1f} % (se {ses[0]:.1f})"
               f"  slave {errs[1]:+5.1f} % (se {ses[1]:.1f})")  # fmt: skip
     t1 = time.perf_counter()
-    proposal = propose(config_from_station(profile), method=args.method)
+    proposal = propose(config_from_station(profile), method=args.method, jobs=args.jobs)
     print(f"proposal ({time.perf_counter() - t1:.0f} s):")
     for scheme in couplings:
         e = proposal["schemes"][scheme]

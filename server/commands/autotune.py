@@ -8,7 +8,9 @@ From a station profile (`teletherm identify-plant`): server/tuning/proposal.py -
 plant on the identified stack with its loads, PI gains for gain margin >= --gain-margin and
 phase margin >= --phase-margin, heating and cooling reported apart, each scheme's pair checked
 as a bilateral loop, the predicted step response of every loop. A profile whose fit is not
-usable is refused (exit 1, with its reasons): use --relay.
+usable is refused (exit 1, with its reasons): use --relay. `--method sweep` chooses each
+scheme's contact pair by bench/gain_sweep.py's transparency sweep on the profile's model instead
+(server/tuning/sweep.py): the gains the rig's own sweep would choose, if the model is right.
 
 --relay: server/tuning/relay.py on each side's temperature loop (finger off, robot finger
 free): Astrom-Hagglund relay feedback, Tyreus-Luyben PI; the flux loops keep their gains.
@@ -57,9 +59,13 @@ def register(sub: Any) -> None:
         help="the control loop's rate the gains are for (default %(default)s)")  # fmt: skip
     add("--gain-margin", type=float, default=2.0, help="target gain margin (default 2)")
     add("--phase-margin", type=float, default=45.0, help="target phase margin, deg (default 45)")
-    add("--method", choices=("margin", "matched"), default="margin",
+    add("--method", choices=("margin", "matched", "sweep"), default="margin",
         help="margin: temperature loops designed for the margins from the model (default); "
-        "matched: the sweep's validated gains rescaled to this rig's plant")  # fmt: skip
+        "matched: the sweep's validated gains rescaled to this rig's plant; "
+        "sweep: each scheme's contact pair chosen by the gain sweep's transparency on this "
+        "rig's model (~2 min on 2 cores)")  # fmt: skip
+    add("--jobs", type=int, default=2, metavar="N",
+        help="--method sweep: worker processes (default %(default)s)")  # fmt: skip
     add("--json", action="store_true", help="print the proposal on stdout")
     parser.set_defaults(func=run)
 
@@ -79,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--gain-margin must be 1.2..10, got {args.gain_margin}")
     if not 20 <= args.phase_margin <= 80:
         raise UsageError(f"--phase-margin must be 20..80 deg, got {args.phase_margin}")
+    if not 1 <= args.jobs <= 64:
+        raise UsageError(f"--jobs must be 1..64, got {args.jobs}")
+    if args.method != "margin" and args.relay:
+        raise UsageError("--method is for --station (the relay has its own rule)")
     if not 10 <= args.rate <= 10_000:
         raise UsageError(f"--rate must be 10..10000 Hz, got {args.rate}")
     proposal = _from_relay(args) if args.relay else _from_station(args)
@@ -116,6 +126,7 @@ def _from_station(args: argparse.Namespace) -> dict[str, Any] | None:
         phase_margin_deg=args.phase_margin,
         station=str(args.station),
         method=args.method,
+        jobs=args.jobs,
     )
 
 

@@ -17,6 +17,13 @@ Per loop (loops.py: each with its loads, in both drive directions), two methods:
   the bilateral behaviour the sweep validated - closer to the sweep's Q2, but on a +-30 % rig
   flux-temperature still drifts on copper and aluminium, where "margin" is stable on every
   object (bench/autotune_check.py, docs/bringup.md part 2).
+- "sweep" (sweep.py): the contact pair of each scheme chosen as the shipped defaults were, by
+  bench/gain_sweep.py's transparency sweep, but on the station's identified model: the grid
+  point with the lowest temperature + flux tracking error over the 15 catalogue objects among
+  those stable on every object with both gains doubled (an empirical gain margin of 2 on the
+  nonlinear loop, saturation included). The other loops (the neutral regulation) are the
+  "margin" ones, and the sweep runs with them. The transparency the sweep found is what the
+  rig's own sweep finds when the model is right (docs/bringup.md part 2); ~2 min on 2 cores.
 The margins of the gains proposed are stated on the station's plants either way.
 
 Per scheme, the pair used in contact is then checked as a bilateral loop (coupled.py: stable at
@@ -48,9 +55,10 @@ from server.tuning.design import (
     step_response,
 )
 from server.tuning.loops import DIRECTION_A, LoopPlant, loop_plants
+from server.tuning.sweep import SweepResult, SweepSpec, sweep
 
 FORMAT = "teletherm-gains-proposal/1"
-METHODS = ("matched", "margin")
+METHODS = ("matched", "margin", "sweep")
 STEP = {"temp": (1.0, "C", 10.0), "flux": (0.1, "W", 20.0)}
 
 
@@ -86,6 +94,21 @@ def matched_gains(
     return PIDGains(kp=ref.kp * factor, ki=ref.ki * factor, kd=ref.kd, tau_d_s=ref.tau_d_s), factor
 
 
+def _sweeps(
+    cfg: PlantConfig, bases: dict[str, dict[str, PIDGains]], jobs: int, spec: SweepSpec | None
+) -> dict[str, SweepResult]:
+    """Each scheme's sweep on the station's model, its other loops at `bases[scheme]`."""
+    schemes = list(bases)
+    if jobs <= 1:
+        return {c: sweep(c, cfg, bases[c], spec) for c in schemes}
+    from concurrent.futures import ProcessPoolExecutor
+
+    n = len(schemes)
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        results = pool.map(sweep, schemes, [cfg] * n, [bases[c] for c in schemes], [spec] * n)
+        return dict(zip(schemes, results, strict=True))
+
+
 def propose(
     cfg: PlantConfig,
     *,
@@ -96,16 +119,21 @@ def propose(
     station: str | None = None,
     steps: bool = True,
     method: str = "margin",
+    jobs: int = 1,
+    sweep_spec: SweepSpec | None = None,
 ) -> dict[str, Any]:
-    """The proposal for a station's model `cfg` (module docstring)."""
+    """The proposal for a station's model `cfg` (module docstring); `jobs` worker processes
+    for the "sweep" method's simulations, `sweep_spec` its grid and objects (default: the
+    sweep that chose the shipped gains)."""
     nominal = nominal or PlantConfig()
     plants = {loop: _plants(cfg, loop) for loop in LOOPS}
     if method not in METHODS:
         raise ValueError(f"method {method!r}: one of {', '.join(METHODS)}")
+    base_method = "margin" if method == "sweep" else method
     nominal_plants = {
         loop: _plants(nominal, loop)
         for loop in LOOPS
-        if _kind(loop) == "flux" or method == "matched"
+        if _kind(loop) == "flux" or base_method == "matched"
     }
     loops: dict[str, Any] = {}
     designs: dict[str, Design] = {}
@@ -121,6 +149,7 @@ def propose(
             )
         loops[loop] = {"local_limit": _design_dict(both), **per_dir}
     schemes: dict[str, Any] = {}
+    initial: dict[str, tuple[dict[str, PIDGains], dict[str, str], dict[str, float]]] = {}
     for scheme in COUPLINGS:
         m_loop, s_loop = scheme_loops(CHANNELS[scheme])
         used = [m_loop, s_loop] + [
@@ -130,7 +159,7 @@ def propose(
         how: dict[str, str] = {}
         note: dict[str, float] = {}
         for loop in used:
-            if _kind(loop) == "temp" and method == "margin":
+            if _kind(loop) == "temp" and base_method == "margin":
                 d = designs[loop]
                 gains[loop] = PIDGains(kp=d.kp, ki=d.ki)
                 how[loop] = "margin"
@@ -140,10 +169,37 @@ def propose(
                     ref, nominal_plants[loop], plants[loop], rate_hz
                 )
                 how[loop] = "matched"
+        initial[scheme] = (gains, how, note)
+    swept = (
+        _sweeps(cfg, {c: g for c, (g, _, _) in initial.items()}, jobs, sweep_spec)
+        if method == "sweep"
+        else {}
+    )
+    for scheme in COUPLINGS:
+        m_loop, s_loop = scheme_loops(CHANNELS[scheme])
+        gains, how, note = initial[scheme]
+        used = list(gains)
+        sweep_info = None
+        if scheme in swept:
+            res = swept[scheme]
+            for loop, g in res.chosen_gains().items():
+                gains[loop] = g
+                how[loop] = "sweep"
+                note.pop(loop, None)
+            sweep_info = {
+                "score": res.score,
+                "note": res.note or None,
+                "chosen": res.chosen is not None,
+                "grid_stable_points": sum(r.stable_count == r.materials for r in res.rows),
+                "grid_points": len(res.rows),
+            }
         scale, bil_margin, worst = coupled_scale(
             cfg, CHANNELS[scheme], gains[m_loop], gains[s_loop], rate_hz, gain_margin
         )
-        if 0 < scale < 1:
+        # The sweep's choice is validated on the nonlinear loop at twice its gains on every
+        # object: the linear check is stated, not applied to it.
+        applied = not (sweep_info and sweep_info["chosen"])
+        if 0 < scale < 1 and applied:
             for loop in (m_loop, s_loop):
                 g = gains[loop]
                 gains[loop] = PIDGains(kp=g.kp * scale, ki=g.ki * scale)
@@ -182,10 +238,12 @@ def propose(
             "bilateral": {
                 "loops": [m_loop, s_loop],
                 "scale": scale,
+                "scale_applied": applied,
                 "gain_margin": _finite(bil_margin),
                 "worst": worst,
             },
             "predicted_step": predicted,
+            **({"sweep": sweep_info} if sweep_info else {}),
             "apply": {"method": "PUT", "path": "/api/control/coupling", "body": body},
         }
     return {

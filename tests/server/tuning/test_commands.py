@@ -84,3 +84,19 @@ def test_autotune_refuses_a_profile_whose_fit_is_not_usable(
     err = capsys.readouterr().err
     assert "refused: bad_fit" in err and "rms residual" in err and "--relay" in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--relay", "--method", "sweep"], "--method is for --station"),
+        (["--station", "s.json", "--method", "sweep", "--jobs", "0"], "--jobs must be 1..64"),
+    ],
+)
+def test_autotune_sweep_arguments_are_checked_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
+    out = tmp_path / "gains.json"
+    assert main(["autotune", *args, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()

@@ -1,0 +1,105 @@
+"""The gain sweep as a tuner (server/tuning/sweep.py; `autotune --method sweep`): on a small
+grid and two objects (copper, where the flux-master schemes drift, and pine), the stability rule
+rejects the best-scoring point, the choice has the gain margin, and the proposal applies it."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from server.control.pid import PIDGains
+from server.control.schemes import COUPLINGS
+from server.tuning.proposal import propose
+from server.tuning.sweep import SweepResult, SweepSpec, sweep
+from tests.server.tuning.boards import perturbed_config
+
+# flux-flux from the shipped grid's middle to twice its top: 0.4 A/W drifts on copper
+SPEC = SweepSpec(materials=("copper", "pine"), temp_kp=(0.5, 1.0), flux_kp=(0.05, 0.1, 0.2, 0.4))
+
+
+@pytest.fixture(scope="module")
+def flux_flux() -> SweepResult:
+    return sweep("flux-flux", spec=SPEC)
+
+
+def test_the_choice_is_stable_everywhere_with_its_gains_doubled(flux_flux: SweepResult) -> None:
+    rows = flux_flux.rows
+    assert len(rows) == 16 and all(r.materials == 2 for r in rows)
+    unstable = [r for r in rows if r.stable_count < r.materials]
+    assert unstable, "the grid was meant to reach gains that drift on copper"
+    assert all("copper" in r.first_failure for r in unstable)
+    assert flux_flux.chosen is not None and flux_flux.note == ""
+    chosen = next(r for r in rows if (r.master, r.slave) == (flux_flux.chosen.master,
+                                                             flux_flux.chosen.slave))  # fmt: skip
+    assert chosen.margin_ok and chosen.stable_count == chosen.materials
+    # doubled = the grid's next point in both loops, itself stable on every object
+    doubled = next(
+        r for r in rows if r.master.kp == 2 * chosen.master.kp and r.slave.kp == 2 * chosen.slave.kp
+    )
+    assert doubled.stable_count == doubled.materials
+    # lowest score among the points with the margin, and not the lowest score overall: the
+    # stability rule is what chose it
+    assert chosen.score == min(r.score for r in rows if r.margin_ok)
+    assert min(r.score for r in rows) < chosen.score
+    assert flux_flux.chosen_gains() == {
+        "master_flux": flux_flux.chosen.master,
+        "slave_flux": flux_flux.chosen.slave,
+    }
+
+
+def test_the_other_loops_run_at_the_base_given() -> None:
+    base = {"master_temp": PIDGains(kp=0.3, ki=0.2), "slave_temp": PIDGains(kp=0.2, ki=0.1)}
+    small = SweepSpec(materials=("pine",), flux_kp=(0.05,))
+    res = sweep("flux-flux", spec=small, base=base)
+    assert res.base["master_temp"] == base["master_temp"]
+    assert res.base["slave_temp"] == base["slave_temp"]
+    # the neutral hold before contact runs on master_temp: another gain, another trajectory
+    other = sweep("flux-flux", spec=small, base={"master_temp": PIDGains(kp=2.0, ki=2.0)})
+    assert other.rows[0].score != res.rows[0].score
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"materials": ("unobtainium",)},
+        {"materials": ()},
+        {"temp_kp": (0.5, 0.75)},  # not factor 2: "doubled" would not be the next point
+        {"flux_kp": (0.1, 0.05)},
+        {"flux_kp": (0.0, 0.0)},
+    ],
+)
+def test_a_grid_without_factor_two_steps_or_unknown_objects_is_refused(
+    bad: dict[str, Any],
+) -> None:
+    with pytest.raises(ValueError, match="sweep"):
+        SweepSpec(**bad)
+
+
+@pytest.mark.slow  # four sweeps and one more: ~15 s of CPU
+def test_the_proposal_applies_each_schemes_sweep_choice() -> None:
+    cfg, _ = perturbed_config(5, 0.3)
+    spec = SweepSpec(materials=("copper",), temp_kp=(0.5, 1.0), flux_kp=(0.05, 0.1))
+    p = propose(cfg, method="sweep", steps=False, sweep_spec=spec)
+    margin = propose(cfg, method="margin", steps=False)
+    assert p["method"] == "sweep" and set(p["schemes"]) == set(COUPLINGS)
+    for scheme, entry in p["schemes"].items():
+        assert entry["sweep"]["chosen"] and entry["sweep"]["grid_points"] == 4
+        assert entry["bilateral"]["scale_applied"] is False
+        assert entry["apply"]["body"] == {"coupling": scheme, "gains": entry["gains"]}
+    # one scheme's sweep redone as the check: its contact pair is the sweep's choice, its
+    # neutral regulation (master_temp, outside contact) the margin design the sweep ran with
+    entry = p["schemes"]["temperature-flux"]
+    base = {k: PIDGains(**v) for k, v in margin["schemes"]["temperature-flux"]["gains"].items()}
+    res = sweep("temperature-flux", cfg, base, spec)
+    assert res.chosen is not None and entry["sweep"]["score"] == res.score
+    assert entry["method"] == {
+        "master_temp": "sweep",
+        "slave_flux": "sweep",
+        "slave_temp": "margin",
+    }
+    for loop, g in res.chosen_gains().items():
+        assert entry["gains"][loop] == g.as_dict(), loop
+    assert (
+        entry["gains"]["slave_temp"] == margin["schemes"]["temperature-flux"]["gains"]["slave_temp"]
+    )
