@@ -45,6 +45,13 @@ export function showAnswer(target, result, form) {
   }
 }
 
+/** A status badge: its text and its level, the class "ok", "warn" or "bad". */
+export function badge(sel, text, level) {
+  const b = $(sel);
+  b.textContent = text;
+  b.className = `badge ${level}`;
+}
+
 let toastTimer = 0;
 export function toast(msg, ms = 2500) {
   const t = document.getElementById("toast");

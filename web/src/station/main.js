@@ -10,7 +10,7 @@ import "./station.css";
 import { get, post } from "../lib/api.js";
 import { $, el, fmt } from "../lib/dom.js";
 import { EP } from "../lib/endpoints.js";
-import { faultText, renderRemoteLink } from "../console/health.js";
+import { faultText, renderRemoteLink } from "../lib/health.js";
 
 function render(h) {
   const link = h.link ?? null;
