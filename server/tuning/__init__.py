@@ -4,6 +4,7 @@ Not server/identification, which identifies *objects* touched in a session: this
 identifies the *rig* (modules, stack, sensors) once, at bring-up, and tunes its loops.
 
 - excitation.py: a bounded PRBS of current on each side, through the safety supervisor;
+- ticks.py: a run's tick times (plant time on a SimBoard, paced on a real board);
 - sidemodel.py, fit.py: the gray-box stack model and its least-squares fit;
 - profile.py: the station profile the simulator loads (drivers/sim/station.py);
 - loops.py, design.py: each loop's frequency response on the identified plant and its loads,

@@ -34,11 +34,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.base import Board, DriveCommand, Side
-from drivers.sim.board import SimBoard
 from server.control.limits import SafetyLimits
 from server.control.supervisor import Supervisor
 from server.tuning.errors import InvalidArgument, Refused
 from server.tuning.sidemodel import FloatArray
+from server.tuning.ticks import Ticks
 
 LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
@@ -122,7 +122,7 @@ class Recording:
     wall_s: float = 0.0
 
 
-def _noise_c(values: list[float]) -> float:
+def noise_c(values: list[float]) -> float:
     """Robust white-noise sigma of a slowly moving signal: MAD of second differences."""
     d2 = np.diff(np.asarray(values, dtype=float), 2)
     if d2.size < 4:
@@ -141,7 +141,7 @@ def check_polarity(
     for side, r in rec.sides.items():
         k_last = ends.get(side, k_end) if ends else k_end
         rest_face = r.face_c[max(0, k_rest - 20) : k_rest]
-        sigma = max(_noise_c(r.face_c[:k_rest]), 0.005)
+        sigma = max(noise_c(r.face_c[:k_rest]), 0.005)
         d_face = float(np.mean(r.face_c[k_last - 5 : k_last]) - np.mean(rest_face))
         d_plate = float(
             np.mean(r.plate_c[k_last - 5 : k_last]) - np.mean(r.plate_c[k_rest - 20 : k_rest])
@@ -166,34 +166,6 @@ def check_polarity(
     return out
 
 
-def wait_for_readings(
-    board: Board,
-    clock: Callable[[], float],
-    sleep: Callable[[float], None],
-    timeout_s: float = 3.0,
-) -> None:
-    """Poll a real-time board until both sides report a fresh, finite reading (a link just
-    opened has sent no telemetry yet); Refused("timeout") after `timeout_s`."""
-    start = clock()
-    while True:
-        now = clock()
-        readings = board.read(now)
-        ready = [
-            side
-            for side in (Side.MASTER, Side.SLAVE)
-            if side in readings and not readings[side].stale and readings[side].finite
-        ]
-        if len(ready) == 2:
-            return
-        if now - start > timeout_s:
-            raise Refused(
-                "timeout",
-                f"no fresh telemetry from {', '.join(s.value for s in Side if s not in ready)} "
-                f"within {timeout_s:g} s of connecting",
-            )
-        sleep(0.01)
-
-
 def run_excitation(
     board: Board,
     plan: ExcitationPlan,
@@ -208,8 +180,6 @@ def run_excitation(
     `realtime` defaults to False for a `SimBoard` (plant time k / rate, as fast as it computes)
     and True otherwise (ticks paced on `clock`). Raises Refused (module docstring).
     """
-    if realtime is None:
-        realtime = not isinstance(board, SimBoard)
     # A late host (a loaded machine) leaves a reading unrefreshed for a tick or two: at <= 0.8 A
     # inside the band that is a gap in the data, not a danger, so the stale limit is 0.25 s
     # here instead of the loop's 50 ms (~0.3 C at the excitation's fastest slew, ~1 C/s);
@@ -222,10 +192,9 @@ def run_excitation(
     k_rest = round(plan.rest_s * plan.rate_hz)
     k_probe = k_rest + round(plan.probe_s * plan.rate_hz)
     rec = Recording(rate_hz=plan.rate_hz)
-    if realtime:
-        wait_for_readings(board, clock, sleep)
-    start = clock()
-    deadline = start + plan.duration_s + plan.timeout_margin_s
+    budget_s = plan.duration_s + plan.timeout_margin_s
+    ticks = Ticks(board, plan.rate_hz, budget_s, clock=clock, sleep=sleep, realtime=realtime)
+    ticks.begin()
     center: dict[Side, float] = {}
     pushing: dict[Side, float] = {Side.MASTER: 0.0, Side.SLAVE: 0.0}
     #: a side whose probe already moved its face by `band_c` (its direction is plain): off
@@ -235,20 +204,13 @@ def run_excitation(
     probe_ends: dict[Side, int] = {}
     try:
         for k in range(n):
-            if realtime:
-                target = start + k * dt
-                now = clock()
-                if now > deadline:
-                    raise Refused(
-                        "timeout",
-                        f"the excitation took over {plan.duration_s + plan.timeout_margin_s:g} s "
-                        f"of wall time ({k} of {n} ticks): the host cannot keep the rate",
-                    )
-                if target > now:
-                    sleep(target - now)
-                now = max(target, clock())
-            else:
-                now = k * dt
+            now = ticks.at(k)
+            if now is None:
+                raise Refused(
+                    "timeout",
+                    f"the excitation took over {budget_s:g} s of wall time ({k} of {n} ticks): "
+                    "the host cannot keep the rate",
+                )
             readings = board.read(now)
             state = sup.check(now, readings)
             if state.value != "ok":
@@ -303,5 +265,5 @@ def run_excitation(
             board.command(sup.filter(now, readings, cmds))
     finally:
         board.safe_off()
-        rec.wall_s = clock() - start
+        rec.wall_s = ticks.wall_s()
     return rec

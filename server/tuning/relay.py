@@ -41,10 +41,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drivers.base import Board, DriveCommand, Side
-from drivers.sim.board import SimBoard
 from server.control.supervisor import Supervisor
 from server.tuning.errors import InvalidArgument, Refused
-from server.tuning.excitation import wait_for_readings
+from server.tuning.excitation import noise_c
+from server.tuning.ticks import Ticks
 
 #: Tyreus-Luyben PI (module docstring).
 TL_KP_DIV, TL_TI_MUL = 3.2, 2.2
@@ -106,13 +106,6 @@ class RelayResult:
         return dict(self.__dict__)
 
 
-def _noise(values: list[float]) -> float:
-    d2 = np.diff(np.asarray(values, dtype=float), 2)
-    if d2.size < 4:
-        return 0.0
-    return 1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0)
-
-
 def _consistent(x: list[float]) -> bool:
     m = float(np.mean(x))
     return m > 0 and float(np.std(x)) <= 0.2 * m
@@ -131,8 +124,6 @@ def run_relay(
     response is not usable (module docstring)."""
     sup = supervisor or Supervisor(rate_hz=plan.rate_hz)
     plan.validate(sup.limits.max_current_a)
-    if realtime is None:
-        realtime = not isinstance(board, SimBoard)
     dt = 1.0 / plan.rate_hz
     n_max = round(plan.max_duration_s * plan.rate_hz)
     k_rest = max(8, round(plan.rest_s * plan.rate_hz))
@@ -148,22 +139,14 @@ def run_relay(
     ext = math.nan
     d = plan.amplitude_a
     raised = 0
-    if realtime:
-        wait_for_readings(board, clock, sleep)
-    start = clock()
-    deadline = start + plan.max_duration_s + plan.timeout_margin_s
+    budget_s = plan.max_duration_s + plan.timeout_margin_s
+    ticks = Ticks(board, plan.rate_hz, budget_s, clock=clock, sleep=sleep, realtime=realtime)
+    ticks.begin()
     try:
         for k in range(n_max):
-            if realtime:
-                target = start + k * dt
-                now = clock()
-                if now > deadline:
-                    break
-                if target > now:
-                    sleep(target - now)
-                now = max(target, clock())
-            else:
-                now = k * dt
+            now = ticks.at(k)
+            if now is None:  # the wall-time budget is spent: a timeout (below)
+                break
             readings = board.read(now)
             if sup.check(now, readings).value != "ok":
                 raise Refused("safety_trip", f"the supervisor tripped ({', '.join(sup.faults)})")
@@ -176,7 +159,7 @@ def run_relay(
                 board.command(sup.filter(now, readings, cmd))
                 continue
             if k == k_rest:
-                sigma = _noise(raw[:k_rest])
+                sigma = noise_c(raw[:k_rest])
                 setpoint = float(np.mean(raw[:k_rest]))
                 filt_sigma = sigma / math.sqrt(w)
                 eps = (
