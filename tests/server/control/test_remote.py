@@ -13,7 +13,7 @@ import random
 
 import pytest
 
-from drivers.base import ChannelReading, DriveCommand, DriveMode, Side
+from drivers.base import DriveCommand, DriveMode, Side
 from server.control.remote import (
     DEFAULT_MAX_AGE_S,
     FUTURE_TOLERANCE_S,
@@ -28,22 +28,10 @@ from server.control.remote import (
 )
 from server.control.schemes import COUPLINGS, make_controller
 from tests.server.control.lumped import LumpedPlant
+from tests.server.control.readings import reading
 
 RATE_HZ = 1000.0
 DT = 1.0 / RATE_HZ
-
-
-def reading(side: Side, temp_c: float, flux_w: float, contact: bool = False) -> ChannelReading:
-    return ChannelReading(
-        side=side,
-        board_time_s=0.0,
-        face_temp_c=temp_c,
-        plate_temp_c=25.0,
-        flux_w=flux_w,
-        current_a=0.0,
-        voltage_v=0.0,
-        contact=contact,
-    )
 
 
 @pytest.mark.parametrize("coupling", COUPLINGS)
@@ -57,7 +45,7 @@ def test_zero_delay_split_is_the_one_host_controller(coupling: str) -> None:
         if k % 500 == 250:
             contact = not contact
         now = k * DT
-        rm = reading(Side.MASTER, 30 + 4 * rng.random(), rng.uniform(-1, 1))
+        rm = reading(Side.MASTER, 30 + 4 * rng.random(), rng.uniform(-1, 1), contact=False)
         rs = reading(Side.SLAVE, 22 + 10 * rng.random(), rng.uniform(-2, 2), contact)
         want_m, want_s = whole.update(rm, rs)
         got_m = master.step(rm, slave.signals(rs, now), now)
@@ -125,7 +113,7 @@ def test_stale_slave_regulates_to_neutral_even_in_contact() -> None:
 
 def test_model_mediated_master_waits_for_an_estimate_then_renders_it() -> None:
     master = MasterCoupling(MODEL_MEDIATED, rate_hz=RATE_HZ)
-    rm = reading(Side.MASTER, 32.0, 0.1)
+    rm = reading(Side.MASTER, 32.0, 0.1, contact=False)
     no_estimate = RemoteSignals(time_s=0.0, temp_c=30.0, flux_w=2.0, contact=True, material=None)
     master.step(rm, no_estimate, 0.0)
     assert master.controller.mode == "neutral"

@@ -8,28 +8,16 @@ from collections.abc import Callable
 
 import pytest
 
-from drivers.base import ChannelReading, DriveMode, Side
+from drivers.base import DriveMode, Side
 from server.control.fourchannel import CouplingGains
 from server.control.limits import LimitsError
 from server.control.pid import PIDGains
 from server.control.schemes import CHANNELS, COUPLINGS, DEFAULT_GAINS, make_controller
 from tests.server.control.lumped import LumpedPlant
+from tests.server.control.readings import reading
 
 RATE_HZ = 1000.0
 DT = 1.0 / RATE_HZ
-
-
-def reading(side: Side, temp_c: float, flux_w: float, contact: bool = True) -> ChannelReading:
-    return ChannelReading(
-        side=side,
-        board_time_s=0.0,
-        face_temp_c=temp_c,
-        plate_temp_c=25.0,
-        flux_w=flux_w,
-        current_a=0.0,
-        voltage_v=0.0,
-        contact=contact,
-    )
 
 
 Err = Callable[[float, float, float, float], float]  # (T_m, T_s, phi_m, phi_s) -> error
