@@ -11,8 +11,10 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import select
+from sqlalchemy.orm import Session, sessionmaker
 
 from server.experiments.errors import Conflict
+from server.experiments.runner import SessionRunner
 from server.storage.models import Event, ExperimentSession, Response, Trial
 from tests.server.experiments.test_runner import MOL, VIRT, Clock, StubStation, setup
 
@@ -23,14 +25,24 @@ ESTOP_EVENTS = [
 ]
 
 
+Scene = tuple[Clock, StubStation, sessionmaker[Session], SessionRunner]
+
+
+async def touching(tmp_path: Path) -> Scene:
+    """A virtual-materials session started on a fit station, its first trial's stimulus window
+    running (the subject touches)."""
+    clock, station = Clock(), StubStation()
+    factory, runner = setup(tmp_path, VIRT, station, clock)
+    await runner.start()
+    await runner.on_contact(True)
+    return clock, station, factory, runner
+
+
 def test_an_estop_during_the_stimulus_holds_the_session_and_repeats_the_trial(
     tmp_path: Path,
 ) -> None:
     async def scenario() -> None:
-        clock, station = Clock(), StubStation()
-        factory, runner = setup(tmp_path, VIRT, station, clock)
-        await runner.start()
-        await runner.on_contact(True)  # the stimulus window runs
+        clock, station, factory, runner = await touching(tmp_path)
         stopped_plan = runner.machine.plan  # type: ignore[union-attr]
         stopped_id = runner.trial_id
         station.safety = {"state": "estop", "estop": True, "faults": []}
@@ -69,10 +81,7 @@ def test_an_estop_during_the_stimulus_holds_the_session_and_repeats_the_trial(
 
 def test_an_answer_after_the_stop_is_not_booked(tmp_path: Path) -> None:
     async def scenario() -> None:
-        clock, station = Clock(), StubStation()
-        factory, runner = setup(tmp_path, VIRT, station, clock)
-        await runner.start()
-        await runner.on_contact(True)
+        clock, station, factory, runner = await touching(tmp_path)
         clock.advance(1.0)
         await runner.tick()
         prompt = runner.prompt_id
@@ -94,10 +103,7 @@ def test_an_answer_after_the_stop_is_not_booked(tmp_path: Path) -> None:
 
 def test_a_trip_in_the_inter_trial_interval_keeps_the_answer(tmp_path: Path) -> None:
     async def scenario() -> None:
-        clock, station = Clock(), StubStation()
-        factory, runner = setup(tmp_path, VIRT, station, clock)
-        await runner.start()
-        await runner.on_contact(True)
+        clock, _station, factory, runner = await touching(tmp_path)
         clock.advance(1.0)
         await runner.tick()
         await runner.answer("metal", prompt_id=runner.prompt_id)  # -> inter-trial interval
@@ -115,10 +121,7 @@ def test_a_trip_in_the_inter_trial_interval_keeps_the_answer(tmp_path: Path) -> 
 
 def test_a_stalled_loop_holds_instead_of_aborting(tmp_path: Path) -> None:
     async def scenario() -> None:
-        clock, station = Clock(), StubStation()
-        factory, runner = setup(tmp_path, VIRT, station, clock)
-        await runner.start()
-        await runner.on_contact(True)
+        clock, station, factory, runner = await touching(tmp_path)
         station.timeout_on = "withdraw"  # the loop does not answer the end of the window
         clock.advance(1.0)
         await runner.tick()
