@@ -1,4 +1,5 @@
-"""Shared by the runtime benches: start `teletherm serve` on a free port, talk to it, load it.
+"""Shared by the runtime benches: start `teletherm serve` on a free port, talk to it, load it;
+two stations and a relay between them (`Stations`, the remote benches).
 
 Not a benchmark itself (the leading underscore keeps `make bench` from running it... it runs
 every bench/*.py, so this file does nothing when run).
@@ -9,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import select
 import shutil
 import signal
 import socket
@@ -182,6 +184,154 @@ def start_export(server: Server, recording_id: int, seconds: float) -> subproces
         stdout=subprocess.PIPE,
         text=True,
     )
+
+
+# -- two stations and the relay between them (bench/remote_link.py, bench/remote_sweep.py) -------
+LINK_TOKEN = "bench-link-token-0123456789"
+
+
+def wait(cond: Any, timeout_s: float = 120.0, what: str = "") -> Any:
+    """Poll `cond` every 0.2 s until it is truthy (its value); TimeoutError(what)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            v = cond()
+        except (OSError, KeyError, TypeError):  # a starved server answers late: ask again
+            v = None
+        if v:
+            return v
+        time.sleep(0.2)
+    raise TimeoutError(what)
+
+
+class Relay:
+    """`teletherm relay` in its own session (killed as a group); `port` 0: any free one."""
+
+    def __init__(
+        self, upstream: str, port: int, delay_ms: float, jitter_ms: float, loss: float
+    ) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server", "relay", "--upstream", upstream, "--port", str(port),
+             "--delay-ms", str(delay_ms), "--jitter-ms", str(jitter_ms), "--loss", str(loss)],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, start_new_session=True,
+        )  # fmt: skip
+        assert self.proc.stdout is not None
+        line, end = b"", time.monotonic() + 60
+        while b"\n" not in line and time.monotonic() < end and self.proc.poll() is None:
+            if select.select([self.proc.stdout], [], [], 1.0)[0]:
+                line += os.read(self.proc.stdout.fileno(), 4096)
+        if b"listening on" not in line:
+            self.kill()
+            raise RuntimeError(f"relay did not start: {line!r}")
+        text = line.decode()
+        self.port = int(text.split("listening on ")[1].split(" ")[0].rsplit(":", 1)[1])
+
+    def pull(self) -> None:
+        """The link pulled: the relay stopped (SIGSTOP), its connections open and silent."""
+        self.proc.send_signal(signal.SIGSTOP)
+
+    def restore(self) -> None:
+        self.proc.send_signal(signal.SIGCONT)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGCONT)
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self.proc.wait(10)
+
+
+class Stations:
+    """A slave and a master station (simulator, SCHED_OTHER, as tests/remote) on loopback, the
+    master dialing the slave through a relay on a fixed port: `start()` the stations once,
+    `link(delay_ms, ...)` (re)starts the relay with those faults and waits for the link."""
+
+    def __init__(
+        self, *, rate_hz: float, watchdog_s: float, guard: bool | None = None, **env: str
+    ) -> None:
+        self.env = {
+            "TELETHERM_LINK_TOKEN": LINK_TOKEN,
+            "TELETHERM_REALTIME": "false",
+            "TELETHERM_RATE": str(rate_hz),
+            "TELETHERM_LINK_WATCHDOG_S": str(watchdog_s),
+            **({} if guard is None else {"TELETHERM_PASSIVITY_GUARD": str(guard).lower()}),
+            **env,
+        }
+        self.relay_port = free_port()
+        self.slave: Server | None = None
+        self.master: Server | None = None
+        self.relay: Relay | None = None
+
+    def start(self) -> Stations:
+        self.slave = Server(TELETHERM_ROLE="slave", **self.env).start()
+        self.master = Server(
+            TELETHERM_ROLE="master",
+            TELETHERM_SLAVE_URL=f"http://127.0.0.1:{self.relay_port}",
+            **self.env,
+        ).start()
+        return self
+
+    @property
+    def pair(self) -> tuple[Server, Server]:
+        """(master, slave)."""
+        assert self.master is not None and self.slave is not None
+        return self.master, self.slave
+
+    def link(self, delay_ms: float, jitter_ms: float, loss: float, exchanges: int = 10) -> Relay:
+        """The relay (re)started with these faults; returns once both stations are linked
+        and have had `exchanges` clock exchanges."""
+        assert self.slave is not None
+        if self.relay is not None:
+            self.relay.kill()
+        self.relay = Relay(self.slave.base, self.relay_port, delay_ms, jitter_ms, loss)
+        wait(
+            lambda: all(
+                s.health()["link"]["state"] == "up"
+                and s.health()["link"]["clock"]["exchanges"] >= exchanges
+                for s in self.pair
+            ),
+            300.0,
+            "link up",
+        )
+        return self.relay
+
+    def reset_both(self) -> int:
+        """The master's reset (forwarded) until both run; how many it took (0: both were ok)."""
+        m = self.pair[0]
+        n = 0
+
+        def ok() -> bool:
+            nonlocal n
+            if all(s.health()["safety"]["state"] == "ok" for s in self.pair):
+                return True
+            n += 1
+            m.request("POST", "/api/control/reset")
+            return False
+
+        wait(ok, 180.0, "both stations reset")
+        return n
+
+    def stop(self) -> None:
+        for kill in (
+            self.relay.kill if self.relay else None,
+            self.master.stop if self.master else None,
+            self.slave.stop if self.slave else None,
+        ):
+            if kill is not None:
+                try:
+                    kill()
+                except Exception as exc:  # stop the others anyway
+                    print(f"stop: {exc!r}", file=sys.stderr)
+
+    def __enter__(self) -> Stations:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
 
 
 if __name__ == "__main__":

@@ -20,10 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
-import select
-import signal
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,54 +28,15 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench._harness import REPO, Server
-
-LINK_TOKEN = "bench-link-token-0123456789"
-
-
-def start_relay(upstream: str, delay_ms: float, jitter_ms: float, loss: float) -> tuple[Any, int]:
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "server", "relay", "--upstream", upstream,
-         "--delay-ms", str(delay_ms), "--jitter-ms", str(jitter_ms), "--loss", str(loss)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-    )  # fmt: skip
-    assert proc.stdout is not None
-    line = b""
-    end = time.monotonic() + 60
-    while b"\n" not in line and time.monotonic() < end:
-        if select.select([proc.stdout], [], [], 1.0)[0]:
-            line += os.read(proc.stdout.fileno(), 4096)
-    port = int(line.decode().split("listening on ")[1].split(" ")[0].rsplit(":", 1)[1])
-    return proc, port
-
-
-def wait(cond: Any, timeout_s: float = 300.0) -> Any:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            v = cond()
-        except (OSError, KeyError, TypeError):  # a starved server answers late: ask again
-            v = None
-        if v:
-            return v
-        time.sleep(0.2)
-    raise TimeoutError
+from bench._harness import Stations, wait
 
 
 def run(delay_ms: float, args: argparse.Namespace) -> dict[str, Any]:
-    env = {
-        "TELETHERM_LINK_TOKEN": LINK_TOKEN,
-        "TELETHERM_REALTIME": "false",
-        "TELETHERM_RATE": str(args.rate),
-        "TELETHERM_LINK_WATCHDOG_S": str(args.watchdog),
-    }
-    slave = Server(TELETHERM_ROLE="slave", **env).start()
-    relay, port = start_relay(slave.base, delay_ms, delay_ms * args.jitter, args.loss)
-    master = Server(
-        TELETHERM_ROLE="master", TELETHERM_SLAVE_URL=f"http://127.0.0.1:{port}", **env
-    ).start()
+    stations = Stations(rate_hz=args.rate, watchdog_s=args.watchdog)
     try:
-        wait(lambda: all(s.health()["link"]["clock"]["exchanges"] >= 20 for s in (master, slave)))
+        stations.start()
+        relay = stations.link(delay_ms, delay_ms * args.jitter, args.loss, exchanges=20)
+        master, slave = stations.pair
         err: list[float] = []
         bound: list[float] = []
         extra: list[float] = []
@@ -104,12 +62,6 @@ def run(delay_ms: float, args: argparse.Namespace) -> dict[str, Any]:
             time.sleep(0.5)
         loss = wait(lambda: [x.health()["link"]["loss_fraction"] for x in (master, slave)])
 
-        def reset() -> bool:
-            if all(x.health()["safety"]["state"] == "ok" for x in (master, slave)):
-                return True
-            master.request("POST", "/api/control/reset")
-            return False
-
         wait(
             lambda: (
                 master.request(
@@ -127,9 +79,9 @@ def run(delay_ms: float, args: argparse.Namespace) -> dict[str, Any]:
             )
         )
         wait(lambda: (master.health()["link"]["peer_signal"] or {}).get("contact"))
-        wait(reset)
+        stations.reset_both()
         n0 = wait(lambda: [x.health()["link"]["losses"] for x in (master, slave)])
-        relay.send_signal(signal.SIGSTOP)
+        relay.pull()
         try:
             wait(
                 lambda: all(
@@ -140,7 +92,7 @@ def run(delay_ms: float, args: argparse.Namespace) -> dict[str, Any]:
             )
             losses = wait(lambda: [x.health()["link"]["last_loss"] for x in (master, slave)])
         finally:
-            relay.send_signal(signal.SIGCONT)
+            relay.restore()
         return {
             "delay_ms": delay_ms,
             "offset_err_ms": (statistics.median(err) * 1e3, max(err) * 1e3),
@@ -152,10 +104,7 @@ def run(delay_ms: float, args: argparse.Namespace) -> dict[str, Any]:
             "losses": losses,
         }
     finally:
-        relay.kill()
-        relay.wait(10)
-        master.stop()
-        slave.stop()
+        stations.stop()
 
 
 def main() -> int:

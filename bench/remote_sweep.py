@@ -30,7 +30,7 @@ and each station's own report is printed: last message -> drive off, against the
 
     .venv/bin/python bench/remote_sweep.py [--quick | --full] [--delays 0,50,200,500]
         [--schemes a,b] [--materials a,b] [--hold 3] [--settle 2] [--settle-max 8] [--watchdog 1]
-        [--json-out FILE] | --from-json FILE (reprint the tables of an earlier run)
+        [--guard on|off] [--json-out FILE] | --from-json FILE (reprint the tables of an earlier run)
 
 `--quick` (default): all materials for model-mediated, aluminum, pine, nylon for the other four
 (~17 min on this shared 2-core VM at load 5-8). `--full`: every material for every scheme. Print
@@ -43,10 +43,8 @@ import argparse
 import json
 import math
 import os
-import select
 import signal
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -56,13 +54,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench._harness import REPO, Server, free_port
+from bench._harness import Server, Stations, wait
 from drivers.sim.materials import MATERIALS
 from server.control.limits import SafetyLimits
 from server.control.metrics import transparency
 from server.control.remote import MODEL_MEDIATED, REMOTE_COUPLINGS
 
-LINK_TOKEN = "bench-link-token-0123456789"
 CATALOGUE = tuple(m for m in MATERIALS if m != "skin")
 QUICK_MATERIALS = ("aluminum", "pine", "nylon")
 CHOSEN = MODEL_MEDIATED  # the delay-robust scheme docs/remote.md argues for
@@ -143,57 +140,7 @@ def trial_figures(master: dict[str, np.ndarray], touch_s: float) -> dict[str, An
     }
 
 
-# -- the processes -------------------------------------------------------------------------------
-class Relay:
-    """`teletherm relay` on a fixed port, in its own session (killed as a group)."""
-
-    def __init__(self, upstream: str, port: int, delay_ms: float, jitter: float, loss: float):
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "server", "relay", "--upstream", upstream, "--port", str(port),
-             "--delay-ms", str(delay_ms), "--jitter-ms", str(delay_ms * jitter),
-             "--loss", str(loss)],
-            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True,
-        )  # fmt: skip
-        assert self.proc.stdout is not None
-        line, end = b"", time.monotonic() + 60
-        while b"\n" not in line and time.monotonic() < end and self.proc.poll() is None:
-            if select.select([self.proc.stdout], [], [], 1.0)[0]:
-                line += os.read(self.proc.stdout.fileno(), 4096)
-        if b"listening on" not in line:
-            self.kill()
-            raise RuntimeError(f"relay did not start: {line!r}")
-
-    def pull(self) -> None:
-        self.proc.send_signal(signal.SIGSTOP)
-
-    def restore(self) -> None:
-        self.proc.send_signal(signal.SIGCONT)
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, signal.SIGCONT)
-                os.killpg(self.proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-        self.proc.wait(10)
-
-
-def wait(cond: Any, timeout_s: float = 120.0, what: str = "") -> Any:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            v = cond()
-        except (OSError, KeyError, TypeError):  # a starved server answers late: ask again
-            v = None
-        if v:
-            return v
-        time.sleep(0.2)
-    raise TimeoutError(what)
-
-
+# -- the processes (bench/_harness.py: Stations, Relay) -----------------------------------------
 def history(server: Server, seconds: int) -> dict[str, np.ndarray]:
     """The station's last `seconds` of samples, from /ws/telemetry's history frames."""
     from websockets.sync.client import connect
@@ -215,79 +162,16 @@ def history(server: Server, seconds: int) -> dict[str, np.ndarray]:
     }
 
 
-class Sweep:
+class Sweep(Stations):
     def __init__(self, args: argparse.Namespace) -> None:
+        guard = None if args.guard is None else args.guard == "on"
+        super().__init__(rate_hz=args.rate, watchdog_s=args.watchdog, guard=guard)
         self.args = args
-        env = {
-            "TELETHERM_LINK_TOKEN": LINK_TOKEN,
-            "TELETHERM_REALTIME": "false",
-            "TELETHERM_RATE": str(args.rate),
-            "TELETHERM_LINK_WATCHDOG_S": str(args.watchdog),
-        }
-        self.relay_port = free_port()
-        self.slave: Server | None = None
-        self.master: Server | None = None
-        self.relay: Relay | None = None
-        self.env = env
         self.delay_s = 0.0
 
-    def start(self) -> None:
-        self.slave = Server(TELETHERM_ROLE="slave", **self.env).start()
-        self.master = Server(
-            TELETHERM_ROLE="master",
-            TELETHERM_SLAVE_URL=f"http://127.0.0.1:{self.relay_port}",
-            **self.env,
-        ).start()
-
-    def stop(self) -> None:
-        for kill in (
-            self.relay.kill if self.relay else None,
-            self.master.stop if self.master else None,
-            self.slave.stop if self.slave else None,
-        ):
-            if kill is not None:
-                try:
-                    kill()
-                except Exception as exc:  # kill the others anyway
-                    print(f"stop: {exc!r}", file=sys.stderr)
-
-    @property
-    def pair(self) -> tuple[Server, Server]:
-        assert self.master is not None and self.slave is not None
-        return self.master, self.slave
-
     def link_up(self, delay_ms: float) -> None:
-        assert self.slave is not None
-        if self.relay is not None:
-            self.relay.kill()
         self.delay_s = delay_ms / 1000.0
-        self.relay = Relay(
-            self.slave.base, self.relay_port, delay_ms, self.args.jitter, self.args.loss
-        )
-        wait(
-            lambda: all(
-                s.health()["link"]["state"] == "up"
-                and s.health()["link"]["clock"]["exchanges"] >= 10
-                for s in self.pair
-            ),
-            what="link up",
-        )
-
-    def reset_both(self) -> int:
-        """Reset until both stations run; returns how many resets it took (0: both were ok)."""
-        m = self.pair[0]
-        n = 0
-
-        def ok() -> bool:
-            nonlocal n
-            if all(s.health()["safety"]["state"] == "ok" for s in self.pair):
-                return True
-            n += 1
-            m.request("POST", "/api/control/reset")
-            return False
-
-        wait(ok, 180.0, "both stations reset")
-        return n
+        self.link(delay_ms, delay_ms * self.args.jitter, self.args.loss)
 
     def set_coupling(self, scheme: str) -> None:
         m, s = self.pair
@@ -301,21 +185,15 @@ class Sweep:
         """The slave's own contact switch now (its last sample)."""
         return bool(history(self.pair[1], 1)["contact"][-1] > 0.5)
 
-    def command(self, path: str, body: Any, contact: bool) -> int:
-        """POST the sim command until the slave's contact is `contact`; returns the re-sends.
-
-        The relay drops any message with the loss probability, commands too (a TCP link would
-        retransmit them): a lost touch or release is sent again after 2 x delay + 1.5 s.
-        """
+    def command(self, path: str, body: Any, contact: bool) -> float:
+        """POST the sim command once; returns the seconds until the slave's contact is
+        `contact`. The relay drops commands too; the link retries them until acknowledged
+        (server/remote/reliable.py), so one POST is enough whatever the loss."""
         m = self.pair[0]
-        for n in range(5):
-            wait(lambda: m.request("POST", path, body)[0] == 200, what=path)
-            try:
-                wait(lambda: self.slave_contact() == contact, 2 * self.delay_s + 1.5, path)
-                return n
-            except TimeoutError:
-                continue
-        raise TimeoutError(f"{path}: the slave never followed")
+        wait(lambda: m.request("POST", path, body)[0] == 200, what=path)
+        t0 = time.monotonic()
+        wait(lambda: self.slave_contact() == contact, 4 * self.delay_s + 30.0, path)
+        return time.monotonic() - t0
 
     def safety(self) -> list[dict[str, Any]]:
         return [dict(x.health()["safety"]) for x in self.pair]
@@ -326,9 +204,9 @@ class Sweep:
         self.reset_both()
         body = {"material": material, "object_temp_c": OBJECT_C}
         t_post = time.monotonic()
-        resent = self.command("/api/sim/touch", body, True)
+        followed = [self.command("/api/sim/touch", body, True)]
         time.sleep(max(0.0, a.hold - self.delay_s))
-        resent += self.command("/api/sim/release", None, False)
+        followed.append(self.command("/api/sim/release", None, False))
         time.sleep(a.settle)
         settled, settle_extra = self.wait_neutral()
         after = self.safety()
@@ -338,16 +216,42 @@ class Sweep:
         ms, ss = history(m, span), history(s, span)
         edge = rising_edge_s(ss["t_s"], ss["contact"])
         out: dict[str, Any] = {
-            "material": material, "resent": resent, "settle_extra_s": settle_extra,
+            "material": material, "followed_s": followed, "settle_extra_s": settle_extra,
             "settled": settled, "tripped": bool(tripped),
             "safety_after": tripped,
         }  # fmt: skip
+        if tripped:
+            out["diagnosis"] = self.diagnose()
         if edge is None or offset is None:
             out.update(error="no contact edge on the slave")
             return out
         touch_m = edge - offset
         out.update(trial_figures(ms, touch_m))
         out["stable"] = bool(out["no_growth"] and settled)
+        return out
+
+    def diagnose(self) -> dict[str, Any]:
+        """After a trip, where the silence came from (server/remote/gaps.py): each station's
+        gaps in the signals it received and sent and in its own event loop's wake-ups, its
+        clock offset, and its control loop's late ticks (> 50 ms) over the last 30 s."""
+        out: dict[str, Any] = {"load": os.getloadavg()}
+        for name, x in zip(("master", "slave"), self.pair, strict=True):
+            link = x.health()["link"]
+            status, trace = x.request("GET", "/api/health/trace?seconds=30")
+            late: list[list[float]] = []
+            if status == 200:
+                d = trace["data"]
+                late = [
+                    [round(t, 3), round(us / 1e6, 3)]
+                    for t, us in zip(d["t_s"], d["lateness_us"], strict=True)
+                    if us > 50_000
+                ]
+            out[name] = {
+                "gaps": link.get("gaps"), "stalls": link.get("stalls"),
+                "feed": link.get("feed"), "offset_s": link["clock"]["offset_s"],
+                "clock_now_s": time.monotonic() - link["t0_monotonic_s"],
+                "late_ticks": late[-40:],
+            }  # fmt: skip
         return out
 
     def wait_neutral(self) -> tuple[bool, float]:
@@ -503,6 +407,9 @@ def main() -> int:
     p.add_argument("--watchdog", type=float, default=1.0)
     p.add_argument("--jitter", type=float, default=0.1, help="fraction of the delay")
     p.add_argument("--loss", type=float, default=0.01)
+    p.add_argument(
+        "--guard", choices=("on", "off"), help="the stations' passivity guard (default: theirs)"
+    )
     p.add_argument("--json-out", type=Path)
     p.add_argument("--from-json", type=Path, help="print the tables of an earlier --json-out")
     args = p.parse_args()

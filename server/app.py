@@ -92,6 +92,7 @@ def _station_spec(spec: LoopSpec, settings: Settings) -> None:
 
     spec.boards_factory = f"server.remote.board:build_{settings.role}_station"
     spec.controller_factory = f"server.remote.coupling:make_{settings.role}_controller"
+    spec.guard = settings.passivity_guard
     spec.limits.setdefault("stale_s", max(0.05, settings.link_watchdog_s))
     # the feed's name reaches the control process through its environment (one per station)
     os.environ.setdefault(FEED_ENV, f"{os.getpid()}-{secrets.token_hex(6)}")

@@ -63,6 +63,9 @@ class Settings(BaseSettings):
     slave_url: str | None = None
     link_token: SecretStr | None = None
     link_watchdog_s: float = Field(default=0.3, ge=0.05, le=5.0)
+    #: the exergy passivity guard on a station's split coupling at start-up (docs/remote.md;
+    #: `PUT /api/control/guard` switches it while running)
+    passivity_guard: bool = True
     #: the master's trust anchor for the slave's TLS certificate (else the system's store)
     link_ca_file: Path | None = None
     # TLS for the whole server (console, API, the slave's /ws/link): uvicorn's own

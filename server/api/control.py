@@ -47,6 +47,10 @@ class GainsIn(BaseModel):
     gains: dict[str, Any]
 
 
+class GuardIn(BaseModel):
+    on: bool = Field(description="the exergy passivity guard on (true) or off (false)")
+
+
 class NeutralIn(BaseModel):
     neutral_c: float = Field(description="neutral (adaptation) temperature, C, 29-35")
 
@@ -129,6 +133,13 @@ async def put_neutral(body: NeutralIn, runtime: RuntimeDep, _: Experimenter) -> 
     except LimitsError as exc:
         raise _unprocessable("neutral_c", str(exc)) from exc
     return await send_command(runtime, "set_control", neutral_c=neutral_c)
+
+
+@router.put("/api/control/guard", summary="Switch a station's exergy passivity guard")
+async def put_guard(body: GuardIn, runtime: RuntimeDep, _: Experimenter) -> dict[str, Any]:
+    """On a station of two the guard is on both halves of the split coupling; the master
+    forwards the switch to the slave with its coupling (docs/remote.md). 409 on one host."""
+    return await send_command(runtime, "set_control", guard=body.on)
 
 
 @router.get("/api/control/limits", summary="Every safety limit with its unit and range")

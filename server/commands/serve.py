@@ -49,6 +49,11 @@ def register(sub: Any) -> None:
         metavar="S",
         help="no message from the peer this long: link lost, both drives off (default 0.3)",
     )
+    parser.add_argument(
+        "--passivity-guard",
+        choices=("on", "off"),
+        help="a station's exergy passivity guard at start-up (default on; docs/remote.md)",
+    )
     parser.add_argument("--ssl-certfile", metavar="PEM", help="serve over TLS (https, wss)")
     parser.add_argument("--ssl-keyfile", metavar="PEM", help="the TLS certificate's key")
     parser.set_defaults(func=run)
@@ -73,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
             role=args.role,
             slave_url=args.slave,
             link_watchdog_s=args.link_watchdog,
+            passivity_guard=None if args.passivity_guard is None else args.passivity_guard == "on",
             ssl_certfile=args.ssl_certfile,
             ssl_keyfile=args.ssl_keyfile,
         )

@@ -189,8 +189,19 @@ class _Half:
                 coupling, rate_hz=rate_hz, gains=gains, neutral_c=neutral_c
             )
         self.remote_ok = False  # did the last step have usable remote signals?
+        self.dead_c = float(dead_c)
         #: The exergy passivity guard (passivity.py) when on, against the dead state `dead_c`.
         self.guard = ExergyGuard(self.dt_s, dead_c) if guard else None
+
+    def set_guard(self, on: bool) -> None:
+        """Switch the exergy guard on (its ledgers from zero, as after a reset) or off. The
+        peer's half switches when the station's `control` reaches it (one-way delay later);
+        meanwhile a guard that hears no E_in from the peer only delivers the allowance: the
+        rendering is limited for that time, never the safety."""
+        if on and self.guard is None:
+            self.guard = ExergyGuard(self.dt_s, self.dead_c)
+        elif not on:
+            self.guard = None
 
     @property
     def mode(self) -> str:

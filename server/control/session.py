@@ -76,10 +76,15 @@ class ControlSession:
         neutral_c: float = 32.0,
         controller_factory: ControllerFactory = make_controller,
         on_event: EventSink = _no_events,
+        guard: bool | None = None,
     ) -> None:
         self.rate_hz = float(rate_hz)
         self._factory = controller_factory
         self._on_event = on_event
+        #: The exergy passivity guard of a station's split coupling (docs/remote.md): on, off,
+        #: or None on one host (no coupling here has one). Kept across couplings: each new
+        #: controller that has `set_guard` gets it.
+        self.guard = guard
         controller = self._build(coupling, gains, neutral_c)
         self.loop = ControlLoop(
             boards, controller, supervisor, truth=_truth_of(boards), rate_hz=rate_hz
@@ -109,6 +114,7 @@ class ControlSession:
             "neutral_c": self.neutral_c,
             "limits": self.supervisor.limits.as_dict(),
             "display_setpoint_c": self.display_hold_c,
+            "guard": self.guard,
         }
 
     def safety(self) -> dict[str, Any]:
@@ -147,12 +153,17 @@ class ControlSession:
         coupling: str | None = None,
         gains: Mapping[str, Any] | None = None,
         neutral_c: float | None = None,
+        guard: bool | None = None,
     ) -> None:
-        """Coupling, gains and neutral setpoint at once, all or nothing, one "mode" event.
+        """Coupling, gains, neutral setpoint and passivity guard at once, all or nothing, one
+        "mode" event.
 
         A new `coupling` builds a fresh controller (integrators from zero) with `gains`, else
         the gains in force; `gains` or `neutral_c` alone update the current controller
-        without a bump. None leaves a value as it is."""
+        without a bump; `guard` switches a station's exergy guard (NotSupported on one host).
+        None leaves a value as it is."""
+        if guard is not None and self.guard is None:
+            raise NotSupported("the passivity guard runs on a station of two (--role)", "guard")
         neutral = self.neutral_c if neutral_c is None else self._neutral(neutral_c)
         if coupling is not None and coupling != self.coupling:
             self.loop.controller = self._build(
@@ -170,6 +181,9 @@ class ControlSession:
         if gains is not None:
             self.gains = gains
         self.neutral_c = neutral
+        if guard is not None and guard != self.guard:
+            self.guard = guard
+            self._apply_guard(self.controller)
         self._on_event("mode", **self.control_state())
 
     def set_coupling(self, coupling: str, gains: Mapping[str, Any] | None = None) -> None:
@@ -264,9 +278,20 @@ class ControlSession:
     # -- helpers -------------------------------------------------------------------------------
     def _build(self, coupling: str, gains: Any, neutral_c: float) -> Controller:
         try:
-            return self._factory(coupling, rate_hz=self.rate_hz, gains=gains, neutral_c=neutral_c)
+            controller = self._factory(
+                coupling, rate_hz=self.rate_hz, gains=gains, neutral_c=neutral_c
+            )
         except (ValueError, TypeError, KeyError) as exc:
             raise InvalidArgument(str(exc), "coupling" if gains is None else "gains") from exc
+        self._apply_guard(controller)
+        return controller
+
+    def _apply_guard(self, controller: Controller) -> None:
+        """A station's split coupling has `set_guard` (server/remote/coupling.py); the others
+        (one host, `none`, the one-host renderings on a station) have no guard to switch."""
+        set_guard = getattr(controller, "set_guard", None)
+        if self.guard is not None and set_guard is not None:
+            set_guard(self.guard)
 
     @staticmethod
     def _neutral(neutral_c: float) -> float:

@@ -113,6 +113,14 @@ class StationController:
     def set_neutral(self, temp_c: float) -> None:
         self.half.set_neutral(temp_c)
 
+    def set_guard(self, on: bool) -> None:
+        """The exergy passivity guard on this half (server/control/remote.py `set_guard`)."""
+        self.half.set_guard(on)
+
+    @property
+    def guard_on(self) -> bool:
+        return self.half.guard is not None
+
 
 def _make(local: Side, coupling: str, *, rate_hz: float, gains: Any, neutral_c: float) -> Any:
     if coupling not in REMOTE_COUPLINGS:  # "none", the one-host renderings: as on one host

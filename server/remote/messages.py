@@ -14,9 +14,16 @@ straight onto the local samples' axis.
     ping    t1                          clock exchange, NTP's four timestamps (RFC 5905 s. 8):
     pong    t1, t2, t3                  t2 = peer's receive time, t3 = peer's send time
     status  safety {state, estop}, material, role      a few times a second
+    ack     cid                         the highest command id accepted in order (cumulative)
+
+The commands below carry `cid` (1, 2, ... per sender and session): acknowledged by `ack`, sent
+again until they are, applied once and in cid order (server/remote/reliable.py). The messages
+above are telemetry: a lost one is replaced by the next.
+
     estop   reason                      either way: the peer latches its e-stop too
     reset   -                           master -> slave: the experimenter's reset
-    control coupling, gains, neutral_c  master -> slave: the coupling in force
+    control coupling, gains, neutral_c, guard   master -> slave: the coupling in force (and
+            its exergy passivity guard on/off; null: unchanged)
     touch   material, object_temp_c     master -> slave: the simulated slave touches an object
             (a catalogue name or the properties of a virtual one)
     release -
@@ -56,12 +63,13 @@ SCHEMA: dict[str, dict[str, str]] = {
     "ping": {"t1": "f"},
     "pong": {"t1": "f", "t2": "f", "t3": "f"},
     "status": {"safety": "d", "material": "s?", "role": "s"},
-    "estop": {"reason": "s"},
-    "reset": {},
-    "control": {"coupling": "s?", "gains": "d?", "neutral_c": "f?"},
-    "touch": {"material": "m", "object_temp_c": "f"},
-    "release": {},
-    "prepare": {"materials": "ml"},
+    "ack": {"cid": "i"},
+    "estop": {"reason": "s", "cid": "i"},
+    "reset": {"cid": "i"},
+    "control": {"coupling": "s?", "gains": "d?", "neutral_c": "f?", "guard": "b?", "cid": "i"},
+    "touch": {"material": "m", "object_temp_c": "f", "cid": "i"},
+    "release": {"cid": "i"},
+    "prepare": {"materials": "ml", "cid": "i"},
 }
 #: The most objects one `prepare` may carry (as the runtime's own command, runtime/commands.py).
 MAX_PREPARE = 64

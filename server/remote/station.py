@@ -6,10 +6,13 @@ event (forwarding the experimenter's e-stop, reset, coupling and the simulated o
 slave), and runs one `serve(peer)` at a time — the slave for a master that dialled in
 (server/api/link.py), the master for the connection it dialled (server/remote/client.py).
 
-In a session, both ends run the same four tasks: receive (decode, count, act), ping (the clock
-exchange every `ping_period_s`), status (safety state and identified material), and the
-watchdog. The peer's `sig` goes, mapped onto the local loop's clock with the estimated offset,
-into the control process (server/remote/feed.py), where `RemoteSideBoard` is the peer's side.
+In a session, both ends run the same tasks: receive (decode, count, act), ping (the clock
+exchange every `ping_period_s`), signals, status (safety state and identified material), the
+watchdog, and the commands' retransmitter and applier: commands (e-stop, reset, coupling,
+touch, release, prepare) are numbered, acknowledged and retried until delivered, and applied
+once, in order (server/remote/reliable.py); the signals are best-effort. The peer's `sig`
+goes, mapped onto the local loop's clock with the estimated offset, into the control process
+(server/remote/feed.py), where `RemoteSideBoard` is the peer's side.
 
 Link loss (no message for `watchdog_s`, or the connection ends): the state becomes `lost`, the
 station latches its own e-stop ("link lost: ..."), and the loss is kept in `status()` with the
@@ -40,7 +43,9 @@ import numpy as np
 from server.remote import messages
 from server.remote.clock import ClockEstimator
 from server.remote.feed import OUT, Estimate, FeedReceiver, FeedSample, FeedSender
+from server.remote.gaps import GapLog
 from server.remote.quality import LinkQuality
+from server.remote.reliable import COMMAND_TYPES, CommandReceiver, CommandSender, rto_s
 from server.remote.transport import Peer, PeerClosed
 
 log = logging.getLogger("teletherm.link")
@@ -60,7 +65,7 @@ SIDE_COLUMNS: dict[str, tuple[str | None, ...]] = {
 }
 #: What each role acts on from its peer (anything else is counted as refused, never applied).
 ACCEPTS = {
-    "master": frozenset({"sig", "est", "ping", "pong", "status", "estop"}),
+    "master": frozenset({"sig", "est", "ping", "pong", "status", "estop", "ack"}),
     "slave": frozenset(
         {
             "sig",
@@ -68,6 +73,7 @@ ACCEPTS = {
             "ping",
             "pong",
             "status",
+            "ack",
             "estop",
             "reset",
             "control",
@@ -129,12 +135,18 @@ class LinkStation:
         self.last_connect_error = ""
         self.bad_messages = 0
         self.stalls = 0  # watchdog wake-ups so late that this process, not the link, was silent
+        self._new_gap_logs()
         self.ignored = 0  # well-formed messages this role does not act on
         self.stale_sigs = 0  # sig older than the one already used (reordered on the way)
         self.unsynced_sigs = 0  # sig before the first clock exchange (no offset yet)
         self.sent = 0
         self.clock_est = ClockEstimator()
         self.quality = LinkQuality()
+        #: commands both ways, per session: numbered, acknowledged, retried (reliable.py)
+        self.tx_cmds = CommandSender()
+        self.rx_cmds = CommandReceiver()
+        self._apply_q: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
+        self._applying = False
         self.last_rx_s = math.nan
         self.last_sig_seq = -1
         self.peer_status: dict[str, Any] = {}
@@ -152,6 +164,11 @@ class LinkStation:
         self._safe_times: deque[float] = deque(maxlen=64)  # loop times of trips / e-stops
         self._cols: tuple[int | None, ...] = ()
         self.closing = False
+
+    def _new_gap_logs(self) -> None:
+        """Per session: gaps in the signals received and sent, and this process's wake-ups."""
+        threshold = min(0.1, self.watchdog_s / 4.0)
+        self.gaps = {name: GapLog(threshold) for name in ("sig_in", "sig_out", "loop_lag")}
 
     # -- clock ---------------------------------------------------------------------------------
     def clock(self) -> float:
@@ -172,10 +189,10 @@ class LinkStation:
             if event.get("event") == "prepare" and self.role == "master" and self.state == "up":
                 materials = event.get("materials")
                 if isinstance(materials, list):
-                    self._spawn(self._send("prepare", materials=materials))
+                    self._spawn(self._send_command("prepare", materials=materials))
             if event.get("event") == "touch" and self.role == "master" and self.state == "up":
                 self._spawn(
-                    self._send(
+                    self._send_command(
                         "touch",
                         material=event.get("material"),
                         object_temp_c=float(event.get("object_temp_c", math.nan)),  # type: ignore[arg-type]
@@ -234,22 +251,23 @@ class LinkStation:
         if name == "estop":
             reason = str(msg.get("reason", ""))
             if not reason.startswith((PEER_PREFIX, LOST_PREFIX)):
-                self._spawn(self._send("estop", reason=reason[:400]))
+                self._spawn(self._send_command("estop", reason=reason[:400]))
         if self.role != "master":
             return
         if name == "reset":
-            self._spawn(self._send("reset"))
+            self._spawn(self._send_command("reset"))
         elif name == "mode":
             self._spawn(
-                self._send(
+                self._send_command(
                     "control",
                     coupling=msg.get("coupling"),
                     gains=msg.get("gains"),
                     neutral_c=msg.get("neutral_c"),
+                    guard=msg.get("guard"),
                 )
             )
         elif name == "release":  # (a touch goes with its properties: `_on_out_feed`)
-            self._spawn(self._send("release"))
+            self._spawn(self._send_command("release"))
 
     # -- a session -----------------------------------------------------------------------------
     async def serve(self, peer: Peer, name: str = "") -> str:
@@ -263,18 +281,35 @@ class LinkStation:
         self.state = "up"
         self.clock_est = ClockEstimator()
         self.quality = LinkQuality()
+        self.tx_cmds = CommandSender()
+        self.rx_cmds = CommandReceiver()
+        self._apply_q = asyncio.Queue()
         self.last_sig_seq = -1
+        self._new_gap_logs()
         self.last_rx_s = self.clock()
         if not self._est_reader:
             asyncio.get_running_loop().add_reader(self.out_feed.sock.fileno(), self._on_out_feed)
             self._est_reader = True
         log.info("link up with %s (session %d)", name or "peer", self.sessions)
+        if self.role == "master":  # the slave's halves follow the master's, even after a loss
+            control = (self.runtime.status().get("control") or {}) if self.runtime else {}
+            self._spawn(
+                self._send_command(
+                    "control",
+                    coupling=control.get("coupling"),
+                    gains=None,
+                    neutral_c=control.get("neutral_c"),
+                    guard=control.get("guard"),
+                )
+            )
         tasks = [
             asyncio.create_task(self._receive(peer)),
             asyncio.create_task(self._pinger()),
             asyncio.create_task(self._signals()),
             asyncio.create_task(self._status()),
             asyncio.create_task(self._watchdog()),
+            asyncio.create_task(self._retransmitter()),
+            asyncio.create_task(self._applier()),
         ]
         reason = "ended"
         try:
@@ -325,6 +360,30 @@ class LinkStation:
             await peer.send(data)
         self.sent += 1
 
+    async def _send_command(self, kind: str, **fields: Any) -> None:
+        """A command: numbered and remembered until the peer acknowledges it (reliable.py)."""
+        if self.peer is None:
+            return
+        await self._send(kind, **self.tx_cmds.new(kind, fields, self.clock()))
+
+    async def _retransmitter(self) -> str:
+        """Send again every command the peer has not acknowledged within the RTO."""
+        while True:
+            await asyncio.sleep(0.05)
+            rto = rto_s(self.clock_est.rtt_stats()["p50"] if self.clock_est.count else math.nan)
+            for kind, fields in self.tx_cmds.due(self.clock(), rto):
+                await self._send(kind, **fields)
+
+    async def _applier(self) -> str:
+        """The peer's commands, one at a time in their order (each awaited by the loop)."""
+        while True:
+            msg = await self._apply_q.get()
+            self._applying = True
+            try:
+                await self._apply(msg)
+            finally:
+                self._applying = False
+
     async def _receive(self, peer: Peer) -> str:
         while True:
             try:
@@ -343,6 +402,9 @@ class LinkStation:
 
     async def _handle(self, msg: dict[str, Any], t: float) -> None:
         kind = msg["type"]
+        if kind in COMMAND_TYPES:
+            self._on_command(msg)
+            return
         if kind not in ACCEPTS[self.role]:
             self.ignored += 1
             return
@@ -356,28 +418,51 @@ class LinkStation:
             self.clock_est.add(msg["t1"], msg["t2"], msg["t3"], t)
         elif kind == "status":
             self.peer_status = {k: msg[k] for k in ("safety", "material", "role")}
-        elif kind == "estop":
-            self._spawn(self._command("estop", reason=f"{PEER_PREFIX}{msg['reason']}"[:400]))
+        elif kind == "ack":
+            self.tx_cmds.ack(msg["cid"])
+
+    def _on_command(self, msg: dict[str, Any]) -> None:
+        """A command from the peer: acknowledged, then applied once, in order (reliable.py).
+        One this role does not act on is acknowledged too (and counted as ignored), so the
+        peer's sequence goes on."""
+        released, early = self.rx_cmds.accept(msg)
+        self._spawn(self._send("ack", cid=self.rx_cmds.delivered))
+        if early or (
+            msg["type"] == "estop" and released and (self._applying or not self._apply_q.empty())
+        ):  # stopping waits for nothing; it is applied again in its place in the order
+            self._spawn(self._apply(msg))
+        for m in released:
+            if m["type"] in ACCEPTS[self.role]:
+                self._apply_q.put_nowait(m)
+            else:
+                self.ignored += 1
+
+    async def _apply(self, msg: dict[str, Any]) -> None:
+        kind = msg["type"]
+        if kind == "estop":
+            await self._command("estop", reason=f"{PEER_PREFIX}{msg['reason']}"[:400])
         elif kind == "reset":
-            self._spawn(self._command("reset"))
+            await self._command("reset")
         elif kind == "control":
-            args = {k: msg[k] for k in ("coupling", "gains", "neutral_c") if msg.get(k) is not None}
+            keys = ("coupling", "gains", "neutral_c", "guard")
+            args = {k: msg[k] for k in keys if msg.get(k) is not None}
             args.pop("gains", None)  # the gains in force on the master are the master's own
             if args:
-                self._spawn(self._command("set_control", **args))
+                await self._command("set_control", **args)
         elif kind == "touch":
             args = {"material": msg["material"], "object_temp_c": msg["object_temp_c"]}
-            self._spawn(self._command("touch", **args))
+            await self._command("touch", **args)
         elif kind == "release":
-            self._spawn(self._command("release"))
+            await self._command("release")
         elif kind == "prepare":
-            self._spawn(self._command("prepare", materials=msg["materials"]))
+            await self._command("prepare", materials=msg["materials"])
 
     def _on_sig(self, msg: dict[str, Any], t: float) -> None:
         if msg["seq"] <= self.last_sig_seq:
             self.stale_sigs += 1
             return
         self.last_sig_seq = msg["seq"]
+        self.gaps["sig_in"].mark(t)
         offset = self.clock_est.offset_s
         self.quality.transit(t, msg["t_s"], offset)
         if not math.isfinite(offset):
@@ -471,6 +556,7 @@ class LinkStation:
                 contact=contact != 0.0,
                 faults=0,
             )
+            self.gaps["sig_out"].mark(self.clock())
 
     def _columns(self) -> tuple[int | None, ...]:
         columns = list(self.runtime.columns)
@@ -492,6 +578,7 @@ class LinkStation:
         while True:
             await asyncio.sleep(period)
             now = self.clock()
+            self.gaps["loop_lag"].add(now, max(0.0, now - last_wake - period))
             stalled = now - last_wake > self.watchdog_s / 2.0
             last_wake = now
             if stalled:
@@ -568,10 +655,12 @@ class LinkStation:
             "loss_fraction": q.loss_fraction,
             "received": q.as_dict(),
             "sent": self.sent,
+            "commands": {"out": self.tx_cmds.as_dict(), "in": self.rx_cmds.as_dict()},
             "stale_sigs": self.stale_sigs,
             "unsynced_sigs": self.unsynced_sigs,
             "bad_messages": self.bad_messages,
             "stalls": self.stalls,
+            "gaps": {name: log.as_dict() for name, log in self.gaps.items()},
             "ignored": self.ignored,
             "refused": self.refused,
             "connect_errors": self.connect_errors,

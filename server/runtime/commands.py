@@ -8,7 +8,8 @@ because the loop is what touches the hardware):
 - `estop` {reason?, cause?}: `session.estop`; `cause` (a `server.control.events.Cause` value)
   also latches that fault.
 - `reset` {}: `session.reset` -> {"reset": bool, "state"}.
-- `set_control` {coupling?, gains?, neutral_c?}: `session.set_control` -> {"control"}.
+- `set_control` {coupling?, gains?, neutral_c?, guard?}: `session.set_control` -> {"control"}
+  (`guard`: a station's exergy passivity guard on/off, docs/remote.md).
 - `set_limits` {field: value, ...}: `session.set_limits` (start-up-only fields refused).
 - `touch` {material, object_temp_c?} / `release` {}: the simulated slave's object; `material` is a
   catalogue name or {name, conductivity, density, specific_heat, group?} (a virtual object).
@@ -76,12 +77,18 @@ def _reset(session: ControlSession, args: dict[str, Any]) -> Reply:
 
 
 def _set_control(session: ControlSession, args: dict[str, Any]) -> Reply:
-    _only(args, "coupling", "gains", "neutral_c")
+    _only(args, "coupling", "gains", "neutral_c", "guard")
     gains = args.get("gains")
     if gains is not None and not isinstance(gains, Mapping):
         raise InvalidArgument(f"gains must be an object of loops, got {gains!r}", "gains")
+    guard = args.get("guard")
+    if guard is not None and not isinstance(guard, bool):
+        raise InvalidArgument(f"guard must be true or false, got {guard!r}", "guard")
     session.set_control(
-        coupling=_text(args, "coupling"), gains=gains, neutral_c=_number(args, "neutral_c")
+        coupling=_text(args, "coupling"),
+        gains=gains,
+        neutral_c=_number(args, "neutral_c"),
+        guard=guard,
     )
     return {"control": session.control_state()}
 

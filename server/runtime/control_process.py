@@ -171,6 +171,7 @@ class ControlRuntime:
             neutral_c=spec.neutral_c,
             controller_factory=resolve(spec.controller_factory),
             on_event=self.event,
+            guard=spec.guard,
         )
         self.loop = self.session.loop
         self.stats = LatencyStats(spec.rate_hz, spec.stats_window_s)

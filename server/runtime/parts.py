@@ -63,6 +63,8 @@ class LoopSpec:
     coupling: str = "none"
     gains: dict[str, Any] | None = None
     neutral_c: float = 32.0
+    #: a station's exergy passivity guard (server/control/session.py); None on one host
+    guard: bool | None = None
     limits: dict[str, float] = field(default_factory=dict)
     boards_factory: str = "server.runtime.parts:build_boards"
     controller_factory: str = "server.control.schemes:make_controller"

@@ -31,7 +31,9 @@ def test_a_signal_round_trips() -> None:
         b'{"type": "ping", "seq": 1}',
         b'{"type": "ping", "seq": 1, "t1": true}',  # a bool is no time
         b'{"type": "ping", "seq": 1, "t1": "0"}',
-        b'{"type": "touch", "seq": 1, "material": "wood", "object_temp_c": null}',
+        b'{"type": "touch", "seq": 1, "material": "wood", "object_temp_c": null, "cid": 1}',
+        b'{"type": "release", "seq": 1}',  # a command without its id cannot be acknowledged
+        b'{"type": "reset", "seq": 1, "cid": "1"}',
     ],
 )
 def test_malformed_messages_are_refused(raw: bytes) -> None:
@@ -55,18 +57,22 @@ def test_oversized_messages_are_refused() -> None:
 def test_a_touch_carries_a_catalogue_name_or_a_virtual_objects_properties() -> None:
     props = {"name": "v-1200", "conductivity": 0.5, "density": 1200.0, "specific_heat": 2400.0,
              "group": "virtual"}  # fmt: skip
-    assert decode(encode("touch", 1, material="wood", object_temp_c=24.0))["material"] == "wood"
-    assert decode(encode("touch", 2, material=props, object_temp_c=24.0))["material"] == props
+    wood = encode("touch", 1, material="wood", object_temp_c=24.0, cid=1)
+    assert decode(wood)["material"] == "wood"
+    assert (
+        decode(encode("touch", 2, material=props, object_temp_c=24.0, cid=2))["material"] == props
+    )
     for bad in ({**props, "density": -1.0}, {**props, "conductivity": None}, {"name": "x"}, 3):
         with pytest.raises(MessageError):
-            decode(orjson.dumps({"type": "touch", "seq": 3, "material": bad, "object_temp_c": 1}))
+            decode(orjson.dumps({"type": "touch", "seq": 3, "material": bad, "object_temp_c": 1,
+                                        "cid": 3}))  # fmt: skip
 
 
 def test_a_prepare_carries_the_next_objects_within_its_bound() -> None:
     props = {"name": "v-800", "conductivity": 0.3, "density": 900.0, "specific_heat": 1800.0}
-    msg = decode(encode("prepare", 4, materials=["copper", props]))
+    msg = decode(encode("prepare", 4, materials=["copper", props], cid=1))
     assert msg["materials"] == ["copper", props]
     too_many = ["copper"] * (messages.MAX_PREPARE + 1)
     for bad in (too_many, [{"name": "x"}], "copper", None):
         with pytest.raises(MessageError):
-            decode(orjson.dumps({"type": "prepare", "seq": 5, "materials": bad}))
+            decode(orjson.dumps({"type": "prepare", "seq": 5, "materials": bad, "cid": 1}))
