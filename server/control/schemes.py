@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
-from typing import Any, Protocol
+from typing import Any
 
 from drivers.base import ChannelReading, DriveCommand
 from server.control.fourchannel import LOOPS, Channels, CouplingGains, FourChannel
@@ -92,25 +92,6 @@ DEFAULT_GAINS: dict[str, CouplingGains] = {
     ),
 }
 """Default local-controller gains per scheme (see bench/gain_sweep.py and docs/couplings.md)."""
-
-
-class Controller(Protocol):
-    """What the control loop needs of a bilateral controller."""
-
-    name: str
-
-    @property
-    def mode(self) -> str: ...
-
-    def update(
-        self, master: ChannelReading, slave: ChannelReading
-    ) -> tuple[DriveCommand, DriveCommand]: ...
-
-    def reset(self) -> None: ...
-
-    def set_gains(self, gains: Any = None, **loops: Any) -> None: ...
-
-    def set_neutral(self, temp_c: float) -> None: ...
 
 
 GainsLike = CouplingGains | Mapping[str, PIDGains | Mapping[str, float]]
