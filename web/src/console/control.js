@@ -103,6 +103,10 @@ export function initControls() {
   loadLimits().catch((err) => showAnswer($("#limits-answer"), err));
   loadMaterials().catch((err) => showAnswer($("#touch-answer"), err));
   $("#scheme").addEventListener("change", () => $("#gains").replaceChildren());
+  // another card changed the coupling (the tuning card's "Apply"): show what is in force
+  document.addEventListener("teletherm:control-changed", () =>
+    loadControl().catch((err) => showAnswer($("#coupling-answer"), err)),
+  );
 
   $("#coupling-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();

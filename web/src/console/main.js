@@ -18,6 +18,7 @@ import { initIdentification } from "./identify.js";
 import { renderHealth } from "./health.js";
 import { initReport } from "./report.js";
 import { initSession } from "./session.js";
+import { initTuning } from "./tuning.js";
 
 /** Seconds of history kept for scrolling back (at the loop's rate; fixed memory). */
 const BUFFER_S = 120;
@@ -204,5 +205,6 @@ async function start() {
   initSession();
   initIdentification();
   initReport({ plots });
+  initTuning({ ring, getHealth: () => state.health });
 }
 start();
