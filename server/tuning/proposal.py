@@ -17,13 +17,16 @@ Per loop (loops.py: each with its loads, in both drive directions), two methods:
   the bilateral behaviour the sweep validated - closer to the sweep's Q2, but on a +-30 % rig
   flux-temperature still drifts on copper and aluminium, where "margin" is stable on every
   object (bench/autotune_check.py, docs/bringup.md part 2).
-- "sweep" (sweep.py): the contact pair of each scheme chosen as the shipped defaults were, by
-  bench/gain_sweep.py's transparency sweep, but on the station's identified model: the grid
-  point with the lowest temperature + flux tracking error over the 15 catalogue objects among
-  those stable on every object with both gains doubled (an empirical gain margin of 2 on the
-  nonlinear loop, saturation included). The other loops (the neutral regulation) are the
-  "margin" ones, and the sweep runs with them. The transparency the sweep found is what the
-  rig's own sweep finds when the model is right (docs/bringup.md part 2); ~2 min on 2 cores.
+- "sweep" (sweep.py, verify.py): the contact pair of each scheme chosen as the shipped defaults
+  were, by bench/gain_sweep.py's transparency sweep, but on the station's identified model: the
+  grid point with the lowest temperature + flux tracking error over the 15 catalogue objects
+  among those stable on every object with both gains doubled (an empirical gain margin of 2 on
+  the nonlinear law, saturation included), the other loops (the neutral regulation) at the
+  shipped gains the sweep runs with. The sweep's copy of the law has no supervisor, so its best
+  `SWEEP_CANDIDATES` points are run in the real loop (the supervisor, `simulate`'s runner) on
+  every object, best first, and the first that holds is proposed; none: the "margin" design.
+  When the model is right this is the rig's own sweep (docs/bringup.md part 2); ~3 min on 2
+  cores.
 The margins of the gains proposed are stated on the station's plants either way.
 
 Per scheme, the pair used in contact is then checked as a bilateral loop (coupled.py: stable at
@@ -35,8 +38,10 @@ each loop (design.step_response, at its worst load).
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -55,7 +60,8 @@ from server.tuning.design import (
     step_response,
 )
 from server.tuning.loops import DIRECTION_A, LoopPlant, loop_plants
-from server.tuning.sweep import SweepResult, SweepSpec, sweep
+from server.tuning.sweep import Point, SweepResult, SweepSpec, sweep
+from server.tuning.verify import run_args
 
 FORMAT = "teletherm-gains-proposal/1"
 METHODS = ("matched", "margin", "sweep")
@@ -94,19 +100,53 @@ def matched_gains(
     return PIDGains(kp=ref.kp * factor, ki=ref.ki * factor, kd=ref.kd, tau_d_s=ref.tau_d_s), factor
 
 
-def _sweeps(
-    cfg: PlantConfig, bases: dict[str, dict[str, PIDGains]], jobs: int, spec: SweepSpec | None
-) -> dict[str, SweepResult]:
-    """Each scheme's sweep on the station's model, its other loops at `bases[scheme]`."""
-    schemes = list(bases)
-    if jobs <= 1:
-        return {c: sweep(c, cfg, bases[c], spec) for c in schemes}
-    from concurrent.futures import ProcessPoolExecutor
+#: Sweep points tried in the real loop, best first, before a scheme falls back to "margin".
+SWEEP_CANDIDATES = 3
 
-    n = len(schemes)
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        results = pool.map(sweep, schemes, [cfg] * n, [bases[c] for c in schemes], [spec] * n)
-        return dict(zip(schemes, results, strict=True))
+
+@dataclass
+class SweepChoice:
+    """A scheme's sweep and the first of its ranked points the real loop confirmed (None:
+    none of the first SWEEP_CANDIDATES was stable on every object)."""
+
+    result: SweepResult
+    chosen: Point | None
+    score: float | None
+    tried: list[dict[str, Any]]
+
+
+def _sweep_choices(cfg: PlantConfig, jobs: int, spec: SweepSpec | None) -> dict[str, SweepChoice]:
+    """Each scheme swept on the station's model (its other loops at the shipped gains, as the
+    sweep that chose them), then its best points checked in the real loop (verify.py)."""
+    spec = spec or SweepSpec()
+    schemes = [c for c in COUPLINGS if c != "none"]
+    with contextlib.ExitStack() as stack:
+        pmap: Any = map
+        if jobs > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            pmap = stack.enter_context(ProcessPoolExecutor(max_workers=jobs)).map
+        n = len(schemes)
+        results = list(pmap(sweep, schemes, [cfg] * n, [None] * n, [spec] * n))
+        out: dict[str, SweepChoice] = {}
+        for scheme, res in zip(schemes, results, strict=True):
+            tried: list[dict[str, Any]] = []
+            choice = SweepChoice(res, None, None, tried)
+            scores = {(r.master, r.slave): r.score for r in res.rows}
+            for point in res.ranked()[:SWEEP_CANDIDATES]:
+                gains = {**res.base, **res.pair(point)}
+                jobs_ = [(scheme, m, gains, cfg) for m in spec.materials]
+                bad = [v for v in pmap(run_args, jobs_) if not v.ok]
+                tried.append({
+                    "gains": {k: g.as_dict() for k, g in res.pair(point).items()},
+                    "score": scores[(point.master, point.slave)],
+                    "real_loop_failures": [f"{v.material}: {v.why}" for v in bad],
+                })  # fmt: skip
+                if not bad:
+                    choice.chosen, choice.score = point, scores[(point.master, point.slave)]
+                    break
+            out[scheme] = choice
+    return out
 
 
 def propose(
@@ -170,28 +210,32 @@ def propose(
                 )
                 how[loop] = "matched"
         initial[scheme] = (gains, how, note)
-    swept = (
-        _sweeps(cfg, {c: g for c, (g, _, _) in initial.items()}, jobs, sweep_spec)
-        if method == "sweep"
-        else {}
-    )
+    swept = _sweep_choices(cfg, jobs, sweep_spec) if method == "sweep" else {}
     for scheme in COUPLINGS:
         m_loop, s_loop = scheme_loops(CHANNELS[scheme])
         gains, how, note = initial[scheme]
         used = list(gains)
         sweep_info = None
         if scheme in swept:
-            res = swept[scheme]
-            for loop, g in res.chosen_gains().items():
-                gains[loop] = g
-                how[loop] = "sweep"
-                note.pop(loop, None)
+            sc = swept[scheme]
+            if sc.chosen is not None:  # the sweep's pair, the other loops as the sweep ran them
+                for loop in used:
+                    gains[loop] = sc.result.base[loop]
+                    how[loop] = "shipped"
+                for loop, g in sc.result.pair(sc.chosen).items():
+                    gains[loop] = g
+                    how[loop] = "sweep"
+                note.clear()
             sweep_info = {
-                "score": res.score,
-                "note": res.note or None,
-                "chosen": res.chosen is not None,
-                "grid_stable_points": sum(r.stable_count == r.materials for r in res.rows),
-                "grid_points": len(res.rows),
+                "chosen": sc.chosen is not None,
+                "score": sc.score,
+                "note": (sc.result.note or None)
+                if sc.chosen is not None
+                else "no swept point held in the real loop: the margin design",
+                "grid_stable_points": sum(r.stable_count == r.materials for r in sc.result.rows),
+                "grid_points": len(sc.result.rows),
+                "verified_materials": sc.result.rows[0].materials,
+                "tried": sc.tried,
             }
         scale, bil_margin, worst = coupled_scale(
             cfg, CHANNELS[scheme], gains[m_loop], gains[s_loop], rate_hz, gain_margin

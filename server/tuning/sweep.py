@@ -276,9 +276,17 @@ class SweepResult:
 
     def chosen_gains(self) -> dict[str, PIDGains]:
         """The contact pair chosen ({} when none)."""
-        if self.chosen is None:
-            return {}
-        return {self.master_loop: self.chosen.master, self.slave_loop: self.chosen.slave}
+        return self.pair(self.chosen) if self.chosen is not None else {}
+
+    def pair(self, point: Point) -> dict[str, PIDGains]:
+        return {self.master_loop: point.master, self.slave_loop: point.slave}
+
+    def ranked(self) -> list[Point]:
+        """Every point stable on every object, best first: those with the gain margin by
+        score, then the others by score (the chosen one is first)."""
+        ok = [r for r in self.rows if r.stable_count == r.materials]
+        ok.sort(key=lambda r: (not r.margin_ok, r.score))
+        return [Point(r.master, r.slave) for r in ok]
 
 
 def sweep(

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from server.control.pid import PIDGains
-from server.control.schemes import COUPLINGS
+from server.control.schemes import COUPLINGS, DEFAULT_GAINS
 from server.tuning.proposal import propose
 from server.tuning.sweep import SweepResult, SweepSpec, sweep
 from tests.server.tuning.boards import perturbed_config
@@ -76,30 +76,41 @@ def test_a_grid_without_factor_two_steps_or_unknown_objects_is_refused(
         SweepSpec(**bad)
 
 
-@pytest.mark.slow  # four sweeps and one more: ~15 s of CPU
-def test_the_proposal_applies_each_schemes_sweep_choice() -> None:
+@pytest.mark.slow  # four small sweeps, their choices in the real loop, and one sweep more
+def test_the_proposal_applies_each_schemes_sweep_choice_once_the_real_loop_holds_it() -> None:
     cfg, _ = perturbed_config(5, 0.3)
     spec = SweepSpec(materials=("copper",), temp_kp=(0.5, 1.0), flux_kp=(0.05, 0.1))
     p = propose(cfg, method="sweep", steps=False, sweep_spec=spec)
-    margin = propose(cfg, method="margin", steps=False)
     assert p["method"] == "sweep" and set(p["schemes"]) == set(COUPLINGS)
     for scheme, entry in p["schemes"].items():
-        assert entry["sweep"]["chosen"] and entry["sweep"]["grid_points"] == 4
+        info = entry["sweep"]
+        assert info["chosen"] and info["grid_points"] == 4, (scheme, info)
+        # the proposed pair is the first tried that held in the real loop; those before failed
+        *failed, held = info["tried"]
+        assert held["real_loop_failures"] == [] and all(t["real_loop_failures"] for t in failed)
+        for loop, g in held["gains"].items():
+            assert entry["gains"][loop] == g and entry["method"][loop] == "sweep", loop
         assert entry["bilateral"]["scale_applied"] is False
         assert entry["apply"]["body"] == {"coupling": scheme, "gains": entry["gains"]}
-    # one scheme's sweep redone as the check: its contact pair is the sweep's choice, its
-    # neutral regulation (master_temp, outside contact) the margin design the sweep ran with
+    # one scheme's sweep redone as the check: the first point tried is its best, and the
+    # neutral regulation (slave_temp, outside contact) is the shipped one the sweep ran with
     entry = p["schemes"]["temperature-flux"]
-    base = {k: PIDGains(**v) for k, v in margin["schemes"]["temperature-flux"]["gains"].items()}
-    res = sweep("temperature-flux", cfg, base, spec)
-    assert res.chosen is not None and entry["sweep"]["score"] == res.score
-    assert entry["method"] == {
-        "master_temp": "sweep",
-        "slave_flux": "sweep",
-        "slave_temp": "margin",
+    res = sweep("temperature-flux", cfg, None, spec)
+    assert entry["sweep"]["tried"][0]["gains"] == {
+        k: g.as_dict() for k, g in res.pair(res.ranked()[0]).items()
     }
-    for loop, g in res.chosen_gains().items():
-        assert entry["gains"][loop] == g.as_dict(), loop
-    assert (
-        entry["gains"]["slave_temp"] == margin["schemes"]["temperature-flux"]["gains"]["slave_temp"]
-    )
+    assert entry["method"]["slave_temp"] == "shipped"
+    assert entry["gains"]["slave_temp"] == DEFAULT_GAINS["temperature-flux"].slave_temp.as_dict()
+
+
+@pytest.mark.slow  # two 11 s contacts in the real loop
+def test_the_real_loop_check_rejects_a_drifting_pair_and_keeps_the_shipped_one() -> None:
+    from drivers.sim.plant import PlantConfig
+    from server.tuning.verify import run_one
+
+    shipped = DEFAULT_GAINS["flux-flux"]
+    keep = run_one("flux-flux", "copper", {"master_flux": shipped.master_flux}, PlantConfig())
+    assert keep.ok and keep.why == "", keep
+    hot = {"master_flux": PIDGains(kp=0.4, ki=2.0), "slave_flux": PIDGains(kp=0.05, ki=0.25)}
+    drift = run_one("flux-flux", "copper", hot, PlantConfig())
+    assert not drift.ok and drift.why, drift
