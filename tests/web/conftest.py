@@ -70,6 +70,16 @@ class Server:
     def log(self) -> str:
         return self.proc.log()[-4000:]
 
+    def new_session(
+        self, definition: dict[str, Any], code: str, consent: bool = True
+    ) -> dict[str, Any]:
+        """A session (created, not started) of a new protocol `definition` for a new subject
+        `code`: the session's JSON (`id`, `join_code`...)."""
+        subject = self.request("POST", "/api/subjects", {"code": code, "consent": consent})
+        protocol = self.request("POST", "/api/protocols", {"definition": definition})
+        body = {"subject_id": subject["id"], "protocol_id": protocol["id"]}
+        return self.request("POST", "/api/sessions", body)  # type: ignore[no-any-return]
+
 
 @contextlib.contextmanager
 def pages_server(data_dir: Path, **env: str) -> Iterator[Server]:

@@ -72,10 +72,7 @@ def _export_rows(server: Server, session_id: int) -> list[dict[str, str]]:
 def test_a_clipped_stimulus_is_shown_flagged_and_exported(
     console_100hz: Any, server: Server, safe_reset: None
 ) -> None:
-    protocol = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
-    subject = server.request("POST", "/api/subjects", {"code": "SCLIP1", "consent": True})
-    body = {"subject_id": subject["id"], "protocol_id": protocol["id"]}
-    session = server.request("POST", "/api/sessions", body)
+    session = server.new_session(PROTOCOL, "SCLIP1")
     sid = session["id"]
     page = console_100hz
     with told_on_failure(server, sid):

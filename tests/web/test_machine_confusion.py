@@ -73,11 +73,7 @@ def _observer(server: Server, session_id: int, code: str) -> None:
 
 
 def test_machine_confusion_beside_the_subjects(console_100hz: Any, server: Server) -> None:
-    protocol = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
-    subject = server.request("POST", "/api/subjects", {"code": "SMACHINE1", "consent": True})
-    session = server.request(
-        "POST", "/api/sessions", {"subject_id": subject["id"], "protocol_id": protocol["id"]}
-    )
+    session = server.new_session(PROTOCOL, "SMACHINE1")
     sid = session["id"]
     server.request("POST", f"/api/sessions/{sid}/start", {})
     _observer(server, sid, session["join_code"])

@@ -37,13 +37,6 @@ PROTOCOL = {
 }
 
 
-def _session(server: Server, code: str) -> dict[str, Any]:
-    subject = server.request("POST", "/api/subjects", {"code": code})
-    proto = server.request("POST", "/api/protocols", {"definition": PROTOCOL})
-    body = {"subject_id": subject["id"], "protocol_id": proto["id"]}
-    return server.request("POST", "/api/sessions", body)  # type: ignore[no-any-return]
-
-
 def _select(page: Any, session: dict[str, Any]) -> None:
     page.click("button[data-tab=session]")
     page.evaluate(
@@ -59,7 +52,7 @@ def test_the_console_shows_a_safety_hold_and_resumes_after_the_reset(
     console_100hz: Any, server: Server, safe_reset: None
 ) -> None:
     page = console_100hz
-    session = _session(server, "SHOLD1")
+    session = server.new_session(PROTOCOL, "SHOLD1", consent=False)
     with told_on_failure(server, session["id"]):
         _hold_and_resume(page, server, session)
 
