@@ -18,9 +18,16 @@ test: setup-dev web browser postgres firmware lint lint-docker typecheck pytest
 ## check: the fast tier for every edit: lint, types and the unit and in-process contract tests
 ## (no subprocess server, browser, PostgreSQL or soak: markers, tests/support/tiers.py)
 check: setup-dev lint typecheck
-	$(BIN)/pytest -q -m "$(CHECK_MARKERS)"
+	$(BIN)/pytest -q -n $(PYTEST_WORKERS) -m "$(CHECK_MARKERS)"
 
 CHECK_MARKERS := not process and not browser and not postgres and not slow
+# pytest-xdist workers for the tests that start no server process and no browser (each has its own
+# tmp_path, SQLite file, PostgreSQL database and kernel-chosen loopback port). The `process` and
+# `browser` tests run one at a time after them: a server's 1 kHz loop judged on its own tick
+# numbers should not share the 2 cores with two busy workers as well as with the machine's load.
+PYTEST_WORKERS ?= 2
+PARALLEL_MARKERS := not process and not browser
+SERIAL_MARKERS := process or browser
 
 ## help: the targets and what they do
 help:
@@ -66,7 +73,8 @@ format:
 typecheck:
 	$(BIN)/mypy
 
-## pytest: the suite, with a throwaway PostgreSQL cluster (tools/pg_test_server.sh) for the storage
+## pytest: the whole suite in two runs (the in-process tests on $(PYTEST_WORKERS) xdist workers, then the
+## process and browser tests one at a time), with a throwaway PostgreSQL cluster (tools/pg_test_server.sh) for the storage
 ## tests' [postgresql] cases; they must run (TELETHERM_REQUIRE_PG=1) unless the server cannot start
 pytest:
 	@pgdir=$$(mktemp -d -u /tmp/teletherm-pg-make.XXXXXX); \
@@ -74,7 +82,10 @@ pytest:
 	if url=$$(TELETHERM_PG_DIR=$$pgdir tools/pg_test_server.sh start); then \
 	  export TELETHERM_TEST_PG_URL=$$url TELETHERM_REQUIRE_PG=1; \
 	else echo "!!! PostgreSQL could not start: its storage test cases will be SKIPPED"; fi; \
-	$(BIN)/pytest
+	status=0; \
+	$(BIN)/pytest -n $(PYTEST_WORKERS) -m "$(PARALLEL_MARKERS)" || status=$$?; \
+	$(BIN)/pytest -m "$(SERIAL_MARKERS)" || status=$$?; \
+	exit $$status
 
 ## firmware: the reference firmware (firmware/), natively (gcc, for the tests on a pty) and for its
 ## STM32F405 target with Debian's arm-none-eabi toolchain (installed when missing); prints flash/RAM

@@ -9,7 +9,10 @@ from typing import Any
 from server.control.schemes import make_controller
 
 SLOW_CALL = 300  # the controller's 300th update, i.e. the loop's tick 300
-SLOW_S = 0.0055  # 5.5 periods at 1 kHz: the next tick misses at least 4 deadlines
+#: 50 periods at 1 kHz: the next tick misses at least 4 deadlines, and no other phase of that tick
+#: (the publish, which shares the GIL with the server in the thread runner) takes longer even
+#: when the machine is loaded (5.5 ms was beaten by a publish under load 15, xdist beside it).
+SLOW_S = 0.05
 
 
 class SlowOnce:
