@@ -204,9 +204,15 @@ class Sweep(Stations):
         self.reset_both()
         body = {"material": material, "object_temp_c": OBJECT_C}
         t_post = time.monotonic()
-        followed = [self.command("/api/sim/touch", body, True)]
-        time.sleep(max(0.0, a.hold - self.delay_s))
-        followed.append(self.command("/api/sim/release", None, False))
+        try:
+            followed = [self.command("/api/sim/touch", body, True)]
+            time.sleep(max(0.0, a.hold - self.delay_s))
+            followed.append(self.command("/api/sim/release", None, False))
+        except TimeoutError as exc:
+            diagnosis = self.diagnose()
+            print(f"{material}: the slave did not follow {exc}:", json.dumps(diagnosis), flush=True)
+            return {"material": material, "error": f"the slave did not follow {exc}",
+                    "tripped": True, "diagnosis": diagnosis}  # fmt: skip
         time.sleep(a.settle)
         settled, settle_extra = self.wait_neutral()
         after = self.safety()
@@ -222,6 +228,7 @@ class Sweep(Stations):
         }  # fmt: skip
         if tripped:
             out["diagnosis"] = self.diagnose()
+            print(f"{material}: tripped:", json.dumps(out["diagnosis"]), flush=True)
         if edge is None or offset is None:
             out.update(error="no contact edge on the slave")
             return out
@@ -237,6 +244,7 @@ class Sweep(Stations):
         out: dict[str, Any] = {"load": os.getloadavg()}
         for name, x in zip(("master", "slave"), self.pair, strict=True):
             link = x.health()["link"]
+            keep = ("state", "sessions", "losses", "last_loss", "commands")
             status, trace = x.request("GET", "/api/health/trace?seconds=30")
             late: list[list[float]] = []
             if status == 200:
@@ -250,7 +258,7 @@ class Sweep(Stations):
                 "gaps": link.get("gaps"), "stalls": link.get("stalls"),
                 "feed": link.get("feed"), "offset_s": link["clock"]["offset_s"],
                 "clock_now_s": time.monotonic() - link["t0_monotonic_s"],
-                "late_ticks": late[-40:],
+                "late_ticks": late[-40:], **{k: link.get(k) for k in keep},
             }  # fmt: skip
         return out
 

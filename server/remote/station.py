@@ -162,6 +162,8 @@ class LinkStation:
         self._send_lock = asyncio.Lock()
         self._tasks: set[asyncio.Task[Any]] = set()
         self._safe_times: deque[float] = deque(maxlen=64)  # loop times of trips / e-stops
+        #: the master's simulated object: touched (True), released (False), never (None)
+        self.object_touched: bool | None = None
         self._cols: tuple[int | None, ...] = ()
         self.closing = False
 
@@ -190,6 +192,8 @@ class LinkStation:
                 materials = event.get("materials")
                 if isinstance(materials, list):
                     self._spawn(self._send_command("prepare", materials=materials))
+            if event.get("event") == "touch":
+                self.object_touched = True
             if event.get("event") == "touch" and self.role == "master" and self.state == "up":
                 self._spawn(
                     self._send_command(
@@ -246,6 +250,8 @@ class LinkStation:
                 self._safe_times.append(float(t) - float(self.runtime.t0_monotonic_s))
         if name == "estop":
             self._safe_times.append(float(msg.get("t_s", self.clock())))
+        if name == "release":  # (also while the link is down: sent at the next session's start)
+            self.object_touched = False
         if self.peer is None or self.state != "up":
             return
         if name == "estop":
@@ -292,6 +298,8 @@ class LinkStation:
             self._est_reader = True
         log.info("link up with %s (session %d)", name or "peer", self.sessions)
         if self.role == "master":  # the slave's halves follow the master's, even after a loss
+            if self.object_touched is False:  # a release given while the link was down
+                self._spawn(self._send_command("release"))  # (letting go is always safe)
             control = (self.runtime.status().get("control") or {}) if self.runtime else {}
             self._spawn(
                 self._send_command(

@@ -114,3 +114,29 @@ def test_the_passivity_guard_is_on_by_default_and_switched_on_both_stations(loss
         )
     status, _ = lossy.master.request("PUT", "/api/control/guard", {"on": "maybe"})
     assert status == 422
+
+
+def test_a_release_given_while_the_link_is_down_reaches_the_slave_on_reconnection(
+    lossy: Pair,
+) -> None:
+    link_up(lossy)
+    lossy.master.call("POST", "/api/sim/touch", {"material": "aluminum", "object_temp_c": 25.0})
+    wait_until(lambda: slave_contact(lossy), what="the slave touching")
+    sessions = [link["sessions"] for link in lossy.links()]
+    lossy.relay.pull()
+    try:
+        wait_until(
+            lambda: lossy.master.health()["link"]["state"] != "up", what="the master sees the loss"
+        )
+        lossy.master.call("POST", "/api/sim/release")  # nobody to forward it to
+    finally:
+        lossy.relay.restore()
+    wait_until(  # a new session (the relay's old connections are dead: the master redials)
+        lambda: all(
+            link["state"] == "up" and link["sessions"] > n
+            for link, n in zip(lossy.links(), sessions, strict=True)
+        ),
+        what="the link up again",
+    )
+    wait_until(lambda: not slave_contact(lossy), what="the slave released after reconnection")
+    lossy.reset_both()  # the drives stay off until the experimenter's reset
