@@ -15,6 +15,12 @@ import pytest
 # 2-core machine's real-time budget (the kernel throttles RT tasks). Tests run at SCHED_OTHER
 # unless one asks for real-time explicitly; subprocess servers inherit it through os.environ.
 os.environ.setdefault("TELETHERM_REALTIME", "false")
+# One BLAS thread, as the commands that fit (identify-plant, autotune, simulate) and bench/ set:
+# OpenBLAS threads on the small matrices of the tuning fits and simulators only contend, and on
+# a loaded 2-core machine they spin: scipy's expm of a 6 x 6 took 17 ms instead of 0.08 ms
+# (load 15), the identification tests 390 s instead of 42 s. Set before anything imports numpy
+# (no pytest plugin does); subprocess servers and workers inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from tests.pg_support import db_url, pg_database_url, pg_server, terminal_summary
 
