@@ -45,8 +45,14 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg.lapack import dtrtrs as _dtrtrs
 from threadpoolctl import ThreadpoolController
 
+from server.identification.budget import Budget, unlimited
 from server.identification.errors import InvalidArgument
-from server.identification.profile import PROFILE_ABOVE, profile_log_e
+from server.identification.profile import (
+    PROFILE_ABOVE,
+    PROFILE_COARSE_EVALUATIONS,
+    PROFILE_STEP_EVALUATIONS,
+    profile_log_e,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -174,6 +180,10 @@ class EffusivityEstimate:
     #: chi^2 minimised over R and T0 there, less its minimum (see `profile_log_e`). None else.
     profile_log_e: FloatArray | None = None
     profile_dchi2: FloatArray | None = None
+    #: Forward-model evaluations this fit spent (`budget.Budget`'s unit), and whether its budget
+    #: stopped it before it converged (LM's best point so far, or a profile left coarser).
+    evaluations: int = 0
+    cut: bool = False
 
     @property
     def effusivity(self) -> float:
@@ -431,10 +441,21 @@ def _solve_batched(
 
 
 class FitProblem:
-    """Weighted output-error residuals with T0 profiled out; parameters (R, log w)."""
+    """Weighted output-error residuals with T0 profiled out; parameters (R, log w).
 
-    def __init__(self, data: ContactData, model: SensorModel, window: Window, noise: Noise):
+    Every model evaluation is counted in `budget` (default: unlimited); the callers ask it before
+    they start one (`Budget.allows`)."""
+
+    def __init__(
+        self,
+        data: ContactData,
+        model: SensorModel,
+        window: Window,
+        noise: Noise,
+        budget: Budget | None = None,
+    ):
         self.data, self.model = data, model
+        self.budget = budget if budget is not None else unlimited()
         tau = data.bin_tau_s
         self.fit = (tau >= window.skip_s) | ((tau <= 0) & (window.skip_s <= 0))
         if int(self.fit.sum()) < 4:
@@ -449,6 +470,7 @@ class FitProblem:
 
     def predict(self, r: FloatArray, logw: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(coefficient of T0, constant part) of the model at the fitted bins, P x bins."""
+        self.budget.spend(max(np.size(r), np.size(logw)))
         y_t, y_c = forward(self.data, r, np.exp(logw), self.model.layer_capacity_j_m2k)
         return y_t @ self.to_bins.T, y_c @ self.to_bins.T
 
@@ -490,9 +512,23 @@ _LO = np.array([math.log(1e-5), -math.log(1e6)])
 _HI = np.array([math.log(0.05), 0.0])
 
 
-def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -> FloatArray:
+#: What a fit spends after its search, evaluations: the residuals at the optimum, the Laplace
+#: Jacobian (the point and three steps) and the prediction (`_estimate`).
+CLOSING_EVALUATIONS = 6
+#: The least a fit spends: the coarse grid (48 pairs: one evaluation), LM's first point, closing.
+FIT_MIN_EVALUATIONS = 2 + CLOSING_EVALUATIONS
+
+
+def _levenberg_marquardt(
+    prob: FitProblem, x0: FloatArray, reserve: int = 0, max_iter: int = 40
+) -> tuple[FloatArray, bool]:
     """Minimise the profiled residuals over (log R, log w); the three evaluations a step needs
-    (the point and its two forward differences) go through one vectorised `profile` call."""
+    (the point and its two forward differences) go through one vectorised `profile` call.
+
+    Each evaluation starts only while `prob.budget` allows it with `reserve` evaluations left
+    over (the fit's closing); else the search stops at its best point so far. Returns (x, cut):
+    cut is True when the budget stopped it."""
+    budget = prob.budget
 
     def evaluate(points: FloatArray) -> FloatArray:
         return prob.profile(np.exp(points[:, 0]), points[:, 1])[1]
@@ -504,6 +540,8 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
     lam = 1e-2
     done = False
     for _ in range(max_iter):
+        if not budget.allows(1 + reserve):
+            return x, True
         pts = x + np.array([[step, 0.0], [0.0, step]])
         jac = ((evaluate(pts) - res) / step).T
         jtj = jac.T @ jac
@@ -522,6 +560,8 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
                 # (up to 8 failed ones at the minimum) and cannot change the answer.
                 done = True
                 break
+            if not budget.allows(1 + reserve):
+                return x, True
             res_t = evaluate(trial[None, :])[0]
             cost_t = float(res_t @ res_t)
             if cost_t < cost:
@@ -535,7 +575,7 @@ def _levenberg_marquardt(prob: FitProblem, x0: FloatArray, max_iter: int = 40) -
             lam *= 4.0
         if not improved or done:
             break
-    return x
+    return x, False
 
 
 def estimate(
@@ -549,6 +589,7 @@ def estimate(
     start: tuple[float, float] | None = None,
     history_end_s: float | None = None,
     with_profile: bool = False,
+    budget: Budget | None = None,
 ) -> EffusivityEstimate:
     """Posterior of w = 1/e, T0 and R from one contact (samples should start >= 0.1 s before it).
 
@@ -557,6 +598,12 @@ def estimate(
     guess (R, e), e.g. the previous estimate of the same contact, which skips the grid;
     `history_end_s` see `bin_contact`; `with_profile` adds the profile likelihood when the
     posterior is broad (PROFILE_ABOVE; ~50-150 ms more).
+
+    `budget` (`budget.Budget`) caps the fit's model evaluations and carries the caller's
+    deadline: the search stops when it says so, keeping what the closing (and, with
+    `with_profile`, the profile's coarse grid) needs; the estimate is then marked `cut`. The
+    closing is always made: start a fit only when `FIT_MIN_EVALUATIONS` (plus
+    `PROFILE_COARSE_EVALUATIONS` with a profile) remain.
     """
     with _BLAS.limit(limits=1, user_api="blas"):
         return _estimate(
@@ -570,6 +617,7 @@ def estimate(
             start,
             history_end_s,
             with_profile,
+            budget,
         )
 
 
@@ -584,12 +632,14 @@ def _estimate(
     start: tuple[float, float] | None,
     history_end_s: float | None,
     with_profile: bool = False,
+    budget: Budget | None = None,
 ) -> EffusivityEstimate:
     model = model or SensorModel()
     window = window or Window()
     noise = noise or Noise(0.02, 5.0)
     data = bin_contact(time_s, face_temp_c, flux_w, contact_time_s, window, model, history_end_s)
-    prob = FitProblem(data, model, window, noise)
+    prob = FitProblem(data, model, window, noise, budget)
+    spent0 = prob.budget.evaluations
     if start is None:
         rr, ee = np.meshgrid(_GRID_R, _GRID_E)
         _, res = prob.profile(rr.ravel(), -np.log(ee.ravel()))
@@ -597,7 +647,8 @@ def _estimate(
         x0 = np.array([math.log(rr.ravel()[best]), -math.log(ee.ravel()[best])])
     else:
         x0 = np.array([math.log(max(start[0], 1e-5)), -math.log(start[1])])
-    x = _levenberg_marquardt(prob, x0)
+    reserve = CLOSING_EVALUATIONS + (PROFILE_COARSE_EVALUATIONS if with_profile else 0)
+    x, cut = _levenberg_marquardt(prob, x0, reserve)
     r_hat, logw = math.exp(x[0]), float(x[1])
     t0, res = prob.profile(np.array([r_hat]), np.array([logw]))
     n_fit = int(prob.fit.sum())
@@ -626,8 +677,17 @@ def _estimate(
     pred = y_t[0] * t0[0] + y_c[0]
     grid = dchi2 = None
     if with_profile and not sd(1) <= PROFILE_ABOVE:
-        grid, dchi2 = profile_log_e(prob.profile, r_hat, (float(_LO[0]), float(_HI[0])))
-        dchi2 = dchi2 / inflate  # the same allowance for a fit worse than the noise
+        if prob.budget.allows(PROFILE_COARSE_EVALUATIONS):
+            grid, dchi2, complete = profile_log_e(
+                prob.profile,
+                r_hat,
+                (float(_LO[0]), float(_HI[0])),
+                lambda: prob.budget.allows(PROFILE_STEP_EVALUATIONS),
+            )
+            dchi2 = dchi2 / inflate  # the same allowance for a fit worse than the noise
+            cut = cut or not complete
+        else:
+            cut = True
     return EffusivityEstimate(
         w_mean=w_mean,
         w_sd=w_mean * min(math.hypot(sd(1), model.rel_floor), 50.0),
@@ -640,4 +700,6 @@ def _estimate(
         after_s=float(data.bin_tau_s[-1]),
         profile_log_e=grid,
         profile_dchi2=dchi2,
+        evaluations=prob.budget.evaluations - spent0,
+        cut=cut,
     )

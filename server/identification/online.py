@@ -32,7 +32,12 @@ extrapolated from them).
 
 Bounded cost. `feed_batch` makes at most one intermediate check per batch (a worker catching up
 on a backlog feeds one long batch and skips the checks it overtakes), and `decide_now` decides at
-once with the samples fed so far (the caller's clock says the answer is due).
+once with the samples fed so far (the caller's clock says the answer is due). Each check runs under
+a `budget.Budget`: at most `DecisionRule.max_evaluations` forward-model evaluations whatever the
+posterior, and, through `expired` (the caller's clock, injected), no new work once the answer is
+due: the check then decides with what it has computed (the fits made so far, or the previous
+check's estimate) and the event says so (`decided_at_deadline`, `budget`). The clock only cuts a
+check that has something to answer with, so a contact is never left with nothing.
 
 Time is a parameter (the samples' own `t_s`); nothing here sleeps or reads a clock. Imports:
 numpy and the identification package only.
@@ -43,15 +48,18 @@ from __future__ import annotations
 import bisect
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
+from server.identification.budget import CUT_DEADLINE, Budget
 from server.identification.classifier import UNKNOWN, Classification, Classifier
 from server.identification.estimator import (
+    FIT_MIN_EVALUATIONS,
     PROFILE_ABOVE,
+    PROFILE_COARSE_EVALUATIONS,
     EffusivityEstimate,
     IdentificationError,
     Noise,
@@ -70,7 +78,13 @@ MAX_DECLARATIONS = 64
 
 @dataclass(frozen=True, slots=True)
 class DecisionRule:
-    """When the online identifier commits to an answer (times in s after contact)."""
+    """When the online identifier commits to an answer (times in s after contact).
+
+    `max_evaluations`: forward-model evaluations one check may spend (`budget.Budget`; ~0.3 ms
+    each). On the simulator's contacts (bench/identification_eval.py, 100-1000 Hz) the first
+    check, which also times the touch, spends up to ~1,250 at 100 Hz (21 candidate instants),
+    the later ones up to ~370: 1,600 never cuts them, and bounds a check at ~0.5 s of CPU
+    where an unbounded one could run for seconds (40 LM iterations of 9 evaluations per fit)."""
 
     min_after_s: float = 0.4
     deadline_s: float = 0.95
@@ -78,10 +92,16 @@ class DecisionRule:
     group_probability: float = 0.97
     candidate_probability: float = 0.85
     max_candidates: int = 6
+    max_evaluations: int = 1600
 
     def __post_init__(self) -> None:
         if not (0 < self.min_after_s <= self.deadline_s and self.check_every_s > 0):
             raise ValueError(f"bad decision rule {self!r}")
+        if self.max_evaluations < FIT_MIN_EVALUATIONS + PROFILE_COARSE_EVALUATIONS:
+            raise ValueError(
+                "max_evaluations must leave room for one fit and a coarse profile "
+                f"({FIT_MIN_EVALUATIONS + PROFILE_COARSE_EVALUATIONS}), got {self.max_evaluations}"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,12 +125,17 @@ def make_event(
     max_candidates: int = 6,
     object_temp: ObjectTemperature | None = None,
     face_temp_c: float | None = None,
+    budget: Budget | None = None,
+    decided_at_deadline: bool = False,
 ) -> dict[str, Any]:
     """The telemetry event for one decided contact (JSON-safe: no inf or NaN).
 
     `face_temp_c`: the finger's face temperature just before the touch; with the object's
     estimated temperature it gives `contrast_k`, the temperature difference that drove the
-    transient (under ~5 K little heat flows and little can be told: docs/identification.md)."""
+    transient (under ~5 K little heat flows and little can be told: docs/identification.md).
+    `budget`: the deciding check's (its evaluations, their cap, and what cut it short: null,
+    "evaluations" or "deadline"); `decided_at_deadline`: the caller's deadline made the answer
+    (a check cut short, or `decide_now`)."""
 
     def finite(x: float, digits: int) -> float | None:
         return round(x, digits) if math.isfinite(x) else None
@@ -134,6 +159,12 @@ def make_event(
         # The prior of T0 this contact used: the declared temperature, or null (none declared).
         "object_temp_declared_c": None if object_temp is None else object_temp.temp_c,
         "object_temp_declared_sd_c": None if object_temp is None else object_temp.sd_c,
+        "decided_at_deadline": bool(decided_at_deadline),
+        "budget": {
+            "evaluations": 0 if budget is None else budget.evaluations,
+            "max_evaluations": None if budget is None else budget.limit,
+            "cut": None if budget is None else budget.cut,
+        },
     }
     if est is not None:
         lo, hi = est.effusivity_interval
@@ -159,12 +190,17 @@ class OnlineIdentifier:
         window: Window | None = None,
         rule: DecisionRule | None = None,
         precontact_s: float = 1.0,
+        expired: Callable[[], bool] | None = None,
     ) -> None:
+        """`expired`: the caller's clock, True once the answer of the contact being decided is
+        due (e.g. `TelemetryIdentifier`'s wall-clock deadline); None: no deadline."""
         self.model = model or SensorModel()
         self.classifier = classifier or Classifier()
         self.window = window or Window()
         self.rule = rule or DecisionRule()
         self.precontact_s = precontact_s
+        self.expired = expired
+        self._budget = Budget(self.rule.max_evaluations)  # the current (or last) check's
         self._pre: deque[tuple[float, float, float]] = deque()
         self._post_t: list[float] = []
         self._post_temp: list[float] = []
@@ -254,14 +290,16 @@ class OnlineIdentifier:
             return None
         self._hurry = True
         if self._last_est is not None:
-            return self._conclude(self._last_est, final=True)
+            self._budget = Budget(self.rule.max_evaluations)
+            self._budget.cut = CUT_DEADLINE
+            return self._conclude(self._last_est, final=True, at_deadline=True)
         if not self._post_t:
             return None
         after = self._post_t[-1] - self._contact_t
         if after + 1e-9 < self.rule.min_after_s:
             self._next_check = self.rule.min_after_s
             return None
-        return self._check(after, final=True)
+        return self._check(after, final=True, at_deadline=True)
 
     @property
     def contact_first_t_s(self) -> float | None:
@@ -322,7 +360,7 @@ class OnlineIdentifier:
         self._next_check = min(after + self.rule.check_every_s, self.rule.deadline_s)
         if not final and self._contact_t + self._next_check <= batch_end_t_s + 1e-9:
             return None  # the next check falls inside this batch: this one is overtaken
-        return self._check(after, final=final)
+        return self._check(after, final=final, at_deadline=self._hurry)
 
     def feed_batch(
         self,
@@ -391,21 +429,36 @@ class OnlineIdentifier:
         return event
 
     def _estimate(self, after_s: float, final: bool) -> EffusivityEstimate | None:
+        """This check's estimate, within `self._budget` (see the module's "Bounded cost")."""
         assert self._contact_t is not None
+        budget = self._budget
         pre_t, pre_temp, pre_flux = self._pre_arrays
         t = np.concatenate((pre_t, self._post_t))
         temp = np.concatenate((pre_temp, self._post_temp))
         flux = np.concatenate((pre_flux, self._post_flux))
+        fallback: EffusivityEstimate | None = None  # the touch timing's best fit
         if not self._tc_fixed:
-            self._contact_t = self._choose_contact_instant(t, temp, flux, after_s)
+            self._contact_t, fallback = self._choose_contact_instant(t, temp, flux, after_s)
             self._tc_fixed = True
         last = self._last_est
         start = None if last is None else (last.r_series_m2k_w, last.effusivity)
-        if self._contact_range[0] == self._contact_range[1]:
-            est = self._fit(t, temp, flux, self._contact_t, after_s, start)
+        est: EffusivityEstimate | None = None
+        if budget.cut is not None:
+            pass  # the timing search was cut short: its best fit is the answer
+        elif self._contact_range[0] == self._contact_range[1]:
+            if budget.allows(FIT_MIN_EVALUATIONS):
+                est = self._fit(t, temp, flux, self._contact_t, after_s, start)
         else:
             est = self._marginal_over_timing(t, temp, flux, after_s, start)
-        if final and est is not None and not est.relative_uncertainty <= PROFILE_ABOVE:
+        est = est or fallback
+        if est is None and budget.deadline_cut:
+            est = last  # nothing new in time: the previous check's estimate
+        if (
+            final
+            and est is not None
+            and not est.relative_uncertainty <= PROFILE_ABOVE
+            and budget.allows(FIT_MIN_EVALUATIONS + PROFILE_COARSE_EVALUATIONS)
+        ):
             # Broad: the classifier needs the profile likelihood, not the Gaussian (estimator).
             # Only for the answer: a broad posterior never decides early anyway.
             wide = self._fit(
@@ -437,18 +490,32 @@ class OnlineIdentifier:
         The touch instant is known only to within the switch's interval, and the fit trades it
         against (T0, R, e): 1 ms can move e by tens of per cent at 100-250 Hz. So e's posterior is
         the mixture over instants (weights exp(-chi^2/2) on the same samples), not one fit's.
+        The instants are fitted from the best one outwards (each side continues from its
+        neighbour), so a check its budget cuts short mixes the instants nearest the best; fits
+        its budget stopped before they converged count only when no other fit is there.
         """
         assert self._contact_t is not None
         lo = self._contact_range[0]
+        budget = self._budget
         fits: list[tuple[float, EffusivityEstimate]] = []
-        for off in (-1e-3, -5e-4, 0.0, 5e-4, 1e-3):
-            tc = self._contact_t + off
-            est = self._fit(t, temp, flux, tc, after_s, start, skip_s=0.0, history_end=lo)
-            if est is not None:
-                fits.append((tc, est))
-                start = (est.r_series_m2k_w, est.effusivity)
+        centre_start = start
+        for side in ((0.0, -5e-4, -1e-3), (5e-4, 1e-3)):
+            start = centre_start
+            for off in side:
+                if not budget.allows(FIT_MIN_EVALUATIONS):
+                    break
+                tc = self._contact_t + off
+                est = self._fit(t, temp, flux, tc, after_s, start, skip_s=0.0, history_end=lo)
+                if est is not None:
+                    fits.append((tc, est))
+                    start = (est.r_series_m2k_w, est.effusivity)
+                    budget.clock_armed = True  # there is an answer now
+                    if off == 0.0:
+                        centre_start = start
         if not fits:
             return None
+        whole = [f for f in fits if not f[1].cut]
+        fits = whole or fits
         chi = np.array([e.chi2_per_dof * max(e.n_points - 3, 1) for _, e in fits])
         wts = np.exp(-0.5 * (chi - chi.min()))
         wts /= wts.sum()
@@ -466,31 +533,59 @@ class OnlineIdentifier:
 
     def _choose_contact_instant(
         self, t: np.ndarray, temp: np.ndarray, flux: np.ndarray, after_s: float
-    ) -> float:
+    ) -> tuple[float, EffusivityEstimate | None]:
         """The touch instant within the switch's interval that best explains the whole transient,
-        its first samples included (they carry the timing: a few ms off biases e by 2x)."""
+        its first samples included (they carry the timing: a few ms off biases e by 2x).
+
+        Returns (instant, the fit at the best candidate or None); when the check's budget stops
+        the search (`budget.cut`), the best instant so far (the check answers with its fit)."""
         lo, hi = self._contact_range
+        budget = self._budget
         n = int(np.clip(round((hi - lo) / 5e-4) + 1, 3, 21))
         candidates = np.linspace(lo, hi, n)
-        costs = []
+        costs = np.full(n, math.inf)
+        ests: list[EffusivityEstimate | None] = [None] * n
         # Continuation: each candidate starts from its neighbour's solution, so the cost curve
         # is that of one optimum followed along tc, not of whichever local optimum a grid finds.
-        start: tuple[float, float] | None = None
-        for tc in candidates:
-            est = self._fit(t, temp, flux, float(tc), after_s, start, skip_s=0.0, history_end=lo)
-            costs.append(est.chi2_per_dof if est is not None else math.inf)
-            if (est is not None and start is None) or est is not None:
-                start = (est.r_series_m2k_w, est.effusivity)
+        # From the middle outwards, alternating sides: cut short (by the evaluation cap: the
+        # clock does not cut this search, whose partial answers are poor: a candidate instant a
+        # few ms off biases e by 2x), the candidates tried are the ones nearest the middle.
+        mid = n // 2
+        order = [mid]
+        for d in range(1, n):
+            order += [i for i in (mid - d, mid + d) if 0 <= i < n]
+        starts: dict[int, tuple[float, float] | None] = {-1: None, 1: None}
+        tried = 0
+        for i in order:
+            if not budget.allows(FIT_MIN_EVALUATIONS):
+                break
+            side = -1 if i < mid else 1
+            start = starts[side]
+            tc = float(candidates[i])
+            est = self._fit(t, temp, flux, tc, after_s, start, skip_s=0.0, history_end=lo)
+            tried += 1
+            costs[i] = est.chi2_per_dof if est is not None else math.inf
+            ests[i] = est
+            if est is not None:
+                solution = (est.r_series_m2k_w, est.effusivity)
+                starts[side] = solution
+                if i == mid:
+                    starts[-side] = solution
+        if not tried:
+            return 0.5 * (lo + hi), None
         k = int(np.argmin(costs))
         if not math.isfinite(costs[k]):
-            return 0.5 * (lo + hi)
+            return 0.5 * (lo + hi), None
+        best = ests[k]
+        if tried < n:  # cut short: the best so far
+            return float(candidates[k]), best
         if 0 < k < n - 1:  # parabola through the best and its neighbours
             c0, c1, c2 = costs[k - 1], costs[k], costs[k + 1]
             curv = c0 - 2 * c1 + c2
             if curv > 0:
                 step = candidates[1] - candidates[0]
-                return float(candidates[k] + 0.5 * step * (c0 - c2) / curv)
-        return float(candidates[k])
+                return float(candidates[k] + 0.5 * step * (c0 - c2) / curv), best
+        return float(candidates[k]), best
 
     def _fit(
         self,
@@ -524,15 +619,26 @@ class OnlineIdentifier:
                 start,
                 history_end,
                 profile,
+                self._budget,
             )
         except IdentificationError:
             return None
 
-    def _check(self, after_s: float, final: bool) -> dict[str, Any] | None:
+    def _check(
+        self, after_s: float, final: bool, at_deadline: bool = False
+    ) -> dict[str, Any] | None:
+        """One check under a fresh budget; the clock may cut it once there is an answer to give
+        (a previous check's estimate), and a check it cut decides."""
         assert self._contact_t is not None
-        return self._conclude(self._estimate(after_s, final), final)
+        self._budget = Budget(self.rule.max_evaluations, self.expired)
+        self._budget.clock_armed = self._last_est is not None
+        est = self._estimate(after_s, final)
+        cut_by_clock = self._budget.deadline_cut
+        return self._conclude(est, final or cut_by_clock, at_deadline or cut_by_clock)
 
-    def _conclude(self, est: EffusivityEstimate | None, final: bool) -> dict[str, Any] | None:
+    def _conclude(
+        self, est: EffusivityEstimate | None, final: bool, at_deadline: bool = False
+    ) -> dict[str, Any] | None:
         """Classify `est` and return the event if it decides (always when `final`)."""
         assert self._contact_t is not None
         if est is None:
@@ -563,4 +669,6 @@ class OnlineIdentifier:
             self.rule.max_candidates,
             self._contact_declared,
             float(pre_temp[-1]) if pre_temp.size else None,
+            self._budget,
+            at_deadline,
         )

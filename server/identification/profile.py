@@ -2,7 +2,10 @@
 
 At each e on a grid, chi^2 of the contact model (estimator.py, eq. 2) minimised over R and T0:
 exp(-dchi2/2) is the likelihood of that e with the nuisances at their best. The classifier
-integrates it instead of the Laplace Gaussian when sd(log e) > PROFILE_ABOVE. Imports numpy only.
+integrates it instead of the Laplace Gaussian when sd(log e) > PROFILE_ABOVE. Coarse to fine: a
+grid of R at each e, then parabolic steps that only lower each chi^2, so stopping after any step
+(`proceed`, the check's budget) leaves a valid, coarser profile (an upper bound of the refined one).
+Imports numpy and budget.py.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
+
+from server.identification.budget import PAIRS_PER_EVALUATION
 
 FloatArray = NDArray[np.float64]
 
@@ -29,13 +34,27 @@ PROFILE_ABOVE = 0.25
 #: than any posterior that needs a profile).
 _PROFILE_LOG_E = np.arange(math.log(10.0), math.log(2e5) + 1e-9, 0.15)
 
+#: R values of the coarse grid, and the refinement steps after it.
+_COARSE_R = 9
+_STEPS = 5
+#: Model evaluations (`budget.Budget`'s unit: a call over the grid's 67 e counts 2) of the
+#: coarse stage (the R grid and the fit's R), and of one refinement step (below, at and above).
+_PER_CALL = -(-_PROFILE_LOG_E.size // PAIRS_PER_EVALUATION)
+PROFILE_COARSE_EVALUATIONS = (_COARSE_R + 1) * _PER_CALL
+PROFILE_STEP_EVALUATIONS = 3 * _PER_CALL
+
 
 def profile_log_e(
-    residuals: Residuals, r_start_m2k_w: float, log_r_bounds: tuple[float, float]
-) -> tuple[FloatArray, FloatArray]:
-    """(log e grid, chi^2 less its minimum) with R and T0 minimised at each e (T0 in closed
-    form inside `residuals`, R by a coarse grid then five vectorised parabolic steps in log R,
-    within `log_r_bounds`). `residuals` is `estimator.FitProblem.profile`."""
+    residuals: Residuals,
+    r_start_m2k_w: float,
+    log_r_bounds: tuple[float, float],
+    proceed: Callable[[], bool] | None = None,
+) -> tuple[FloatArray, FloatArray, bool]:
+    """(log e grid, chi^2 less its minimum, complete) with R and T0 minimised at each e (T0 in
+    closed form inside `residuals`, R by a coarse grid then five vectorised parabolic steps in
+    log R, within `log_r_bounds`). `residuals` is `estimator.FitProblem.profile`. Before each
+    step `proceed()` is asked (None: always); when it says no, the profile so far is returned
+    with complete False."""
     lo, hi = log_r_bounds
     logw = -_PROFILE_LOG_E
     n = logw.size
@@ -44,7 +63,7 @@ def profile_log_e(
         _, res = residuals(np.exp(log_r), logw)
         return np.asarray(np.sum(res**2, axis=1))
 
-    grid = np.linspace(lo, hi, 9)
+    grid = np.linspace(lo, hi, _COARSE_R)
     costs = np.stack([cost(np.full(n, g)) for g in grid])
     k = np.argmin(costs, axis=0)
     x, best = grid[k], costs[k, np.arange(n)]
@@ -53,7 +72,11 @@ def profile_log_e(
     c0 = cost(x0)
     x, best = np.where(c0 < best, x0, x), np.minimum(c0, best)
     step = 0.5 * (grid[1] - grid[0])
-    for _ in range(5):
+    complete = True
+    for _ in range(_STEPS):
+        if proceed is not None and not proceed():
+            complete = False
+            break
         lo_x, hi_x = np.maximum(x - step, lo), np.minimum(x + step, hi)
         c_lo, c_hi = cost(lo_x), cost(hi_x)
         curv = c_lo - 2.0 * best + c_hi
@@ -64,4 +87,4 @@ def profile_log_e(
             better = cand_c < best
             x, best = np.where(better, cand_x, x), np.where(better, cand_c, best)
         step *= 0.5
-    return _PROFILE_LOG_E.copy(), best - float(best.min())
+    return _PROFILE_LOG_E.copy(), best - float(best.min()), complete

@@ -18,7 +18,10 @@ The deadline. The answer is due `deadline_wall_s` (1.2 s) after the touch reache
 the server's clock, whatever the load: the worker takes all queued batches at once (one feed, at
 most one intermediate check: `OnlineIdentifier.feed_batch`), and when the deadline (less
 `DECIDE_MARGIN_S`) has come it decides with what it has (`decide_now`: the latest check's
-estimate, or one fit on the samples fed), waking for it even when no batch comes. `status()`
+estimate, or one fit on the samples fed), waking for it even when no batch comes. A check
+running when the deadline comes is cut short (the identifier's `expired` is this clock: its
+budget stops the fit and the check decides with what it has computed), so a fit slowed by a
+loaded machine cannot hold the answer past the deadline either. `status()`
 reports the backlog, the holes, the abandoned contacts, the decision latency (touch reaching the
 server -> event handed to `publish`) and the CPU per contact: `/api/health` shows them under
 `identification`.
@@ -83,8 +86,9 @@ HOLE_S = 0.05
 #: its last fit takes ~0.05-0.2 s: on a machine that keeps up the answer comes at ~1-1.15 s from
 #: its own deadline; the wall-clock one only acts when the worker is late beyond that.
 DEADLINE_WALL_S = 1.2
-#: What a forced decision costs at most, s (a classification of the latest estimate, or, without
-#: one, a fit: the margin is kept small, a fit is late anyway).
+#: What a forced decision costs at most, s: after the deadline stops a check it still ends the
+#: model evaluation under way (<= 2 ms of CPU, a profile's coarse grid ~20 ms), the fit's closing
+#: (6 evaluations) and a classification; on a loaded core that is a few times more in wall time.
 DECIDE_MARGIN_S = 0.05
 #: How many recent contacts the latency and CPU figures of `status()` are taken over.
 STATS_CONTACTS = 100
@@ -286,6 +290,7 @@ class TelemetryIdentifier:
         self._tick_idx = list(columns).index(TICK_COLUMN) if TICK_COLUMN in columns else None
         self._publish = publish
         self.identifier = identifier or OnlineIdentifier()
+        self.identifier.expired = self._deadline_passed
         self._queue: queue.Queue[_Batch | None] = queue.Queue(maxsize=max_batches)
         self._thread = threading.Thread(target=self._run, name="identification", daemon=True)
         self._gap = False  # a batch was dropped: the next one queued starts after a hole
@@ -431,9 +436,10 @@ class TelemetryIdentifier:
         `dropped_batches`: batches the full queue refused; `holes`: gaps in the samples (drops
         and tick jumps); `contacts_abandoned`: contacts given no answer (their touch, or the
         0.1 s before it, fell in a hole); `decided_at_deadline`: answers forced by the wall-clock
-        deadline; `latency_s`: touch reaching the server -> event handed out, over the last
-        contacts (median, p95, max); `cpu_s_per_contact`: the worker's CPU per contact (median,
-        max); `errors`: batches or events that raised (logged)."""
+        deadline (a check cut short by it, or none running: the event says so too);
+        `latency_s`: touch reaching the server -> event handed out, over the last contacts
+        (median, p95, max); `cpu_s_per_contact`: the worker's CPU per contact (median, max);
+        `errors`: batches or events that raised (logged)."""
         with self._queue.mutex:
             oldest = self._queue.queue[0] if self._queue.queue else None
             backlog = len(self._queue.queue)
@@ -471,6 +477,17 @@ class TelemetryIdentifier:
         arrivals = self._arrivals
         k = bisect.bisect_left(arrivals, (t_s, -math.inf))
         return arrivals[k][1] if k < len(arrivals) else None
+
+    def _deadline_passed(self) -> bool:
+        """True once the answer of the contact being decided is due (the identifier's clock:
+        its checks stop their work then and decide with what they have)."""
+        first = self.identifier.contact_first_t_s
+        if first is None:
+            return False
+        arrived = self._arrival_of(first)
+        if arrived is None:
+            return False
+        return time.monotonic() >= arrived + self.deadline_wall_s - DECIDE_MARGIN_S
 
     def _due_in(self) -> float | None:
         """Seconds until the answer of the contact being decided must be forced (None: none)."""
@@ -555,13 +572,13 @@ class TelemetryIdentifier:
         if due is None or due > 0:
             return []
         event = self.identifier.decide_now()
-        if event is None:
-            return []
-        self.decided_at_deadline += 1
-        return [event]
+        return [] if event is None else [event]
 
     def _note_decision(self, event: dict[str, Any]) -> None:
-        """The event's latency (its touch reaching the server -> now) and its contact's CPU."""
+        """The event's latency (its touch reaching the server -> now), its contact's CPU, and
+        whether the deadline made it."""
+        if event.get("decided_at_deadline"):
+            self.decided_at_deadline += 1
         arrived = self._arrival_of(float(event.get("contact_t_s", math.nan)))
         if arrived is not None:
             self._latencies.append(time.monotonic() - arrived)
@@ -577,7 +594,7 @@ class TelemetryIdentifier:
 
     def _renew(self, model: SensorModel) -> None:
         old = self.identifier
-        new = OnlineIdentifier(model, old.classifier, old.window, old.rule)
+        new = OnlineIdentifier(model, old.classifier, old.window, old.rule, expired=old.expired)
         for stamp, declared in old.declarations:  # the declarations ahead carry over
             new.set_object_temperature(declared, stamp)
         self._abandoned_before += old.contacts_abandoned
