@@ -376,8 +376,10 @@ def forward(
     r = np.atleast_1d(np.asarray(r_m2k_w, dtype=float))
     ww = np.atleast_1d(np.asarray(w, dtype=float))
     p = max(r.size, ww.size)
-    r = np.ascontiguousarray(np.broadcast_to(r, (p,)))
-    ww = np.ascontiguousarray(np.broadcast_to(ww, (p,)))
+    if r.size != p:  # (broadcast_to is a tenth of a one-pair evaluation's cost: only if needed)
+        r = np.full(p, r[0])
+    if ww.size != p:
+        ww = np.full(p, ww[0])
     m, a = data.flux_w_m2, data.duhamel
     n = m.size
     c = layer_capacity_j_m2k
@@ -492,10 +494,13 @@ class FitProblem:
 
     def _stack(self, resid: FloatArray, t0: FloatArray, r: FloatArray) -> FloatArray:
         mdl = self.model
-        prior_t = (t0 - mdl.temp_prior_c) / mdl.temp_prior_sd_c
         mu, sd = mdl.r_log_prior
-        prior_r = (np.log(np.maximum(np.broadcast_to(r, t0.shape), 1e-12)) - mu) / sd
-        return np.column_stack((resid, prior_t, prior_r))
+        p, nb = resid.shape
+        out = np.empty((p, nb + 2))
+        out[:, :nb] = resid
+        out[:, nb] = (t0 - mdl.temp_prior_c) / mdl.temp_prior_sd_c
+        out[:, nb + 1] = (np.log(np.maximum(r, 1e-12)) - mu) / sd
+        return out
 
 
 #: BLAS thread control: the fit's matrices are ~100 x 100, where OpenBLAS's threads only contend
