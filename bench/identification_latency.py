@@ -6,7 +6,8 @@ the server's `TelemetryIdentifier` (its worker thread, its bounded queue, its wa
 by a feeder thread that offers loop-sized batches at the samples' own pace, as the runtime's event
 loop does. Measured per contact: wall time from offering the batch that holds the first contact
 sample to the event reaching `publish` (the product's figure; the worker's own `status()` reports
-the same), the worker's CPU for the contact, and whether the answer was right.
+the same), the worker's CPU for the contact, and whether the answer was right; how many answers
+the deadline made (a check cut short, `decided_at_deadline`) and how many still came after it.
 
 The load is whatever the machine carries (the load average is printed with the figures); the
 bench itself adds one feeder thread. Runs against any checkout's code:
@@ -39,7 +40,7 @@ from identification_eval import Case, run_contact
 
 from drivers.sim.materials import MATERIALS
 from server.identification.online import OnlineIdentifier
-from server.identification.subscriber import TelemetryIdentifier
+from server.identification.subscriber import DEADLINE_WALL_S, TelemetryIdentifier
 
 COLUMNS = ("t_s", "T_robot_c", "phi_slave_w", "contact", "tick")
 OBJECTS = [m for m in MATERIALS.values() if m.group != "tissue"]
@@ -161,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
         q = lat[got]
         print(
             f"touch -> event: median {np.median(q):.2f} s, p95 {np.quantile(q, 0.95):.2f} s, "
-            f"max {q.max():.2f} s; no event {int((~got).sum())}"
+            f"max {q.max():.2f} s; no event {int((~got).sum())}; "
+            f"over the {DEADLINE_WALL_S:g} s deadline {int((q > DEADLINE_WALL_S).sum())}"
         )
     print(f"group right {sum(ok)}/{len(ok)}; process CPU per contact {cpu / len(results):.3f} s")
     if status:

@@ -50,7 +50,6 @@ from server.identification.errors import InvalidArgument
 from server.identification.profile import (
     PROFILE_ABOVE,
     PROFILE_COARSE_EVALUATIONS,
-    PROFILE_STEP_EVALUATIONS,
     profile_log_e,
 )
 
@@ -682,13 +681,18 @@ def _estimate(
     pred = y_t[0] * t0[0] + y_c[0]
     grid = dchi2 = None
     if with_profile and not sd(1) <= PROFILE_ABOVE:
+        # The count is reserved up front (the coarse stage cannot stop half-way for it); the
+        # clock is asked before each of its evaluations too, so a deadline costs at most one.
+        profile = None
         if prob.budget.allows(PROFILE_COARSE_EVALUATIONS):
-            grid, dchi2, complete = profile_log_e(
+            profile = profile_log_e(
                 prob.profile,
                 r_hat,
                 (float(_LO[0]), float(_HI[0])),
-                lambda: prob.budget.allows(PROFILE_STEP_EVALUATIONS),
+                prob.budget.allows,
             )
+        if profile is not None:
+            grid, dchi2, complete = profile
             dchi2 = dchi2 / inflate  # the same allowance for a fit worse than the noise
             cut = cut or not complete
         else:

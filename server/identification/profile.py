@@ -48,13 +48,16 @@ def profile_log_e(
     residuals: Residuals,
     r_start_m2k_w: float,
     log_r_bounds: tuple[float, float],
-    proceed: Callable[[], bool] | None = None,
-) -> tuple[FloatArray, FloatArray, bool]:
+    proceed: Callable[[int], bool] | None = None,
+) -> tuple[FloatArray, FloatArray, bool] | None:
     """(log e grid, chi^2 less its minimum, complete) with R and T0 minimised at each e (T0 in
     closed form inside `residuals`, R by a coarse grid then five vectorised parabolic steps in
-    log R, within `log_r_bounds`). `residuals` is `estimator.FitProblem.profile`. Before each
-    step `proceed()` is asked (None: always); when it says no, the profile so far is returned
-    with complete False."""
+    log R, within `log_r_bounds`). `residuals` is `estimator.FitProblem.profile`.
+
+    `proceed(n)` (None: always yes) is asked before each model evaluation of the coarse stage
+    and before each refinement step, n the evaluations it is about to spend: a no during the
+    coarse stage returns None (a few R values are no profile), during the refinement the
+    profile so far, with complete False."""
     lo, hi = log_r_bounds
     logw = -_PROFILE_LOG_E
     n = logw.size
@@ -64,17 +67,24 @@ def profile_log_e(
         return np.asarray(np.sum(res**2, axis=1))
 
     grid = np.linspace(lo, hi, _COARSE_R)
-    costs = np.stack([cost(np.full(n, g)) for g in grid])
+    rows = []
+    for g in grid:
+        if proceed is not None and not proceed(_PER_CALL):
+            return None
+        rows.append(cost(np.full(n, g)))
+    costs = np.stack(rows)
     k = np.argmin(costs, axis=0)
     x, best = grid[k], costs[k, np.arange(n)]
     # Where the coarse grid's best is next to the fit's R, start there instead.
     x0 = np.full(n, math.log(max(r_start_m2k_w, 1e-5)))
+    if proceed is not None and not proceed(_PER_CALL):
+        return None
     c0 = cost(x0)
     x, best = np.where(c0 < best, x0, x), np.minimum(c0, best)
     step = 0.5 * (grid[1] - grid[0])
     complete = True
     for _ in range(_STEPS):
-        if proceed is not None and not proceed():
+        if proceed is not None and not proceed(PROFILE_STEP_EVALUATIONS):
             complete = False
             break
         lo_x, hi_x = np.maximum(x - step, lo), np.minimum(x + step, hi)

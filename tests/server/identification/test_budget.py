@@ -19,6 +19,7 @@ from server.identification import estimator
 from server.identification.budget import PAIRS_PER_EVALUATION, Budget
 from server.identification.estimator import FIT_MIN_EVALUATIONS, Noise, SensorModel, estimate
 from server.identification.online import DecisionRule, OnlineIdentifier
+from server.identification.profile import PROFILE_COARSE_EVALUATIONS, profile_log_e
 from server.identification.subscriber import TelemetryIdentifier
 from tests.server.identification.synth import Contact, analytic_contact
 from tests.server.identification.test_subscriber_load import (
@@ -196,3 +197,32 @@ def test_the_workers_deadline_cuts_a_check_and_is_counted() -> None:
     assert ev["decided_at_deadline"] is True and ev["budget"]["cut"] == "deadline"
     assert ev["group"] == "polymer"
     assert ident.status()["decided_at_deadline"] == 1
+
+
+def test_the_profile_is_coarse_to_fine_and_stops_when_told() -> None:
+    """Stopped in its coarse stage there is no profile (a few R values are none); stopped
+    before its refinement, the coarse profile, flagged incomplete."""
+    c = contacts()["copper"]
+    window = estimator.Window()
+    data = estimator.bin_contact(c.time_s, c.face_temp_c, c.flux_w, 0.0, window, BARE)
+    prob = estimator.FitProblem(data, BARE, window, Noise(0.02, 9.0))
+    bounds = (math.log(1e-5), math.log(0.05))
+    asked: list[int] = []
+
+    def yes_for(n_yes: int) -> Callable[[int], bool]:
+        asked.clear()
+
+        def proceed(n: int) -> bool:
+            asked.append(n)
+            return len(asked) <= n_yes
+
+        return proceed
+
+    full = profile_log_e(prob.profile, 2e-3, bounds)
+    assert full is not None and full[2] is True
+    assert profile_log_e(prob.profile, 2e-3, bounds, yes_for(3)) is None
+    coarse = profile_log_e(prob.profile, 2e-3, bounds, yes_for(10))  # the 10 coarse calls
+    assert coarse is not None and coarse[2] is False
+    assert len(asked) == 11  # asked once more, before the first refinement step
+    assert sum(asked[:10]) == PROFILE_COARSE_EVALUATIONS
+    assert coarse[1].shape == full[1].shape and not np.allclose(coarse[1], full[1])
