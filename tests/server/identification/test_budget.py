@@ -22,12 +22,8 @@ from server.identification.online import DecisionRule, OnlineIdentifier
 from server.identification.profile import PROFILE_COARSE_EVALUATIONS, profile_log_e
 from server.identification.subscriber import TelemetryIdentifier
 from tests.server.identification.synth import Contact, analytic_contact
-from tests.server.identification.test_subscriber_load import (
-    LOOP_COLUMNS,
-    batches,
-    contact_rows,
-    wait_for,
-)
+from tests.server.identification.test_subscriber_load import LOOP_COLUMNS, batches, contact_rows
+from tests.support.wait import wait_until
 
 BARE = SensorModel(layer_capacity_j_m2k=0.0)
 
@@ -190,7 +186,9 @@ def test_the_workers_deadline_cuts_a_check_and_is_counted() -> None:
     try:
         for b in batches(contact_rows()):
             ident.offer(b)
-        assert wait_for(lambda: len(got) == 1 and ident.status()["backlog_batches"] == 0)
+        wait_until(
+            lambda: len(got) == 1 and ident.status()["backlog_batches"] == 0, what="one answer"
+        )
     finally:
         ident.close()
     ev = got[0]
