@@ -25,14 +25,16 @@ sec. 1); with w = 0 it is an RC circuit. The tests check both limits against the
 The fit. y is linear in T0 and, for given (R, w), computed by a forward recursion over the binned
 samples (trapezoidal in (2b), piecewise-linear q_o in (2a), exact Duhamel weights). Output-error
 least squares with Gaussian priors on T0 and R (R from the station calibration): T0 is profiled out
-in closed form, (R, log w) found by a coarse vectorised grid and then Levenberg-Marquardt.
+in closed form, (R, log w) found by a coarse vectorised grid and then Levenberg-Marquardt, within
+the caller's `budget.Budget` (evaluations and deadline: it stops at its best point so far).
 The uncertainty is the Laplace (Gauss-Newton) one, inflated by the residual chi^2 when the fit is
 worse than the noise. For a finger held at constant temperature on a low-effusivity object only
 e dT is seen: the posterior then honestly widens (the classifier spreads its probabilities).
 
 Units: SI, temperatures in C, flux density in W/m^2 (the board's `flux_w` divided by the sensor
 area), resistance in m^2 K/W, effusivity in W s^0.5 m^-2 K^-1. Imports numpy, scipy.linalg,
-threadpoolctl (one BLAS thread per fit) and, within the package, profile.py and errors.py.
+threadpoolctl (one BLAS thread per fit) and, within the package, budget.py, profile.py and
+errors.py.
 """
 
 from __future__ import annotations
