@@ -168,12 +168,47 @@ class Sweep(Stations):
         super().__init__(rate_hz=args.rate, watchdog_s=args.watchdog, guard=guard)
         self.args = args
         self.delay_s = 0.0
+        self.scheme = ""
+        self.restarts: list[dict[str, Any]] = []
 
     def link_up(self, delay_ms: float) -> None:
         self.delay_s = delay_ms / 1000.0
         self.link(delay_ms, delay_ms * self.args.jitter, self.args.loss)
 
+    def reset_both(self) -> int:
+        """As Stations.reset_both; a station that refuses every reset for 60 s (a latched
+        `loop_overrun` on a starved host) is restarted, both of them, and the link redialled:
+        counted in `restarts`, the trial goes on from fresh stations."""
+        try:
+            return self._reset(60.0)
+        except TimeoutError:
+            faults = [x.health()["safety"] for x in self.pair]
+            print(f"reset refused for 60 s ({faults}): restarting the stations", flush=True)
+            self.restarts.append({"delay_ms": self.delay_s * 1000, "safety": faults})
+            super().stop()
+            self.relay = None
+            self.start()
+            self.link_up(self.delay_s * 1000.0)
+            if self.scheme:
+                self.set_coupling(self.scheme)
+            return self._reset(180.0)
+
+    def _reset(self, timeout_s: float) -> int:
+        m, n = self.pair[0], 0
+
+        def ok() -> bool:
+            nonlocal n
+            if all(s.health()["safety"]["state"] == "ok" for s in self.pair):
+                return True
+            n += 1
+            m.request("POST", "/api/control/reset")
+            return False
+
+        wait(ok, timeout_s, "both stations reset")
+        return n
+
     def set_coupling(self, scheme: str) -> None:
+        self.scheme = scheme
         m, s = self.pair
         wait(
             lambda: m.request("PUT", "/api/control/coupling", {"coupling": scheme})[0] == 200,
@@ -446,10 +481,10 @@ def main() -> int:
                 for mat in mats:
                     r = {"delay_ms": d, "scheme": scheme, **sweep.trial(mat)}
                     rows.append(r)
+                    result["trials"].append(r)
                     if d == 0.0 and "error" not in r:
                         zero[(scheme, mat)] = r["q2_j"]
             pull = {"delay_ms": d, **sweep.pull()}
-            result["trials"] += rows
             result["pulls"].append(pull)
             print(table(d, rows, zero), flush=True)
             print(
@@ -460,6 +495,7 @@ def main() -> int:
     finally:
         sweep.stop()
         result["load_after"] = os.getloadavg()
+        result["restarts"] = sweep.restarts
         result["wall_s"] = time.monotonic() - t_start
         print(f"load after: {result['load_after']}; wall {result['wall_s']:.0f} s")
         if args.json_out:
