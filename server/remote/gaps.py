@@ -25,7 +25,7 @@ from typing import Any
 class GapLog:
     """Gaps between events on one clock, s: the largest, and the recent ones over a threshold."""
 
-    def __init__(self, threshold_s: float, keep: int = 16) -> None:
+    def __init__(self, threshold_s: float, keep: int = 32) -> None:
         self.threshold_s = float(threshold_s)
         self.last_s = math.nan
         self.max_s = 0.0

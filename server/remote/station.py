@@ -168,7 +168,8 @@ class LinkStation:
         self.closing = False
 
     def _new_gap_logs(self) -> None:
-        """Per session: gaps in the signals received and sent, and this process's wake-ups."""
+        """Gaps in the signals received and sent, and in this process's wake-ups: kept across
+        sessions (a loss's own gap is what explains it; each entry has its time)."""
         threshold = min(0.1, self.watchdog_s / 4.0)
         self.gaps = {name: GapLog(threshold) for name in ("sig_in", "sig_out", "loop_lag")}
 
@@ -291,7 +292,6 @@ class LinkStation:
         self.rx_cmds = CommandReceiver()
         self._apply_q = asyncio.Queue()
         self.last_sig_seq = -1
-        self._new_gap_logs()
         self.last_rx_s = self.clock()
         if not self._est_reader:
             asyncio.get_running_loop().add_reader(self.out_feed.sock.fileno(), self._on_out_feed)
