@@ -285,7 +285,7 @@ class OnlineIdentifier:
         latest check's estimate when there is one (no new fit: the answer costs a
         classification), else one final fit on the samples fed so far, or, with less than
         `min_after_s` of contact yet, the first check that has it. Returns the event when
-        decided now."""
+        decided now; every answer this makes says `"decided_at_deadline": true`."""
         if self._contact_t is None or self._decided:
             return None
         self._hurry = True
