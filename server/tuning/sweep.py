@@ -258,6 +258,7 @@ class SweepRow:
     score: float
     worst_rms_t_c: float
     first_failure: str
+    stable_neighbours: int = 0  # grid neighbours (one loop halved or doubled) stable on all
 
 
 @dataclass
@@ -282,10 +283,13 @@ class SweepResult:
         return {self.master_loop: point.master, self.slave_loop: point.slave}
 
     def ranked(self) -> list[Point]:
-        """Every point stable on every object, best first: those with the gain margin by
-        score, then the others by score (the chosen one is first)."""
+        """Every point stable on every object, best first by the choice's own rule: those with
+        the gain margin by score, then the others by most stable neighbours, then score (the
+        chosen one is first)."""
         ok = [r for r in self.rows if r.stable_count == r.materials]
-        ok.sort(key=lambda r: (not r.margin_ok, r.score))
+        ok.sort(
+            key=lambda r: (not r.margin_ok, 0 if r.margin_ok else -r.stable_neighbours, r.score)
+        )
         return [Point(r.master, r.slave) for r in ok]
 
 
@@ -313,12 +317,12 @@ def sweep(
         for r in res
     ]
     rows: list[SweepRow] = []
-    best: int | None = None
-    fallback: tuple[int, float, int] | None = None
     for (a, b), k in index.items():
         r = res[k]
         margin = index.get((a + 1, b + 1))
         ok_margin = stable_all[k] and margin is not None and stable_all[margin]
+        around = ((a - 1, b), (a + 1, b), (a, b - 1), (a, b + 1))
+        n_nb = sum(stable_all[index[p]] for p in around if p in index)
         rows.append(
             SweepRow(
                 master=gm[a],
@@ -331,31 +335,27 @@ def sweep(
                 first_failure=next(
                     (f"{m}: {v['why']}" for m, v in r.items() if not v["stable"]), ""
                 ),
+                stable_neighbours=n_nb,
             )
         )
-        if ok_margin and (best is None or scores[k] < scores[best]):
-            best = k
-        if stable_all[k]:
-            around = ((a - 1, b), (a + 1, b), (a, b - 1), (a, b + 1))
-            n_nb = sum(stable_all[index[p]] for p in around if p in index)
-            key = (-n_nb, scores[k], k)
-            if fallback is None or key[:2] < fallback[:2]:
-                fallback = key
-    note = ""
-    if best is None and fallback is not None:
-        best = fallback[2]
-        note = f"no gain margin of 2; {-fallback[0]} stable neighbours"
-    return SweepResult(
+    result = SweepResult(
         coupling=coupling,
         master_loop=m_loop,
         slave_loop=s_loop,
         rows=rows,
-        chosen=points[best] if best is not None else None,
-        score=scores[best] if best is not None else None,
-        note=note,
+        chosen=None,
+        score=None,
         elapsed_s=time.perf_counter() - t0,
         base=base_gains(coupling, base),
     )
+    ranked = result.ranked()  # the choice's rule, in one place
+    if ranked:
+        result.chosen = ranked[0]
+        row = next(r for r in rows if (r.master, r.slave) == (ranked[0].master, ranked[0].slave))
+        result.score = row.score
+        if not row.margin_ok:
+            result.note = f"no gain margin of 2; {row.stable_neighbours} stable neighbours"
+    return result
 
 
 def format_sweep(result: SweepResult) -> tuple[str, str]:

@@ -42,6 +42,7 @@ def test_the_choice_is_stable_everywhere_with_its_gains_doubled(flux_flux: Sweep
     # stability rule is what chose it
     assert chosen.score == min(r.score for r in rows if r.margin_ok)
     assert min(r.score for r in rows) < chosen.score
+    assert flux_flux.ranked()[0] == flux_flux.chosen  # the real-loop check tries it first
     assert flux_flux.chosen_gains() == {
         "master_flux": flux_flux.chosen.master,
         "slave_flux": flux_flux.chosen.slave,
@@ -114,3 +115,19 @@ def test_the_real_loop_check_rejects_a_drifting_pair_and_keeps_the_shipped_one()
     hot = {"master_flux": PIDGains(kp=0.4, ki=2.0), "slave_flux": PIDGains(kp=0.05, ki=0.25)}
     drift = run_one("flux-flux", "copper", hot, PlantConfig())
     assert not drift.ok and drift.why, drift
+
+
+def test_without_a_gain_margin_the_most_stable_neighbourhood_is_chosen_and_ranked_first() -> None:
+    """The grid's rule where no point survives its gains doubled (flux-temperature on a
+    +-30 % rig, bench/autotune_check.py): most stable neighbours first, then the score — and
+    `ranked`, which the real-loop check walks, agrees with the choice."""
+    from server.tuning.sweep import SweepRow
+
+    def row(m: float, s: float, score: float, nb: int, stable: bool = True) -> SweepRow:
+        return SweepRow(PIDGains(kp=m, ki=m), PIDGains(kp=s, ki=s), 2 if stable else 1, 2,
+                        False, score, 0.5, "" if stable else "copper: drift", nb)  # fmt: skip
+
+    rows = [row(1, 1, 1.46, 2), row(1, 2, 1.37, 1), row(2, 2, 1.11, 0), row(2, 1, 0.9, 3, False)]
+    res = SweepResult("flux-temperature", "master_flux", "slave_temp", rows, None, None)
+    order = [(p.master.kp, p.slave.kp) for p in res.ranked()]
+    assert order == [(1, 1), (1, 2), (2, 2)]  # the unstable best score is never ranked
