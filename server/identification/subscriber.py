@@ -319,6 +319,7 @@ class TelemetryIdentifier:
         self._latencies: deque[float] = deque(maxlen=STATS_CONTACTS)
         self._cpu: deque[float] = deque(maxlen=STATS_CONTACTS)
         self._busy_since: float | None = None
+        self._due_cache: tuple[float, float] | None = None  # (first contact t_s, due, monotonic)
 
     def start(self) -> TelemetryIdentifier:
         self._thread.start()
@@ -484,10 +485,13 @@ class TelemetryIdentifier:
         first = self.identifier.contact_first_t_s
         if first is None:
             return False
-        arrived = self._arrival_of(first)
-        if arrived is None:
-            return False
-        return time.monotonic() >= arrived + self.deadline_wall_s - DECIDE_MARGIN_S
+        cached = self._due_cache
+        if cached is None or cached[0] != first:  # asked per model evaluation: look up once
+            arrived = self._arrival_of(first)
+            if arrived is None:
+                return False
+            cached = self._due_cache = (first, arrived + self.deadline_wall_s - DECIDE_MARGIN_S)
+        return time.monotonic() >= cached[1]
 
     def _due_in(self) -> float | None:
         """Seconds until the answer of the contact being decided must be forced (None: none)."""
