@@ -184,7 +184,7 @@ def _attach_identifier(runtime: Runtime, settings: Settings) -> Any:
     try:
         from server.identification.subscriber import attach
 
-        return attach(runtime, settings.data_dir, settings.station)
+        return attach(runtime, settings.data_dir, settings.station, settings.ident_deadline_s)
     except Exception:
         log.exception("material identification is off")
         return None

@@ -13,6 +13,7 @@ setting can never loosen a limit past what the supervisor accepts.
     TELETHERM_COUPLING=none TELETHERM_NEUTRAL_C=32
     TELETHERM_LIMITS='{"display_max_c": 42}'     (start-up safety limits, JSON)
     TELETHERM_STATION=default                    (whose identification calibration to load/save)
+    TELETHERM_IDENT_DEADLINE_S=1.2               (identification answer due, s after the touch)
     TELETHERM_ROLE=one-host|master|slave          (two stations: docs/remote.md)
     TELETHERM_SLAVE_URL=http://slave:8000         (the master's peer)
     TELETHERM_LINK_TOKEN=...                      (the link's shared token, >= 16 chars)
@@ -56,6 +57,12 @@ class Settings(BaseSettings):
     station: str = Field(
         default="default",
         description="station name: its calibration is <data_dir>/identification/<station>.json",
+    )
+    #: When the identifier's answer is due after the touch reached the server, s
+    #: (server.identification.subscriber.DEADLINE_WALL_S; docs/identification.md "Under load").
+    #: Longer trades promptness for answers on more of the contact when the machine is loaded.
+    ident_deadline_s: float = Field(
+        default=1.2, gt=0, le=60, description="identification answer due, s after the touch"
     )
 
     # two stations (server/remote, docs/remote.md): one-host is the seed's single board

@@ -671,11 +671,15 @@ def lab_classifier(data_dir: Path | None) -> tuple[Classifier, str]:
 
 
 def attach(
-    runtime: RuntimeLike, data_dir: Path | None, station: str = "default"
+    runtime: RuntimeLike,
+    data_dir: Path | None,
+    station: str = "default",
+    deadline_wall_s: float = DEADLINE_WALL_S,
 ) -> TelemetryIdentifier:
     """Subscribe an identifier to a running runtime's samples; its events go out through
-    `runtime.publish_event` on the caller's event loop. Call from the event loop; `close()` the
-    result at shutdown."""
+    `runtime.publish_event` on the caller's event loop; answers due `deadline_wall_s` after the
+    touch reached the server (`TELETHERM_IDENT_DEADLINE_S`). Call from the event loop; `close()`
+    the result at shutdown."""
     aloop = asyncio.get_running_loop()
     target = runtime.publish_event
 
@@ -690,6 +694,7 @@ def attach(
         publish,
         OnlineIdentifier(station_model(data_dir, station), classifier),
         library_source=source,
+        deadline_wall_s=deadline_wall_s,
     )
     runtime.sample_listeners.append(ident.offer)
     return ident.start()

@@ -93,7 +93,11 @@ def pages_server(data_dir: Path, **env: str) -> Iterator[Server]:
 @pytest.fixture(scope="session")
 @tier("process")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    with pages_server(tmp_path_factory.mktemp("teletherm-web") / "data") as srv:
+    # Accuracy is judged here, not promptness (test_budget.py tests the deadline): on a busy
+    # machine the 1.2 s deadline would answer on 0.4 s of contact.
+    with pages_server(
+        tmp_path_factory.mktemp("teletherm-web") / "data", TELETHERM_IDENT_DEADLINE_S="10"
+    ) as srv:
         yield srv
 
 

@@ -27,7 +27,13 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     # A stored station calibration is what the server must use (a wrong one would show).
     save_calibration(data, StationCalibration("default", SensorModel(r_series_m2k_w=5e-4)))
     with ServerProcess(
-        data, env={"TELETHERM_RATE": "250", "TELETHERM_COUPLING": "temperature-temperature"}
+        data,
+        env={
+            "TELETHERM_RATE": "250",
+            "TELETHERM_COUPLING": "temperature-temperature",
+            # Accuracy is judged here, not promptness (test_budget.py tests the deadline).
+            "TELETHERM_IDENT_DEADLINE_S": "10",
+        },
     ) as srv:
         yield srv
 
@@ -75,6 +81,7 @@ def test_a_touch_yields_one_identification_event_on_the_telemetry(server: Server
     assert 0 < sum(probs) <= 1.0 + 5e-5 * len(probs)
     assert ev["effusivity"] is not None and ev["uncertainty"] is not None
     assert ev["object_temp_c"] == pytest.approx(12.0, abs=2.0)
+    assert server.request("GET", "/api/health")[1]["identification"]["deadline_s"] == 10.0
 
 
 def test_the_event_needs_the_experimenters_token(server: ServerProcess) -> None:

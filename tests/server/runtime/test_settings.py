@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
+from server.identification.subscriber import DEADLINE_WALL_S
 from server.settings import Settings
 
 
@@ -26,6 +27,13 @@ def test_environment_variables_are_read(monkeypatch: pytest.MonkeyPatch) -> None
     assert s.with_overrides(rate=2000).rate == 2000.0  # a flag wins over the variable
 
 
+def test_the_identification_deadline_is_read(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("TELETHERM_IDENT_DEADLINE_S", raising=False)
+    assert Settings().ident_deadline_s == DEADLINE_WALL_S  # one default
+    monkeypatch.setenv("TELETHERM_IDENT_DEADLINE_S", "10")
+    assert Settings().ident_deadline_s == 10.0
+
+
 @pytest.mark.parametrize(
     ("values", "field", "words"),
     [
@@ -39,6 +47,8 @@ def test_environment_variables_are_read(monkeypatch: pytest.MonkeyPatch) -> None
         ({"coupling": "telepathy"}, "coupling", "telepathy"),
         ({"port": 70000}, "port", ""),
         ({"loop_cpu": "fast"}, "loop_cpu", "auto|none"),
+        ({"ident_deadline_s": 0}, "ident_deadline_s", "greater than 0"),
+        ({"ident_deadline_s": 61}, "ident_deadline_s", "less than or equal to 60"),
     ],
 )
 def test_unsafe_values_are_refused_by_name(values: dict, field: str, words: str) -> None:

@@ -5,10 +5,10 @@
  *   {type: "identification", candidates: [{name, group, probability, effusivity}...] (best first,
  *    "unknown" among them), best, group, group_probability, effusivity, effusivity_low,
  *    effusivity_high, uncertainty (sd(e)/e), object_temp_c, after_s, contact_t_s, lookalikes,
- *    object_temp_declared_c, object_temp_declared_sd_c, contrast_k}
+ *    object_temp_declared_c, object_temp_declared_sd_c, contrast_k, decided_at_deadline, budget}
  * (docs/interfaces.md "Material identification"). This panel shows the top candidates as
  * probability bars, the effusivity estimate with its uncertainty, and how long after contact the
- * decision came; "unknown" when nothing in the library fits; the look-alikes (candidates this
+ * decision came (and whether the server's deadline made it: decided.js); "unknown" when nothing in the library fits; the look-alikes (candidates this
  * contact cannot tell from the best: "cannot tell apart from: oak, PVC"); and whether the
  * object's temperature was declared (the prior of T0) or unknown (then e and T0 trade off, and
  * the estimate is looser). The subject's page never loads this module and never opens the
@@ -22,6 +22,7 @@
  */
 import { $, el, fmt } from "../lib/dom.js";
 import { initCalibration } from "./calibrate.js";
+import { decidedText } from "./decided.js";
 import { initObjects } from "./objects.js";
 
 /** Candidates shown as bars (the server sends at most 6). */
@@ -104,7 +105,7 @@ export function renderIdentification(root, ev) {
     el(
       "div",
       { class: "muted mono", "data-testid": "id-after" },
-      ev.after_s != null ? `decided ${fmt(ev.after_s, 2)} s after contact` : "decided at contact end",
+      decidedText(ev),
       ev.object_temp_c != null ? ` · object ≈ ${fmt(ev.object_temp_c, 1)} °C` : "",
       // The finger-object difference that drove the transient (under ~5 K little can be told).
       ev.contrast_k != null ? ` · contrast ${fmt(ev.contrast_k, 1)} K` : "",
