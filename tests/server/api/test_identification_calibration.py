@@ -200,19 +200,51 @@ def test_bad_labels_are_422_naming_the_field(
     assert state(server)["pending"] == []
 
 
+#: Attempts at landing a capture inside a contact's first 1.2 s of loop time (or a release
+#: inside its first 0.5 s): the requests race the loop, and on a starved machine one round trip
+#: can outlast the window. A miss is recognised from the server's own answer (it names the
+#: completed contact) and the scene is played again; landing is not what is tested.
+ATTEMPTS = 5
+
+
 def test_a_contact_in_progress_or_too_short_is_refused(server: ServerProcess) -> None:
     discard(server)
-    before = last_seq(server)
-    touch(server, "glass", 15.0)
-    try:
-        wait_until(lambda: state(server)["contact_in_progress"], what="the contact")
-        status, body = capture(server, {"material": "glass"})
-        assert status == 409 and "in progress" in detail(body), body
-    finally:
+    seen: list[Any] = []
+    for _ in range(ATTEMPTS):  # 1. a capture while the contact is in progress
+        before = last_seq(server)
+        touch(server, "glass", 15.0)
+        try:
+            wait_until(lambda: state(server)["contact_in_progress"], what="the contact")
+            status, body = capture(server, {"material": "glass"})
+        finally:
+            release(server)
+        wait_until(lambda b=before: last_seq(server) > b, what="the contact's end")
+        if status == 409 and "in progress" in detail(body):
+            break
+        # missed the window: the answer is about the contact just completed, never an older one
+        assert last_seq(server) == before + 1, body
+        seen.append(body)
+        discard(server)
+        free_for_a_second(server)
+    else:
+        raise AssertionError(f"no capture landed inside a contact in {ATTEMPTS} tries: {seen}")
+    free_for_a_second(server)
+    seen = []
+    for _ in range(ATTEMPTS):  # 2. a contact released before MIN_CONTACT_S
+        before = last_seq(server)
+        touch(server, "glass", 15.0)
         release(server)
-    wait_until(lambda: last_seq(server) > before, what="the contact's end")
-    status, body = capture(server, {"material": "glass"})
-    assert status == 422 and "lasted" in detail(body) and "0.5 s" in detail(body), body
+        wait_until(lambda b=before: last_seq(server) > b, what="the contact's end")
+        status, body = capture(server, {"material": "glass"})
+        if status == 422 and "lasted" in detail(body):
+            assert "0.5 s" in detail(body), body
+            break
+        seen.append((status, body, state(server)["last_contact"]))
+        assert state(server)["last_contact"]["duration_s"] >= 0.5 or status == 422, seen[-1]
+        discard(server)
+        free_for_a_second(server)
+    else:
+        raise AssertionError(f"no contact shorter than 0.5 s in {ATTEMPTS} tries: {seen}")
     assert state(server)["pending"] == []
     free_for_a_second(server)
 
