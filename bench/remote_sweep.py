@@ -182,7 +182,7 @@ class Sweep(Stations):
         try:
             return self._reset(60.0)
         except TimeoutError:
-            faults = [x.health()["safety"] for x in self.pair]
+            faults = wait(lambda: [x.health()["safety"] for x in self.pair], what="health")
             print(f"reset refused for 60 s ({faults}): restarting the stations", flush=True)
             self.restarts.append({"delay_ms": self.delay_s * 1000, "safety": faults})
             super().stop()
@@ -234,9 +234,9 @@ class Sweep(Stations):
         return [dict(x.health()["safety"]) for x in self.pair]
 
     def trial(self, material: str) -> dict[str, Any]:
-        m, s = self.pair
         a = self.args
-        self.reset_both()
+        self.reset_both()  # (may restart the stations: take the pair after it)
+        m, s = self.pair
         body = {"material": material, "object_temp_c": OBJECT_C}
         t_post = time.monotonic()
         try:
