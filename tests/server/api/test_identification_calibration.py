@@ -65,7 +65,13 @@ def app(tmp_path_factory: pytest.TempPathFactory) -> Iterator[InProcessServer]:
 @tier("process")  # the real `teletherm serve` subprocess: its users are `process` tests
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-cal")
-    with ServerProcess(data, env={"TELETHERM_RATE": "500", "TELETHERM_STATION": STATION}) as srv:
+    # Accuracy is judged here, not promptness (identification/test_budget.py tests the deadline).
+    env = {
+        "TELETHERM_RATE": "500",
+        "TELETHERM_STATION": STATION,
+        "TELETHERM_IDENT_DEADLINE_S": "10",
+    }
+    with ServerProcess(data, env=env) as srv:
         yield srv
 
 

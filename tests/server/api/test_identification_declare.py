@@ -59,7 +59,9 @@ COLD_C = 10.0
 @tier("process")  # the real `teletherm serve` subprocess: its users are `process` tests
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
     data: Path = tmp_path_factory.mktemp("serve-declare")
-    with ServerProcess(data, env={"TELETHERM_RATE": "500"}) as srv:
+    # Accuracy is judged here, not promptness (identification/test_budget.py tests the deadline).
+    env = {"TELETHERM_RATE": "500", "TELETHERM_IDENT_DEADLINE_S": "10"}
+    with ServerProcess(data, env=env) as srv:
         yield srv
 
 
