@@ -63,7 +63,7 @@ def register(sub: Any) -> None:
         help="margin: temperature loops designed for the margins from the model (default); "
         "matched: the sweep's validated gains rescaled to this rig's plant; "
         "sweep: each scheme's contact pair chosen by the gain sweep's transparency on this "
-        "rig's model (~2 min on 2 cores)")  # fmt: skip
+        "rig's model, confirmed in the real loop (minutes)")  # fmt: skip
     add("--jobs", type=int, default=2, metavar="N",
         help="--method sweep: worker processes (default %(default)s)")  # fmt: skip
     add("--json", action="store_true", help="print the proposal on stdout")

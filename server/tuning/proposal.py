@@ -25,8 +25,8 @@ Per loop (loops.py: each with its loads, in both drive directions), two methods:
   shipped gains the sweep runs with. The sweep's copy of the law has no supervisor, so its best
   `SWEEP_CANDIDATES` points are run in the real loop (the supervisor, `simulate`'s runner) on
   every object, best first, and the first that holds is proposed; none: the "margin" design.
-  When the model is right this is the rig's own sweep (docs/bringup.md part 2); ~3 min on 2
-  cores.
+  When the model is right this is the rig's own sweep (docs/bringup.md part 2: the same points,
+  Q2 and settling on a +-30 % rig); ~10 min of 2 busy cores.
 The margins of the gains proposed are stated on the station's plants either way.
 
 Per scheme, the pair used in contact is then checked as a bilateral loop (coupled.py: stable at
