@@ -231,7 +231,8 @@ class Sweep(Stations):
         return time.monotonic() - t0
 
     def safety(self) -> list[dict[str, Any]]:
-        return [dict(x.health()["safety"]) for x in self.pair]
+        # (a starved station may leave a request unanswered for 10 s: ask again)
+        return wait(lambda: [dict(x.health()["safety"]) for x in self.pair], what="safety")  # type: ignore[no-any-return]
 
     def trial(self, material: str) -> dict[str, Any]:
         a = self.args
@@ -252,7 +253,7 @@ class Sweep(Stations):
         settled, settle_extra = self.wait_neutral()
         after = self.safety()
         tripped = [x for x in after if x.get("state") != "ok"]
-        offset = m.health()["link"]["clock"]["offset_s"]  # slave minus master, s
+        offset = wait(lambda: m.health()["link"]["clock"], what="clock")["offset_s"]  # s - m, s
         span = min(60, math.ceil(time.monotonic() - t_post + 2.0))
         ms, ss = history(m, span), history(s, span)
         edge = rising_edge_s(ss["t_s"], ss["contact"])
