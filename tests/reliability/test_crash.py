@@ -30,11 +30,15 @@ import pandas as pd
 import pytest
 
 from tests.support.server import ServerProcess, free_port, kill_session, pid_alive
+from tests.support.station import start_session, tend
 from tests.support.wait import wait_until
 
 pytestmark = pytest.mark.process  # the real `teletherm serve` (or CLI) subprocess is the point
 
-RATE_HZ = 500.0
+#: 200 Hz, as the other experiment tests against a real server: the crash, not the loop's
+#: timing, is the point, and a SCHED_OTHER loop at a higher rate trips `loop_overrun` sooner on
+#: a loaded machine (at load ~20 a 500 Hz loop had tripped before the session's start: 409).
+RATE_HZ = 200.0
 PROTOCOL = {
     "kind": "nafc",
     "name": "crash-test",
@@ -50,6 +54,9 @@ PROTOCOL = {
     ],
 }
 ANSWERED_BEFORE_KILL = 2
+#: How often the open prompt's second is replayed when the loop tripped inside it (a safety hold
+#: ends that trial and presents it again; the kill must come while a trial is recording).
+ATTEMPTS = 4
 
 
 @pytest.fixture
@@ -94,18 +101,25 @@ def _post(client: httpx.Client, path: str, body: Any = None, want: int = 200) ->
     return r.json() if r.content else None
 
 
-def _next_prompt(base: str, code: str, after: int, timeout_s: float = 30.0) -> dict[str, Any]:
+def _next_prompt(
+    server: ServerProcess, session_id: int, code: str, after: int, timeout_s: float = 60.0
+) -> dict[str, Any]:
+    """The subject's next prompt; a safety hold on the way (the loop tripping on lost deadlines)
+    is tended as the operator would (tests/support/station.py)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         r = httpx.get(
-            f"{base}/api/subject/{code}/next", params={"after": after, "timeout": 5}, timeout=15
+            f"{server.base}/api/subject/{code}/next",
+            params={"after": after, "timeout": 2},
+            timeout=15,
         )
         assert r.status_code == 200, r.text
         msg = r.json()
         if msg["type"] == "prompt" and msg["version"] > after:
             return dict(msg)
         after = max(after, int(msg.get("version", after)))
-    raise AssertionError("no prompt arrived")
+        tend(server, session_id)
+    raise AssertionError(f"no prompt arrived: {server.get(f'/api/sessions/{session_id}/live')}")
 
 
 def _integrity(db: Path) -> str:
@@ -131,27 +145,35 @@ def test_kill9_mid_trial_loses_nothing(crash_server: ServerProcess) -> None:
         watcher = TelemetryWatcher(server)
         watcher.start()
         assert watcher.ready.wait(30), "no telemetry"
-        _post(api, f"/api/sessions/{session['id']}/start")
+        start_session(server, session["id"])
 
         accepted: list[dict[str, Any]] = []
         version = 0
-        for _ in range(ANSWERED_BEFORE_KILL):
-            prompt = _next_prompt(server.base, code, version)
+        while len(accepted) < ANSWERED_BEFORE_KILL:
+            prompt = _next_prompt(server, session["id"], code, version)
             version = prompt["version"]
             answer = {"prompt_id": prompt["prompt_id"], "answer": "1", "reaction_time_s": 0.4}
             r = httpx.post(f"{server.base}/api/subject/{code}/answer", json=answer, timeout=15)
+            if r.status_code == 409 and tend(server, session["id"]).get("hold"):
+                continue  # held before the answer (the loop tripped): not booked, comes again
             assert r.status_code == 200 and r.json().get("accepted") is True, r.text
             accepted.append({**answer, "trial_number": prompt["trial_number"]})
-        # The next trial: wait for its prompt, then leave it open (recording) for a while.
-        open_prompt = _next_prompt(server.base, code, version)
-        # ...for a second of the loop's own time, as the telemetry's sample times tell.
-        assert watcher.last_t_s is not None
-        opened_t_s = watcher.last_t_s
-        wait_until(
-            lambda: (watcher.last_t_s or 0.0) >= opened_t_s + 1.0,
-            what="a second of samples while the prompt is open",
-        )
-        live = api.get(f"/api/sessions/{session['id']}/live").json()
+        # The next trial: wait for its prompt, then leave it open (recording) for a while,
+        # for a second of the loop's own time, as the telemetry's sample times tell. If the
+        # loop tripped inside that second (the server's own answer: the session is held), the
+        # trial was ended and comes again: replay the second on it.
+        for _attempt in range(ATTEMPTS):
+            open_prompt = _next_prompt(server, session["id"], code, version)
+            version = open_prompt["version"]
+            assert watcher.last_t_s is not None
+            opened_t_s = watcher.last_t_s
+            wait_until(
+                lambda: (watcher.last_t_s or 0.0) >= opened_t_s + 1.0,  # noqa: B023
+                what="a second of samples while the prompt is open",
+            )
+            live = tend(server, session["id"])
+            if live["state"] == "running" and not live.get("hold"):
+                break
         assert live["state"] == "running", live
         running_trial_id = live["trial"]["id"]
 
