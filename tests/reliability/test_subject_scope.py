@@ -19,6 +19,8 @@ import pytest
 
 from tests.reliability.test_security import PUBLIC, _app_routes, _fill
 from tests.support.server import ServerProcess
+from tests.support.station import start_session, tend
+from tests.support.wait import wait_until
 
 PROTOCOL = {
     "kind": "nafc",
@@ -82,17 +84,19 @@ def test_subject_sees_only_its_own_prompt_and_cannot_answer_another_session(
     mine, other = _session(shared_server, "mine"), _session(shared_server, "other")
     base = shared_server.base
     with shared_server.client() as api:
-        assert api.post(f"/api/sessions/{other['id']}/start").status_code == 200
+        # The shared server's 1 kHz SCHED_OTHER loop may have latched `loop_overrun` on a busy
+        # machine (a start is then a 409): started, and held trials tended, as an operator would.
+        start_session(shared_server, other["id"])
         try:
             # the other session's prompt, as its own subject sees it
-            prompt: dict[str, Any] = {}
-            end = time.monotonic() + 30
-            while time.monotonic() < end:
-                prompt = httpx.get(f"{base}/api/subject/{other['join_code']}", timeout=10).json()
-                if prompt["type"] == "prompt":
-                    break
-                time.sleep(0.1)
-            assert prompt.get("type") == "prompt", prompt
+            def other_prompt() -> dict[str, Any] | None:
+                msg = httpx.get(f"{base}/api/subject/{other['join_code']}", timeout=10).json()
+                if msg["type"] == "prompt":
+                    return dict(msg)
+                tend(shared_server, other["id"])
+                return None
+
+            prompt = wait_until(other_prompt, what="the other session's prompt")
             # my code sees my session (not started: wait), never the other's prompt
             mine_msg = httpx.get(f"{base}/api/subject/{mine['join_code']}", timeout=10).json()
             assert mine_msg["type"] == "wait"
