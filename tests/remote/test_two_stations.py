@@ -54,8 +54,19 @@ def test_link_up_with_its_figures_in_health(pair: Pair) -> None:
         # the relay adds DELAY_MS each way: the round trip cannot be shorter than that
         assert clock["rtt_min_s"] >= 2 * (DELAY_MS - JITTER_MS) / 1000.0 - 1e-3, clock
         assert link["delay"]["p50"] >= (DELAY_MS - JITTER_MS) / 1000.0 - 1e-3, link["delay"]
-        assert link["jitter_s"] is not None and link["loss_fraction"] == 0.0
+        assert link["jitter_s"] is not None
         assert link["peer_safety"]["state"] in ("ok", "tripped", "estop")
+
+    # Nothing lost. The relay's jitter (+-JITTER_MS on each message) reorders messages sent
+    # closer together than that, and a message overtaken is counted lost until it arrives
+    # (RFC 3550 A.3, server/remote/quality.py): one snapshot may catch one in flight (a run at
+    # load ~10 saw 1 of 602 "lost"). A lost message never arrives, so its gap stays: a link
+    # that loses nothing shows no loss on a later snapshot, with messages reordered meanwhile.
+    def nothing_lost() -> tuple[dict[str, Any], dict[str, Any]] | None:
+        links = pair.links()
+        return links if all(link["received"]["lost"] == 0 for link in links) else None
+
+    wait_until(nothing_lost, what="no message lost on either side")
     pair.reset_both()
     assert pair.master.health()["link"]["peer_safety"]["state"] in ("ok", "tripped")
 
