@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 
+from tests.support.wait import wait_until
 from tests.web.conftest import TOKEN, Server
 
 pytestmark = pytest.mark.browser
@@ -105,12 +106,31 @@ def test_estop_button_stops_the_drive(console: Any, server: Server, safe_reset: 
     page.wait_for_function("document.querySelector('#safety-badge').textContent.includes('E-STOP')")
     s = _safety(server)
     assert s["estop"] is True
-    # The drive really is off: the streamed currents go to zero after the trip.
-    page.wait_for_timeout(300)
-    currents = page.evaluate(
-        "(() => { const r = window.teletherm.ringWindow(['i_master_a','i_slave_a'], 50);"
-        " return r; })()"
+
+    # The drive really is off: the streamed currents are zero after the trip. Judged on the
+    # loop's own clock, not a wall-clock pause (the page's stream may lag the loop by more than
+    # a fixed wait on a loaded machine, and then shows the ticks before the stop). The health
+    # that says "e-stop" may be older stats patched with the stop's reply; stats newer than
+    # those were sent after the reply, so after the stop's tick: every sample from their
+    # `uptime_s` on (the samples' `t_s` is the same clock) comes after the stop. 50 of them.
+    def uptime_s() -> float:
+        return float(server.request("GET", "/api/health")["loop"]["uptime_s"])
+
+    seen_s = uptime_s()  # the reply is in: `_safety` above said e-stop
+    stopped_at_s = wait_until(
+        lambda: (u := uptime_s()) > seen_s and u, what="the loop's stats after the e-stop"
     )
+    after = (
+        "(() => { const r = window.teletherm.ringWindow(['t_s','i_master_a','i_slave_a'], 4000);"
+        f" const k = r.t_s.findIndex((t) => t >= {stopped_at_s!r});"
+        " return k < 0 ? null"
+        " : { i_master_a: r.i_master_a.slice(k), i_slave_a: r.i_slave_a.slice(k) };"
+        " })()"
+    )
+    page.wait_for_function(
+        f"(() => {{ const r = {after}; return r && r.i_master_a.length >= 50; }})()"
+    )
+    currents = page.evaluate(after)
     assert all(abs(v) < 1e-9 for v in currents["i_master_a"] + currents["i_slave_a"]), currents
     assert page.locator("#fault-banner").is_visible()
     # Reset from the page clears it.
