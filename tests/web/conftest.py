@@ -116,7 +116,9 @@ def session_station(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server
     """A second shared server for the session tests, at `SESSION_RATE_HZ`; a module selects it
     by overriding `server` (`server = session_station`), so its console and resets use it."""
     data = tmp_path_factory.mktemp("teletherm-web-sessions") / "data"
-    with pages_server(data, TELETHERM_RATE=str(SESSION_RATE_HZ)) as srv:
+    # the identification's accuracy is judged here too, not its promptness (as for `server`)
+    env = {"TELETHERM_RATE": str(SESSION_RATE_HZ), "TELETHERM_IDENT_DEADLINE_S": "10"}
+    with pages_server(data, **env) as srv:
         yield srv
 
 

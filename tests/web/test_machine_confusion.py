@@ -14,13 +14,24 @@ from __future__ import annotations
 
 import json
 import time
+import urllib.error
 from typing import Any
 
 import pytest
 
-from tests.web.conftest import Server
+from tests.support.station import start_session, tend
+from tests.web.conftest import Server, told_on_failure
 
 pytestmark = pytest.mark.browser
+
+
+@pytest.fixture(scope="module")
+def server(session_station: Server) -> Server:
+    """The 200 Hz station of the session tests (tests/web/conftest.py): at load 11-16 the
+    shared 1 kHz SCHED_OTHER loop beside Chromium tripped `loop_overrun`, which holds the
+    session (paused until an operator resets), and it never finished."""
+    return session_station
+
 
 PROTOCOL = {
     "name": "browser-test identification",
@@ -40,7 +51,15 @@ PROTOCOL = {
         },
     ],
 }
-DEADLINE_S = 90.0
+#: The session's budget in the loop's own time (its ticks / its rate), not the wall clock's: four
+#: 1.4 s trials and the subject's answers take ~10 s of it; a starved loop takes longer.
+LOOP_BUDGET_S = 90.0
+
+
+def _loop_s(server: Server) -> float:
+    """The loop's own time, s: the ticks it ran at its rate."""
+    loop = server.request("GET", "/api/health")["loop"]
+    return float(loop["ticks"]) / float(loop["rate_hz"])
 
 
 def _identified(server: Server, session_id: int, trial_id: int) -> bool:
@@ -51,32 +70,43 @@ def _identified(server: Server, session_id: int, trial_id: int) -> bool:
 def _observer(server: Server, session_id: int, code: str) -> None:
     """Answer "metal" to every prompt, once the trial's identification is stored (so it cannot
     be attributed to the next trial)."""
-    t_end = time.monotonic() + DEADLINE_S
-    while time.monotonic() < t_end:
+    t_end = _loop_s(server) + LOOP_BUDGET_S
+    while _loop_s(server) < t_end:
         msg = server.request("GET", f"/api/subject/{code}", auth=False)
         if msg["type"] == "done":
             return
         if msg["type"] != "prompt":
+            tend(server.proc, session_id)  # a loop_overrun hold: reset and resume, as an operator
             time.sleep(0.05)
             continue
-        trial_id = server.request("GET", f"/api/sessions/{session_id}/live")["trial"]["id"]
-        wait_end = time.monotonic() + 5.0
-        while not _identified(server, session_id, trial_id) and time.monotonic() < wait_end:
+        trial = server.request("GET", f"/api/sessions/{session_id}/live")["trial"]
+        if trial is None:  # held between the two requests: its prompt is closed
+            continue
+        trial_id = trial["id"]
+        # the identifier answers by its deadline (TELETHERM_IDENT_DEADLINE_S, 10 s here) at the
+        # latest: wait for that answer, on the loop's time, before ending the trial
+        wait_end = _loop_s(server) + 15.0
+        while not _identified(server, session_id, trial_id) and _loop_s(server) < wait_end:
             time.sleep(0.1)
-        server.request(
-            "POST",
-            f"/api/subject/{code}/answer",
-            {"prompt_id": msg["prompt_id"], "answer": "metal", "reaction_time_s": 0.5},
-            auth=False,
-        )
+        try:
+            server.request(
+                "POST",
+                f"/api/subject/{code}/answer",
+                {"prompt_id": msg["prompt_id"], "answer": "metal", "reaction_time_s": 0.5},
+                auth=False,
+            )
+        except urllib.error.HTTPError as exc:  # a hold closed the prompt: not booked, comes again
+            if exc.code != 409 or not tend(server.proc, session_id).get("hold"):
+                raise
     raise AssertionError("the session did not finish in time")
 
 
 def test_machine_confusion_beside_the_subjects(console_100hz: Any, server: Server) -> None:
     session = server.new_session(PROTOCOL, "SMACHINE1")
     sid = session["id"]
-    server.request("POST", f"/api/sessions/{sid}/start", {})
-    _observer(server, sid, session["join_code"])
+    start_session(server.proc, sid)  # on a reset station (a latched trip refuses a start)
+    with told_on_failure(server, sid):
+        _observer(server, sid, session["join_code"])
     report = server.request("GET", f"/api/sessions/{sid}/report")
     assert report["confusion"]["labels"] == ["metal", "cork"]
     assert report["confusion"]["matrix"] == [[2, 0], [2, 0]]
