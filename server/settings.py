@@ -71,8 +71,10 @@ class Settings(BaseSettings):
     link_token: SecretStr | None = None
     link_watchdog_s: float = Field(default=0.3, ge=0.05, le=5.0)
     #: the exergy passivity guard on a station's split coupling at start-up (docs/remote.md;
-    #: `PUT /api/control/guard` switches it while running)
-    passivity_guard: bool = True
+    #: `PUT /api/control/guard` switches it while running). Off by default: on two processes at
+    #: 200 ms it cost model-mediated (the chosen scheme, no loop through the link) 25 % of its
+    #: Q2 and its return to neutral; it is for loops through the link with stiff gains.
+    passivity_guard: bool = False
     #: the master's trust anchor for the slave's TLS certificate (else the system's store)
     link_ca_file: Path | None = None
     # TLS for the whole server (console, API, the slave's /ws/link): uvicorn's own

@@ -52,7 +52,7 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--passivity-guard",
         choices=("on", "off"),
-        help="a station's exergy passivity guard at start-up (default on; docs/remote.md)",
+        help="a station's exergy passivity guard at start-up (default off; docs/remote.md)",
     )
     parser.add_argument("--ssl-certfile", metavar="PEM", help="serve over TLS (https, wss)")
     parser.add_argument("--ssl-keyfile", metavar="PEM", help="the TLS certificate's key")

@@ -101,12 +101,12 @@ def test_a_burst_of_commands_lands_in_order_the_last_one_in_force(lossy: Pair) -
     assert commands(s)["in"]["held"] == 0
 
 
-def test_the_passivity_guard_is_on_by_default_and_switched_on_both_stations(lossy: Pair) -> None:
+def test_the_passivity_guard_is_off_by_default_and_switched_on_both_stations(lossy: Pair) -> None:
     link_up(lossy)
     lossy.master.call("PUT", "/api/control/coupling", {"coupling": "model-mediated"})
     for station_ in (lossy.master, lossy.slave):
-        assert station_.get("/api/control")["guard"] is True
-    for on in (False, True):
+        assert station_.get("/api/control")["guard"] is False
+    for on in (True, False):
         assert lossy.master.call("PUT", "/api/control/guard", {"on": on})["control"]["guard"] is on
         wait_until(
             lambda: lossy.slave.get("/api/control")["guard"] is on,  # noqa: B023
