@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from tests.support.wait import wait_until
-from tests.web.conftest import TOKEN, Server
+from tests.web.conftest import TOKEN, Server, station_ready
 
 pytestmark = pytest.mark.browser
 
@@ -102,6 +102,25 @@ def _safety(server: Server) -> dict[str, Any]:
 def test_estop_button_stops_the_drive(console: Any, server: Server, safe_reset: None) -> None:
     page = console
     assert _safety(server)["estop"] is False
+    # The drives running first (coupled, the slave touching a cool metal), so that the stop
+    # has currents to end: with the coupling "none" they are off already and the check below
+    # could not fail.
+    station_ready(server)
+    server.request("PUT", "/api/control/coupling", {"coupling": "temperature-temperature"})
+    server.request("POST", "/api/sim/touch", {"material": "aluminum", "object_temp_c": 25.0})
+    try:
+        page.wait_for_function(
+            "(() => { const r = window.teletherm.ringWindow(['i_master_a', 'i_slave_a'], 20);"
+            " return r.i_master_a.some((v) => Math.abs(v) > 1e-3)"
+            " && r.i_slave_a.some((v) => Math.abs(v) > 1e-3); })()"
+        )
+        _estop_from_the_page_stops_the_drive(page, server)
+    finally:
+        server.request("POST", "/api/sim/release", {})
+        server.request("PUT", "/api/control/coupling", {"coupling": "none"})
+
+
+def _estop_from_the_page_stops_the_drive(page: Any, server: Server) -> None:
     page.click("[data-testid=estop]")
     page.wait_for_function("document.querySelector('#safety-badge').textContent.includes('E-STOP')")
     s = _safety(server)
