@@ -265,6 +265,18 @@ class OnlineIdentifier:
         del self._declarations[:k]
         return self._declarations[0][1]
 
+    def adopt_history(self, old: OnlineIdentifier) -> None:
+        """Take over `old`'s free samples (raw readings: no model in them) when a new sensor
+        model replaces it between contacts, so that a touch right after the swap has its
+        pre-contact history and is identified like any other (without it, one within
+        `MIN_HISTORY_S` of the swap was abandoned as "too little seen"). Out of contact only:
+        a contact in progress keeps the identifier it began with."""
+        if old._contact_t is not None or old._skipping:
+            return
+        self._pre = deque(old._pre)
+        self._last_free_t = old._last_free_t
+        self._history_from = old._history_from
+
     def abandon(self) -> None:
         """A hole in the samples: forget the contact in progress without an answer, ignore
         contact samples up to the next release, and accept the next touch only after

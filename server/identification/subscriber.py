@@ -601,6 +601,7 @@ class TelemetryIdentifier:
         new = OnlineIdentifier(model, old.classifier, old.window, old.rule, expired=old.expired)
         for stamp, declared in old.declarations:  # the declarations ahead carry over
             new.set_object_temperature(declared, stamp)
+        new.adopt_history(old)  # and the free samples: the next touch has its pre-contact
         self._abandoned_before += old.contacts_abandoned
         self.identifier = new
 

@@ -196,3 +196,36 @@ def test_a_declaration_applies_from_the_next_contact_on() -> None:
 def test_a_declared_temperature_is_checked(temp_c: float, sd_c: float) -> None:
     with pytest.raises(ValueError, match=r"object temperature|uncertainty"):
         ObjectTemperature(temp_c, sd_c)
+
+
+def test_a_touch_right_after_a_model_swap_keeps_its_pre_contact_history() -> None:
+    """A new sensor model (a calibration applied) replaces the identifier between contacts;
+    the touch that follows within MIN_HISTORY_S of the swap used to be abandoned as "too little
+    seen" (the CI failure of test_calibrate_save_and_apply, Dec 22): the free samples carry over."""
+    c = analytic_contact(
+        570.0, 18.0, 31.0, 2e-3, extra_flux_w_m2=-6000.0, rate_hz=200.0,
+        noise_c=0.01, noise_w=0.002, seed=5, contact_time_s=10.0,
+    )  # fmt: skip
+    old = OnlineIdentifier(BARE)
+    free = c.time_s < c.contact_time_s
+    k_swap = int(free.sum()) - 2  # two free samples (10 ms) before the touch
+    for t, temp, flux in zip(
+        c.time_s[:k_swap], c.face_temp_c[:k_swap], c.flux_w[:k_swap], strict=True
+    ):
+        assert old.feed(float(t), float(temp), float(flux), False) is None
+
+    def rest(ident: OnlineIdentifier) -> list[dict]:  # type: ignore[type-arg]
+        out = []
+        for t, temp, flux, on in zip(c.time_s[k_swap:], c.face_temp_c[k_swap:], c.flux_w[k_swap:],
+                                     c.contact[k_swap:], strict=True):  # fmt: skip
+            event = ident.feed(float(t), float(temp), float(flux), bool(on))
+            if event is not None:
+                out.append(event)
+        return out
+
+    bare = OnlineIdentifier(BARE)  # what the swap did before: nothing seen
+    assert rest(bare) == [] and bare.contacts_abandoned == 1
+    new = OnlineIdentifier(BARE)
+    new.adopt_history(old)
+    (event,) = rest(new)
+    assert new.contacts_abandoned == 0 and event["group"] == "polymer"
