@@ -39,17 +39,9 @@ import functools
 from concurrent.futures import ProcessPoolExecutor
 
 from drivers.sim.plant import PlantConfig
-from server.control.offline import Scenario, run_scenario
 from server.control.schemes import COUPLINGS
-from server.tuning.sweep import (
-    CONTACT_S,
-    END_S,
-    MATERIAL_NAMES,
-    OBJECT_C,
-    RELEASE_S,
-    format_sweep,
-    sweep,
-)
+from server.tuning.sweep import MATERIAL_NAMES, format_sweep, sweep
+from server.tuning.verify import run_one
 
 
 def _rig(station: str | None) -> PlantConfig:
@@ -67,22 +59,10 @@ def sweep_table(coupling: str, station: str | None = None) -> tuple[str, str]:
 
 
 def verify_one(args: tuple[str, str, str | None]) -> str:
+    """The shipped gains in the real loop (server/tuning/verify.py's scenario and check)."""
     coupling, material, station = args
-    sc = Scenario(
-        coupling=coupling,
-        material=material,
-        object_temp_c=OBJECT_C,
-        contact_at_s=CONTACT_S,
-        release_at_s=RELEASE_S,
-        duration_s=END_S,
-    )
-    s = run_scenario(sc, plant_config=_rig(station)).summary()
-    return (
-        f"{coupling:24} {material:17} stable={s['stable']!s:5} events={s['safety_events']}"
-        f" rms_T={s['rms_temperature_error_c']:.3f} C rms_phi={s['rms_flux_error_w']:.3f} W"
-        f" display {s['display_temp_min_c']:.2f}..{s['display_temp_max_c']:.2f} C"
-        f" {s.get('divergence') or ''}"
-    )
+    v = run_one(coupling, material, {}, _rig(station))
+    return f"{coupling:24} {material:17} stable={v.ok!s:5} {v.why}"
 
 
 def main() -> int:
@@ -102,7 +82,7 @@ def main() -> int:
             bad = 0
             for line in pool.map(verify_one, jobs):
                 print(line, flush=True)
-                bad += "stable=False" in line or "events=0" not in line
+                bad += "stable=False" in line
             print(f"{len(jobs) - bad}/{len(jobs)} runs stable without a safety event")
             return 0 if bad == 0 else 1
         choices = []

@@ -43,6 +43,14 @@ def test_the_share_is_over_the_last_window() -> None:
     assert share == pytest.approx(20.0)
 
 
+async def first_stats(rt: Runtime, timeout_s: float = 60.0) -> None:
+    """Poll until the loop's first stats have come (a condition, not a pause)."""
+    deadline = time.monotonic() + timeout_s
+    while not rt.stats and time.monotonic() < deadline:
+        await asyncio.sleep(0.01)
+    assert rt.stats, "no stats from the loop"
+
+
 def test_health_reads_the_loop_share_right_after_start_up() -> None:
     """The real control process on the simulator (numpy, scipy and the plant: about a second of
     CPU before its first tick): its first stats must not count that set-up."""
@@ -51,10 +59,7 @@ def test_health_reads_the_loop_share_right_after_start_up() -> None:
         rt = Runtime(LoopSpec(rate_hz=500.0, realtime=False), runner="process", history_s=2.0)
         await rt.start()
         try:
-            deadline = time.monotonic() + 60
-            while not rt.stats and time.monotonic() < deadline:
-                await asyncio.sleep(0.01)
-            assert rt.stats, "no stats from the loop"
+            await first_stats(rt)
             return float(rt.stats["loop"]["cpu_percent"])
         finally:
             await rt.stop()
@@ -74,10 +79,7 @@ def test_health_before_the_first_stats_has_the_keys_the_stats_bring() -> None:
         before = dict(rt.status()["loop"])  # not started: no stats can have come
         await rt.start()
         try:
-            deadline = time.monotonic() + 60
-            while not rt.stats and time.monotonic() < deadline:
-                await asyncio.sleep(0.01)
-            assert rt.stats, "no stats from the loop"
+            await first_stats(rt)
             return before, dict(rt.status()["loop"])
         finally:
             await rt.stop()
